@@ -1,0 +1,275 @@
+"""The ``of2`` command line: run services, trials, analyses.
+
+Every command has ``--help``. Commands that talk to services accept the same
+Zenoh flags (``--connect``, ``--listen``, ``--mode``, ``--config``,
+``--namespace``; also as OF2_* environment variables, handy in compose).
+"""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+import threading
+import time
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from . import wire
+from .bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
+from .errors import OF2Error, ServiceUnavailable
+from .options import DEFAULT_NS, Connect, Json, Listen, Mode, Namespace, ZConfig, bus_config, console, fail, print_json
+
+app = typer.Typer(
+    name="of2",
+    help="OF² tracking control of a simulated Baxter arm, as Zenoh services with MCAP recording.\n\n"
+         "Quick start: `of2 trial tracking` runs a 20 s OF² trial (starting its own services on loopback) "
+         "and prints Eq. (33)/(34) metrics and the MCAP path.",
+    no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+trial_app = typer.Typer(help="Run a trial through the services and record it to MCAP.", no_args_is_help=True)
+app.add_typer(trial_app, name="trial")
+
+
+class ServiceName(str, Enum):
+    sim = "sim"
+    controller = "controller"
+    recorder = "recorder"
+
+
+class Controller(str, Enum):
+    of2 = "of2"
+    pid = "pid"
+
+
+class Actuator(str, Enum):
+    sea = "sea"
+    rigid = "rigid"
+
+
+class Timing(str, Enum):
+    lockstep = "lockstep"
+    realtime = "realtime"
+
+
+class Spawn(str, Enum):
+    auto = "auto"
+    always = "always"
+    never = "never"
+
+
+LogLevel = Annotated[str, typer.Option("--log-level", envvar="OF2_LOG_LEVEL", help="debug, info, warning or error.")]
+
+
+@app.command()
+def serve(
+    service: Annotated[ServiceName, typer.Argument(help="Which service to run.")],
+    mode: Mode = "peer", connect: Connect = None, listen: Listen = None, config: ZConfig = None,
+    namespace: Namespace = DEFAULT_NS,
+    out: Annotated[Path, typer.Option("--out", envvar="OF2_OUT", file_okay=False,
+                                      help="Recorder only: folder the MCAP files go to.")] = Path("runs"),
+    log_level: LogLevel = "info",
+) -> None:
+    """Run one service (sim, controller or recorder) in the foreground until Ctrl-C / SIGTERM."""
+    from .runtime import serve as run_service, setup_logging
+
+    setup_logging(log_level)
+    cfg = bus_config(mode, connect, listen, config, namespace)
+    try:
+        run_service(service.value, cfg, out)
+    except OF2Error as exc:
+        raise fail(str(exc))
+
+
+@app.command()
+def router(
+    listen: Listen = None, config: ZConfig = None, log_level: LogLevel = "info",
+) -> None:
+    """Run a Zenoh router (default tcp/127.0.0.1:7447) until Ctrl-C: for deployments across processes or machines."""
+    from .runtime import run_router, setup_logging
+
+    setup_logging(log_level)
+    cfg = bus_config("router", None, listen or ([DEFAULT_ROUTER_ENDPOINT] if not config else None), config, DEFAULT_NS)
+    try:
+        run_router(cfg)
+    except OF2Error as exc:
+        raise fail(str(exc))
+
+
+@app.command()
+def up(
+    listen: Annotated[str, typer.Option("--listen", "-l", help="Where the local router listens.")] = DEFAULT_ROUTER_ENDPOINT,
+    namespace: Namespace = DEFAULT_NS,
+    out: Annotated[Path, typer.Option("--out", file_okay=False, help="Folder for recordings.")] = Path("runs"),
+    config: ZConfig = None,
+) -> None:
+    """Run a local Zenoh router and the three services in the foreground until Ctrl-C.
+
+    Then `of2 trial …` in another terminal uses them (it finds them at the router's endpoint).
+    """
+    from .local import service_command
+    from .runtime import run_router, setup_logging
+
+    setup_logging("info")
+    stop = threading.Event()
+    procs: list[subprocess.Popen] = []
+    router_thread = None
+    if endpoint_reachable(listen):
+        console.print(f"a router already answers at {listen}: using it")
+    else:
+        ready = threading.Event()
+        rcfg = bus_config("router", None, [listen], None, namespace)
+        router_thread = threading.Thread(target=run_router, args=(rcfg, ready, stop), daemon=True)
+        router_thread.start()
+        if not ready.wait(10):
+            raise fail(f"the router did not start on {listen}")
+    svc_cfg = bus_config("client", [listen], None, config, namespace)
+    for name in wire.SERVICES:
+        procs.append(subprocess.Popen(service_command(name, svc_cfg, out)))
+    console.print(f"[green]of2 up[/]: router {listen}, services {', '.join(wire.SERVICES)}; recordings in {out}. "
+                  "Ctrl-C stops everything.")
+    import signal
+
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        while not stop.is_set():
+            for p in procs:
+                if p.poll() is not None:
+                    console.print(f"[red]a service exited with code {p.returncode}[/]")
+                    stop.set()
+            stop.wait(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stop.set()
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        if router_thread is not None:
+            router_thread.join(5)
+
+
+@app.command()
+def status(
+    mode: Mode = "client", connect: Connect = None, config: ZConfig = None, namespace: Namespace = DEFAULT_NS,
+    service: Annotated[Optional[ServiceName], typer.Option(
+        "--service", help="Exit 0 only when this service's liveliness token is up (for health checks).")] = None,
+    timeout: Annotated[float, typer.Option(min=0.1, max=60, help="Seconds to wait for answers.")] = 2.0,
+    json_out: Json = False,
+) -> None:
+    """Show which services are alive on the bus (their liveliness tokens)."""
+    cfg = bus_config(mode, connect or [DEFAULT_ROUTER_ENDPOINT], None, config, namespace)
+    ep = cfg.connect[0]
+    if not endpoint_reachable(ep):
+        if json_out:
+            print_json({"reachable": False, "endpoint": ep, "alive": []})
+        raise fail(f"nothing answers at {ep}; start `of2 up` or `docker compose up`, or pass --connect")
+    try:
+        with Bus(cfg) as bus:
+            alive = sorted(bus.alive(timeout=timeout))
+    except ServiceUnavailable as exc:
+        raise fail(str(exc))
+    if json_out:
+        print_json({"reachable": True, "endpoint": ep, "alive": alive})
+    else:
+        for name in wire.SERVICES:
+            console.print(f"{name:>10}: " + ("[green]alive[/]" if name in alive else "[red]absent[/]"))
+    if service is not None and service.value not in alive:
+        raise typer.Exit(1)
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.0f} s sim"),
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=True)
+
+
+def metrics_table(results: list) -> Table:
+    t = Table(title="Trial metrics (computed from the MCAP files)")
+    for col in ("trial", "ω rad/s", "payload kg", "Σ‖eᵢ‖₂ rad (33)", "Σ|avg τᵢ| ctrl N·m (34)",
+                "Σ|avg τᵢ| total N·m (34)", "RT factor"):
+        t.add_column(col, justify="right" if col != "trial" else "left")
+    for r in results:
+        m = r.metrics
+        t.add_row(r.spec.name(), f"{r.spec.omega:g}", f"{r.spec.payload_kg:g}", f"{m['error_norm']:.2f}",
+                  f"{m['torque_controller']:.2f}", f"{m['torque_total']:.2f}",
+                  f"{r.spec.duration / r.wall_s:.1f}×" if r.wall_s else "-")
+    return t
+
+
+@trial_app.command("tracking")
+def trial_tracking(
+    controller: Annotated[Controller, typer.Option(help="of2: the paper's law in torque mode; pid: the factory position controller.")] = Controller.of2,
+    speed: Annotated[float, typer.Option(min=0.01, max=10.0, help="ω (rad/s) of q_d,e1 = 0.872 + (π/6) sin(ωt); the paper uses 1 and 2.")] = 1.0,
+    payload: Annotated[float, typer.Option(min=0.0, max=10.0, help="Payload at the hand (kg), outside the robot's gravity model.")] = 0.0,
+    duration: Annotated[float, typer.Option(min=0.01, max=3600.0, help="Trial length in simulated seconds.")] = 20.0,
+    out: Annotated[Path, typer.Option(file_okay=False, help="Folder for the MCAP file (and service logs).")] = Path("runs"),
+    actuator: Annotated[Actuator, typer.Option(help="sea: series-elastic actuators (default); rigid: ideal torque sources.")] = Actuator.sea,
+    speed_ratio: Annotated[float, typer.Option(min=0.0, max=1.0, help="PID position mode: Baxter's joint speed ratio.")] = 0.3,
+    raw: Annotated[bool, typer.Option("--raw", help="PID: raw position mode (4), bypassing the speed-ratio limiter.")] = False,
+    timing: Annotated[Timing, typer.Option(help="lockstep (deterministic, fast) or realtime (1 kHz wall clock).")] = Timing.lockstep,
+    seed: Annotated[int, typer.Option(min=0, help="Seed for encoder noise.")] = 0,
+    encoder_noise: Annotated[float, typer.Option(min=0.0, max=0.1, help="Encoder noise σ (rad); 0 = off.")] = 0.0,
+    spawn: Annotated[Spawn, typer.Option(help="auto: use running services if found, else start our own; always; never.")] = Spawn.auto,
+    mode: Mode = "peer", connect: Connect = None, config: ZConfig = None, namespace: Namespace = DEFAULT_NS,
+    json_out: Json = False,
+) -> None:
+    """Track the paper's elbow sine (Experiments 1–2) with OF² or the factory PID and report Eq. (33)/(34).
+
+    Uses running services if there are any (--connect, or a router at tcp/127.0.0.1:7447);
+    otherwise starts sim, controller and recorder as separate processes on loopback and stops them after.
+    """
+    from .trial import Session, TrialSpec
+
+    logging.basicConfig(level=logging.WARNING)
+    try:
+        spec = TrialSpec(kind="tracking", controller=controller.value, omega=speed, payload_kg=payload,
+                         duration=duration, actuator=actuator.value, speed_ratio=speed_ratio,
+                         pid_mode="raw" if raw else "position", timing=timing.value, seed=seed,
+                         encoder_noise_std=encoder_noise)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    cfg = bus_config(mode if not connect else ("client" if mode == "peer" else mode), connect, None, config, namespace)
+    result = run_cli_trials([spec], cfg, out, spawn.value, json_out)[0]
+    if result.problems:
+        raise fail("the trial's data is incomplete or suspect:\n  " + "\n  ".join(result.problems)
+                   + f"\nrecording kept at {result.path}")
+
+
+def run_cli_trials(specs: list, cfg: BusConfig, out: Path, spawn: str, json_out: bool) -> list:
+    """Run trials in one session with a progress bar; print table or JSON."""
+    from .trial import Session
+
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    try:
+        with Session(cfg, out, spawn=spawn) as session, _progress() as prog:
+            for spec in specs:
+                task = prog.add_task(spec.name(), total=spec.duration)
+                results.append(session.run(spec, progress=lambda t, d, task=task: prog.update(task, completed=t)))
+                prog.update(task, completed=spec.duration)
+    except OF2Error as exc:
+        raise fail(str(exc))
+    if json_out:
+        print_json(results[0].as_dict() if len(results) == 1 else [r.as_dict() for r in results])
+    else:
+        console.print(metrics_table(results))
+        for r in results:
+            console.print(f"recording: [bold]{r.path}[/]")
+    return results
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,35 @@
+"""The project's exception tree. Every message says what was wrong and where."""
+
+from __future__ import annotations
+
+
+class OF2Error(Exception):
+    """Base of every error this project raises on purpose."""
+
+
+class InvalidMessage(OF2Error):
+    """A payload that crossed the bus failed validation.
+
+    ``msg_type`` names the expected message type, ``reason`` says what was wrong.
+    """
+
+    def __init__(self, msg_type: str, reason: str):
+        self.msg_type = msg_type
+        self.reason = reason
+        super().__init__(f"invalid {msg_type}: {reason}")
+
+
+class ServiceUnavailable(OF2Error):
+    """A service needed for the request is not reachable on the bus."""
+
+
+class ControlError(OF2Error):
+    """A service answered a control request with an error."""
+
+
+class TrialFailed(OF2Error):
+    """A trial ran but lost data, saw rejected input or a fault."""
+
+
+class RecordingError(OF2Error):
+    """A file is not an MCAP recording written by this project, or is damaged."""

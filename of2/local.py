@@ -1,0 +1,107 @@
+"""Start the three services as separate OS processes on loopback.
+
+This is the embedded default of ``of2 trial``: with nothing running, it starts
+sim, controller and recorder, each its own Python process and Zenoh peer, on a
+free 127.0.0.1 port (the sim listens, the others connect; Zenoh's gossip makes
+the peers meet directly), and stops them afterwards.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from . import wire
+from .bus import BusConfig, free_tcp_port
+
+
+def service_command(name: str, bus: BusConfig, out_dir: Path | None = None) -> list[str]:
+    """argv that runs one service with this bus configuration."""
+    cmd = [sys.executable, "-m", "of2.cli", "serve", name, "--mode", bus.mode, "--namespace", bus.namespace]
+    for ep in bus.connect:
+        cmd += ["--connect", ep]
+    for ep in bus.listen:
+        cmd += ["--listen", ep]
+    if bus.config_file:
+        cmd += ["--config", str(bus.config_file)]
+    if name == "recorder" and out_dir is not None:
+        cmd += ["--out", str(out_dir)]
+    return cmd
+
+
+class LocalServices:
+    """Context manager owning the service processes it started.
+
+    ``bus`` is the BusConfig a client should use to reach them. Service logs
+    go to ``log_dir/<service>.log``.
+    """
+
+    def __init__(self, namespace: str = wire.DEFAULT_NAMESPACE, out_dir: Path = Path("runs"),
+                 log_dir: Path | None = None, services: tuple[str, ...] = wire.SERVICES,
+                 extra_env: dict[str, str] | None = None):
+        self.port = free_tcp_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.namespace = namespace
+        self.out_dir = Path(out_dir)
+        self.log_dir = Path(log_dir) if log_dir else self.out_dir / "logs"
+        self.services = services
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.extra_env = extra_env or {}
+        self.bus = BusConfig(mode="peer", connect=(self.endpoint,), namespace=namespace)
+
+    def _config_for(self, name: str) -> BusConfig:
+        if name == "sim":
+            return BusConfig(mode="peer", listen=(self.endpoint,), namespace=self.namespace)
+        return BusConfig(mode="peer", connect=(self.endpoint,), namespace=self.namespace)
+
+    def start(self, name: str) -> subprocess.Popen:
+        """Start (or restart) one service process."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        env = {**os.environ, **self.extra_env, "PYTHONUNBUFFERED": "1"}
+        log = open(self.log_dir / f"{name}.log", "ab")
+        proc = subprocess.Popen(service_command(name, self._config_for(name), self.out_dir),
+                                stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        log.close()
+        self.procs[name] = proc
+        return proc
+
+    def __enter__(self) -> "LocalServices":
+        # The sim listens, so it goes first; the others retry their connect until it is up.
+        for name in self.services:
+            self.start(name)
+        return self
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        proc = self.procs.get(name)
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(sig)
+            proc.wait(timeout=10)
+
+    def dead(self) -> dict[str, int]:
+        """Services whose process has exited, with their exit codes."""
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def log_tail(self, name: str, lines: int = 20) -> str:
+        path = self.log_dir / f"{name}.log"
+        if not path.exists():
+            return ""
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+
+    def stop(self, timeout: float = 10.0) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,66 @@
+"""CLI options shared by every command that touches the bus (one helper, as
+zenoh-python's examples do), and output helpers."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+from rich.console import Console
+
+from . import wire
+from .bus import BusConfig
+
+console = Console(stderr=True)  # human output on stderr, so --json stdout stays machine-readable
+
+Mode = Annotated[str, typer.Option("--mode", envvar="OF2_MODE",
+                                   help="Zenoh mode of this process: peer or client (router only for `of2 router`).")]
+Connect = Annotated[Optional[list[str]], typer.Option(
+    "--connect", "-e", envvar="OF2_CONNECT",
+    help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable). With it, running services are used.")]
+Listen = Annotated[Optional[list[str]], typer.Option(
+    "--listen", "-l", envvar="OF2_LISTEN", help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).")]
+ZConfig = Annotated[Optional[Path], typer.Option(
+    "--config", envvar="OF2_ZENOH_CONFIG", exists=True, dir_okay=False, readable=True,
+    help="Zenoh JSON5 configuration file (e.g. deploy/secure/client-operator.json5); the flags above apply on top.")]
+Namespace = Annotated[str, typer.Option("--namespace", envvar="OF2_NAMESPACE",
+                                        help="Key-expression prefix shared by every service of one robot.")]
+Json = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of tables.")]
+
+
+def bus_config(mode: str, connect: list[str] | None, listen: list[str] | None, config: Path | None,
+               namespace: str) -> BusConfig:
+    """BusConfig from CLI flags; bad values become a usage error naming the flag."""
+    try:
+        return BusConfig(mode=mode, connect=tuple(connect or ()), listen=tuple(listen or ()),
+                         config_file=config, namespace=namespace)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+
+
+def print_json(obj: Any) -> None:
+    sys.stdout.write(json.dumps(obj, indent=2, default=_default) + "\n")
+
+
+def _default(o: Any) -> Any:
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+
+
+def fail(message: str, code: int = 1) -> "typer.Exit":
+    """Print an error that says what to do, and return the Exit to raise."""
+    console.print(f"[bold red]error:[/] {message}")
+    return typer.Exit(code)
+
+
+DEFAULT_NS = wire.DEFAULT_NAMESPACE

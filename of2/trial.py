@@ -1,0 +1,310 @@
+"""Run one trial through the real services and compute its metrics from the MCAP.
+
+``run_trial`` drives sim, controller and recorder through their control
+queryables: open the recording, configure the controller, reset the sim,
+start both, follow the sim's progress, stop, close the recording once every
+published message has reached it, then read the file back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import platform
+import time
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+import of2
+from . import analysis, robot, wire
+from .bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
+from .errors import ServiceUnavailable, TrialFailed
+from .local import LocalServices
+
+CONTROLLERS = ("of2", "pid")
+ACTUATORS = ("sea", "rigid")
+PID_MODES = ("position", "raw")
+TIMINGS = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """Everything that defines a trial; stored in the recording's metadata.
+
+    ``omega`` is the angular frequency (rad/s) of q_d,e1(t) = q0_e1 + (π/6) sin(ωt),
+    our reading of the paper's "speed".
+    """
+
+    kind: str = "tracking"
+    controller: str = "of2"
+    omega: float = 1.0
+    payload_kg: float = 0.0
+    duration: float = 20.0
+    actuator: str = "sea"
+    speed_ratio: float = robot.DEFAULT_SPEED_RATIO
+    pid_mode: str = "position"
+    timing: str = "lockstep"
+    seed: int = 0
+    encoder_noise_std: float = 0.0
+    command_timeout: float = robot.DEFAULT_COMMAND_TIMEOUT
+    q0: tuple[float, ...] = tuple(robot.PAPER_Q0.tolist())
+    gains: dict | None = None
+    trajectory: dict | None = None
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        def bad(msg: str) -> None:
+            raise ValueError(msg)
+
+        if self.controller not in CONTROLLERS:
+            bad(f"controller must be one of {CONTROLLERS}, not {self.controller!r}")
+        if self.actuator not in ACTUATORS:
+            bad(f"actuator must be one of {ACTUATORS}, not {self.actuator!r}")
+        if self.pid_mode not in PID_MODES:
+            bad(f"pid_mode must be one of {PID_MODES}, not {self.pid_mode!r}")
+        if self.timing not in TIMINGS:
+            bad(f"timing must be one of {TIMINGS}, not {self.timing!r}")
+        for name, lo, hi in (("omega", 1e-3, 10.0), ("payload_kg", 0.0, 10.0), ("duration", 0.01, 3600.0),
+                             ("speed_ratio", 0.0, 1.0), ("encoder_noise_std", 0.0, 0.1),
+                             ("command_timeout", 1e-3, 60.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+                bad(f"{name} = {v!r} must be a number in [{lo:g}, {hi:g}]")
+        if len(self.q0) != 7:
+            bad("q0 must have 7 joint angles")
+        q0 = np.asarray(self.q0, dtype=float)
+        if not np.all(np.isfinite(q0)) or np.any(q0 < robot.POSITION_LOWER) or np.any(q0 > robot.POSITION_UPPER):
+            bad(f"q0 {self.q0} is outside the joint limits")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrialSpec":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown trial option(s): {', '.join(sorted(unknown))}")
+        d = dict(d)
+        if "q0" in d:
+            d["q0"] = tuple(d["q0"])
+        return cls(**d)
+
+    def trajectory_spec(self) -> dict:
+        if self.trajectory is not None:
+            return self.trajectory
+        return {"kind": "elbow_sine", "q0": list(self.q0), "amplitude": math.pi / 6, "omega": self.omega, "joint": 3}
+
+    def name(self) -> str:
+        base = self.label or (f"{self.kind}-{self.controller}-w{self.omega:g}-m{self.payload_kg:g}-{self.actuator}"
+                              + ("" if self.controller == "of2" else
+                                 (f"-raw" if self.pid_mode == "raw" else f"-r{self.speed_ratio:g}")))
+        return base.replace(" ", "_")
+
+
+@dataclass
+class TrialResult:
+    spec: TrialSpec
+    trial_id: str
+    path: Path
+    metrics: dict[str, Any]
+    sim_summary: dict[str, Any]
+    recorder: dict[str, Any]
+    wall_s: float
+    problems: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"trial_id": self.trial_id, "path": str(self.path), "spec": self.spec.to_dict(),
+                "metrics": self.metrics, "sim": self.sim_summary, "recorder": self.recorder,
+                "wall_s": self.wall_s, "realtime_factor": self.spec.duration / self.wall_s if self.wall_s else None,
+                "problems": self.problems}
+
+
+def software_versions() -> dict[str, str]:
+    import mujoco
+    import zenoh
+
+    return {"of2": of2.__version__, "python": platform.python_version(), "mujoco": mujoco.__version__,
+            "zenoh": getattr(zenoh, "__version__", "1.x"), "numpy": np.__version__}
+
+
+def sim_config(spec: TrialSpec) -> dict:
+    return {"actuator": spec.actuator, "payload_kg": float(spec.payload_kg), "speed_ratio": float(spec.speed_ratio),
+            "encoder_noise_std": float(spec.encoder_noise_std), "seed": int(spec.seed)}
+
+
+def run_trial(spec: TrialSpec, bus: Bus, *, progress: Callable[[float, float], None] | None = None,
+              record_name: str | None = None, out_dir: Path | None = None,
+              service_check: Callable[[], None] | None = None) -> TrialResult:
+    """Run one trial on services reachable through ``bus``.
+
+    ``progress(t_sim, duration)`` is called as the sim advances.
+    ``service_check`` may raise to abort (e.g. a local process died).
+    Raises ServiceUnavailable when a service is missing.
+    """
+    missing = bus.wait_alive(wire.SERVICES, timeout=5.0)
+    if missing:
+        raise ServiceUnavailable(
+            f"service(s) not running on namespace {bus.namespace!r}: {', '.join(sorted(missing))}. "
+            "Start them with `of2 up` (or docker compose up), or run `of2 trial` without --connect "
+            "to let it start its own.")
+    stamp = time.strftime("%Y%m%dT%H%M%S") + f"-{time.time_ns() % 1_000_000:06d}"
+    trial_id = f"{spec.name()}-{stamp}"
+    name = record_name or f"{trial_id}.mcap"
+    t0_ns = time.time_ns()
+    meta = {"spec": spec.to_dict(), "trial_id": trial_id, "software": software_versions(),
+            "gains": spec.gains or {"k2": robot.PAPER_K2, "kd": robot.PAPER_KD, "k1": robot.PAPER_K1.tolist()},
+            "trajectory": spec.trajectory_spec(), "t0_ns": t0_ns,
+            "readings": {"q0": "paper's [0,0,3.14,0.872,0,0] read as [0,0,3.05,0.872,0,0,0] (e0 limit ±3.054)",
+                         "speed": "omega of q_d,e1 = 0.872 + (pi/6) sin(omega t)"}}
+    wall0 = time.monotonic()
+    opened = False
+    try:
+        rec = bus.request("recorder", "open", {"name": name, "t0_ns": t0_ns, "trial_id": trial_id, "metadata": meta})
+        opened = True
+        ctl = bus.request("controller", "configure", {"controller": spec.controller, "trial_id": trial_id,
+                                                       "trajectory": spec.trajectory_spec(), "gains": spec.gains,
+                                                       "pid_mode": spec.pid_mode})
+        meta_sim = bus.request("sim", "reset", {"q0": list(spec.q0), "config": sim_config(spec)})
+        bus.request("controller", "start", {})
+        bus.request("sim", "start", {"trial_id": trial_id, "duration": spec.duration, "timing": spec.timing,
+                                     "command_timeout": spec.command_timeout})
+        summary = _follow(bus, spec, progress, service_check)
+        ctl_stop = bus.request("controller", "stop", {})
+        expected = {wire.JOINT_STATES: summary["published"], wire.JOINT_COMMAND: ctl_stop["published"],
+                    wire.REFERENCE: ctl_stop["published"], wire.TELEMETRY: ctl_stop["published"]}
+        closed = bus.request("recorder", "close", {"expected": expected, "wait_s": 15.0,
+                                                   "extra": {"sim": summary, "controller": ctl_stop,
+                                                             "sim_config": meta_sim.get("config", {}),
+                                                             "controller_config": ctl}}, timeout=30.0)
+        opened = False
+    finally:
+        if opened:  # something failed mid-trial: still finish the file so nothing recorded is lost
+            try:
+                bus.request("sim", "stop", {}, timeout=5.0)
+            except Exception:
+                pass
+            try:
+                bus.request("recorder", "close", {"expected": {}, "wait_s": 1.0,
+                                                  "extra": {"aborted": True}}, timeout=10.0)
+            except Exception:
+                pass
+    wall = time.monotonic() - wall0
+    path = Path(closed["path"])
+    if not path.exists() and out_dir is not None and (Path(out_dir) / path.name).exists():
+        path = Path(out_dir) / path.name  # the recorder runs elsewhere (a container) with the same folder mounted
+    if not path.exists():
+        raise TrialFailed(f"the recorder wrote {closed['path']}, which is not visible here; "
+                          "mount its output folder and pass it as --out")
+    data = analysis.read_trial(path)
+    result = TrialResult(spec=spec, trial_id=trial_id, path=path, metrics=analysis.tracking_metrics(data),
+                         sim_summary=summary, recorder=closed, wall_s=wall)
+    result.problems = find_problems(summary, closed, expected)
+    return result
+
+
+def find_problems(summary: dict, closed: dict, expected: dict) -> list[str]:
+    """Everything that makes a trial's data incomplete or suspect."""
+    problems = []
+    for suffix, st in closed["channels"].items():
+        if st["gaps"]:
+            problems.append(f"{suffix}: {st['gaps']} message(s) missing (sequence gaps)")
+        if st["duplicates"]:
+            problems.append(f"{suffix}: {st['duplicates']} duplicate or out-of-order message(s)")
+        want = expected.get(suffix)
+        if want is not None and st["count"] < want:
+            problems.append(f"{suffix}: recorded {st['count']} of {want} published messages")
+    for where, rej in (("sim", summary.get("rejected", {})), ("recorder", closed.get("rejected", {}))):
+        for key, n in rej.items():
+            if n:
+                problems.append(f"{where} rejected {n} message(s) on {key}")
+    if summary.get("missed"):
+        problems.append(f"sim: {summary['missed']} step(s) without their command"
+                        f" (watchdog trips: {summary.get('watchdog_trips', 0)})")
+    for fault in summary.get("faults", []):
+        problems.append(f"sim fault: {fault}")
+    return problems
+
+
+def _follow(bus: Bus, spec: TrialSpec, progress, service_check) -> dict:
+    """Poll the sim until its trial is done; return the sim's summary."""
+    wall_limit = spec.duration * 50 + 60  # a stuck trial must not hang the CLI
+    t_end = time.monotonic() + wall_limit
+    while True:
+        if service_check is not None:
+            service_check()
+        st = bus.request("sim", "status", {}, timeout=5.0)
+        summ = st["summary"]
+        if progress is not None:
+            progress(summ.get("t", 0.0), spec.duration)
+        if summ.get("done"):
+            return summ
+        if time.monotonic() > t_end:
+            bus.request("sim", "stop", {})
+            raise TrialFailed(f"trial did not finish within {wall_limit:.0f} s of wall time")
+        time.sleep(0.1)
+
+
+class Session:
+    """The services a CLI command works with: running ones, or its own.
+
+    With ``connect`` endpoints given, or a router answering at the default
+    endpoint, the running services are used; otherwise (``spawn`` allowed)
+    LocalServices starts them for the duration of the ``with`` block.
+    """
+
+    def __init__(self, bus_config: BusConfig, out_dir: Path, *, spawn: str = "auto", quiet: bool = False):
+        if spawn not in ("auto", "always", "never"):
+            raise ValueError("spawn must be auto, always or never")
+        self.bus_config = bus_config
+        self.out_dir = Path(out_dir)
+        self.spawn = spawn
+        self.local: LocalServices | None = None
+        self.bus: Bus | None = None
+        self._stack = ExitStack()
+
+    def _use_running(self) -> BusConfig | None:
+        cfg = self.bus_config
+        if self.spawn == "always":
+            return None
+        if cfg.connect or cfg.config_file:
+            return cfg
+        if endpoint_reachable(DEFAULT_ROUTER_ENDPOINT):
+            probe = cfg.with_(mode="client", connect=(DEFAULT_ROUTER_ENDPOINT,))
+            with Bus(probe) as b:
+                if set(wire.SERVICES) <= b.alive(timeout=1.0):
+                    return probe
+        if self.spawn == "never":
+            return cfg
+        return None
+
+    def __enter__(self) -> "Session":
+        cfg = self._use_running()
+        if cfg is None:
+            self.local = self._stack.enter_context(LocalServices(self.bus_config.namespace, self.out_dir))
+            cfg = self.local.bus
+        self.bus = self._stack.enter_context(Bus(cfg))
+        if self.local is not None:
+            missing = self.bus.wait_alive(wire.SERVICES, timeout=30.0)
+            if missing:
+                tails = "\n".join(f"--- {m}.log ---\n{self.local.log_tail(m)}" for m in sorted(missing))
+                self._stack.close()
+                raise ServiceUnavailable(f"local service(s) did not come up: {', '.join(sorted(missing))}\n{tails}")
+        return self
+
+    def check_local(self) -> None:
+        if self.local is not None:
+            dead = self.local.dead()
+            if dead:
+                raise ServiceUnavailable("service process(es) exited: " +
+                                         ", ".join(f"{n} (code {c})" for n, c in dead.items()))
+
+    def run(self, spec: TrialSpec, **kw) -> TrialResult:
+        return run_trial(spec, self.bus, out_dir=self.out_dir, service_check=self.check_local, **kw)
+
+    def __exit__(self, *exc: object) -> None:
+        self._stack.close()

@@ -1,0 +1,80 @@
+"""Every wire constant in one place: key expressions, modes, encodings.
+
+Keys are written here *after* the namespace prefix (default ``of2``); use
+:func:`key` to build the full key expression for a namespace.
+"""
+
+from __future__ import annotations
+
+DEFAULT_NAMESPACE = "of2"
+
+# --- key expressions (after the namespace prefix) -------------------------
+JOINT_STATES = "baxter/right/joint_states"
+JOINT_COMMAND = "baxter/right/joint_command"
+REFERENCE = "baxter/right/reference"
+TELEMETRY = "controller/right/telemetry"
+EVENTS = "events"
+SIM_CONTROL = "sim/control"
+CONTROLLER_CONTROL = "controller/control"
+RECORDER_CONTROL = "recorder/control"
+ALIVE = "alive"  # liveliness tokens live at ``<ns>/alive/<service>``
+
+SERVICES = ("sim", "controller", "recorder")
+CONTROL_KEYS = {
+    "sim": SIM_CONTROL,
+    "controller": CONTROLLER_CONTROL,
+    "recorder": RECORDER_CONTROL,
+}
+
+# Streams published with pub/sub (the recorder records each as one channel).
+STREAM_KEYS = (JOINT_STATES, JOINT_COMMAND, REFERENCE, TELEMETRY, EVENTS)
+
+# Message type carried on each stream key: the schema file is schemas/<type>.json.
+MESSAGE_TYPE = {
+    JOINT_STATES: "JointState",
+    JOINT_COMMAND: "JointCommand",
+    REFERENCE: "Reference",
+    TELEMETRY: "ControllerTelemetry",
+    EVENTS: "Event",
+}
+CONTROL_REQUEST = "ControlRequest"
+CONTROL_REPLY = "ControlReply"
+ALL_MESSAGE_TYPES = tuple(MESSAGE_TYPE.values()) + (CONTROL_REQUEST, CONTROL_REPLY)
+
+# --- JointCommand modes, as baxter_core_msgs/JointCommand -----------------
+POSITION_MODE = 1
+VELOCITY_MODE = 2  # defined by Baxter; not accepted by this sim
+TORQUE_MODE = 3
+RAW_POSITION_MODE = 4
+ACCEPTED_MODES = (POSITION_MODE, TORQUE_MODE, RAW_POSITION_MODE)
+MODE_NAMES = {POSITION_MODE: "position", TORQUE_MODE: "torque", RAW_POSITION_MODE: "raw_position"}
+
+# --- event levels ----------------------------------------------------------
+LEVELS = ("debug", "info", "warning", "error", "fatal")
+
+# --- encodings -------------------------------------------------------------
+WIRE_ENCODING = "msgpack"  # payloads on the bus
+MCAP_SCHEMA_ENCODING = "jsonschema"
+MCAP_MESSAGE_ENCODING = "json"  # Foxglove/Lichtblick decode JSON, not msgpack
+MAX_PAYLOAD_BYTES = 64 * 1024  # anything larger is rejected before decoding
+
+# --- control operations ----------------------------------------------------
+CONTROL_OPS = ("status", "reset", "configure", "start", "stop", "open", "close", "estop")
+
+
+def key(namespace: str, suffix: str) -> str:
+    """Full key expression for ``suffix`` under ``namespace`` (e.g. ``of2/events``)."""
+    return f"{namespace.rstrip('/')}/{suffix}"
+
+
+def alive_key(namespace: str, service: str) -> str:
+    """Liveliness token key of one service."""
+    return key(namespace, f"{ALIVE}/{service}")
+
+
+def strip_namespace(namespace: str, full_key: str) -> str:
+    """Inverse of :func:`key`; raises ValueError for a key outside the namespace."""
+    prefix = namespace.rstrip("/") + "/"
+    if not full_key.startswith(prefix):
+        raise ValueError(f"key {full_key!r} is not under namespace {namespace!r}")
+    return full_key[len(prefix):]

@@ -1,0 +1,157 @@
+"""The controller service: answers every JointState with a JointCommand.
+
+Two paths, as on the real robot:
+
+* ``of2`` — the OF² law (services/controller/of2_law.py) computes a torque from
+  the measured joint *positions only* and sends it in TORQUE mode; the robot
+  adds its gravity compensation.
+* ``pid`` — the factory baseline: the desired trajectory is streamed as
+  POSITION commands (or RAW_POSITION, bypassing the speed-ratio limiter) and
+  the robot's own emulated factory PID acts.
+
+Every command carries the ``seq`` of the state it answers. The reference and
+the controller's internal signals go out on their own keys for recording.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from of2 import codec, robot, wire
+from of2.bus import Bus
+from of2.errors import InvalidMessage
+from of2.service import Service
+
+from .of2_law import OF2Gains, OF2Law
+from .trajectories import from_spec
+
+CONTROLLERS = ("of2", "pid")
+PID_MODES = {"position": wire.POSITION_MODE, "raw": wire.RAW_POSITION_MODE}
+NAMES = list(robot.JOINT_NAMES)
+
+
+def gains_from_params(g: dict | None) -> OF2Gains:
+    """OF2Gains from a JSON-able map; missing entries keep the paper's values."""
+    g = dict(g or {})
+    unknown = set(g) - {"k2", "kd", "k1"}
+    if unknown:
+        raise ValueError(f"unknown OF² gain(s): {', '.join(sorted(unknown))}; known: k1, k2, kd")
+    kw = {}
+    if "k2" in g:
+        kw["k2"] = float(g["k2"])
+    if "kd" in g:
+        kw["kd"] = float(g["kd"])
+    if "k1" in g:
+        kw["k1"] = np.asarray(g["k1"], dtype=float)
+    return OF2Gains(**kw)
+
+
+def gains_to_params(g: OF2Gains) -> dict:
+    return {"k2": float(g.k2), "kd": float(g.kd), "k1": np.asarray(g.k1, dtype=float).tolist()}
+
+
+class ControllerService(Service):
+    name = "controller"
+
+    def __init__(self, bus: Bus):
+        super().__init__(bus)
+        self.kind: str | None = None
+        self.law: OF2Law | None = None
+        self.trajectory = None
+        self.trial_id = ""
+        self.pid_mode = wire.POSITION_MODE
+        self.armed = False
+        self.last_seq = -1
+        self.published = 0
+        self._cmd_pub = bus.publisher(wire.JOINT_COMMAND, express=True, realtime=True)
+        self._ref_pub = bus.publisher(wire.REFERENCE, express=False)
+        self._tel_pub = bus.publisher(wire.TELEMETRY, express=False)
+        self._state_sub = bus.subscribe(wire.JOINT_STATES, self._on_state)
+        self.start_serving()
+
+    # --- control ops ------------------------------------------------------------
+    def op_configure(self, params: dict) -> dict:
+        kind = params.get("controller", "of2")
+        if kind not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, not {kind!r}")
+        traj = from_spec(params.get("trajectory") or {"kind": "elbow_sine"})
+        gains = gains_from_params(params.get("gains"))
+        pid_mode = params.get("pid_mode", "position")
+        if pid_mode not in PID_MODES:
+            raise ValueError(f"pid_mode must be one of {tuple(PID_MODES)}, not {pid_mode!r}")
+        with self._lock:
+            self.armed = False
+            self.kind = kind
+            self.trajectory = traj
+            self.law = OF2Law(gains, dt=float(params.get("dt", 0.001)))
+            self.pid_mode = PID_MODES[pid_mode]
+            self.trial_id = str(params.get("trial_id", ""))[:128]
+        return {"controller": kind, "gains": gains_to_params(gains), "trajectory": traj.to_spec(),
+                "pid_mode": pid_mode}
+
+    def op_start(self, params: dict) -> dict:
+        if self.kind is None:
+            raise ValueError("configure the controller before start")
+        self.law.reset()
+        self.last_seq = -1
+        self.published = 0
+        self.armed = True
+        return {"armed": True}
+
+    def op_stop(self, params: dict) -> dict:
+        self.armed = False
+        return {"published": self.published, "last_seq": self.last_seq}
+
+    def op_status(self, params: dict) -> dict:
+        base = super().op_status(params)
+        base.update({"armed": self.armed, "controller": self.kind, "trial_id": self.trial_id,
+                     "published": self.published, "last_seq": self.last_seq})
+        return base
+
+    # --- the hot path -------------------------------------------------------------
+    def _on_state(self, key: str, payload: bytes) -> None:
+        try:
+            st = codec.decode("JointState", payload)
+            if st["names"] != NAMES:
+                raise InvalidMessage("JointState", f"names must be {NAMES} in this order")
+        except InvalidMessage as exc:
+            self.reject(wire.JOINT_STATES, exc)
+            return
+        with self._lock:
+            if not self.armed or st["trial_id"] != self.trial_id:
+                self.counters["ignored_states"] += 1
+                return
+            k = st["seq"]
+            if k <= self.last_seq:
+                self.reject(wire.JOINT_STATES, f"state seq {k} is not after {self.last_seq} (duplicate or out of order)")
+                return
+            self.last_seq = k
+            self._answer(st)
+
+    def _answer(self, st: dict) -> None:
+        k, t = st["seq"], st["t"]
+        q = np.asarray(st["position"], dtype=float)  # positions only: observer-free
+        q_d, qd_d = self.trajectory.q_d(t), self.trajectory.qd_d(t)
+        base = {"seq": k, "t": t, "trial_id": self.trial_id}
+        if self.kind == "of2":
+            tau = self.law.step(q, q_d)
+            if not np.all(np.isfinite(tau)):
+                # Never send it: the sim's watchdog will hold the arm.
+                self.bus.event("error", f"OF² produced a non-finite torque at step {k}; command withheld",
+                               code="nonfinite_torque", t=t, trial_id=self.trial_id)
+                return
+            tau = np.clip(tau, -robot.EFFORT_LIMIT, robot.EFFORT_LIMIT)
+            cmd = {**base, "mode": wire.TORQUE_MODE, "names": NAMES, "command": tau.tolist()}
+            self._cmd_pub.put(cmd)
+            tel = self.law.telemetry()
+            self._tel_pub.put({**base, "controller": "of2", "e": tel.e.tolist(), "e_f": tel.e_f.tolist(),
+                               "r_f": tel.r_f.tolist(), "p": tel.p.tolist(), "tau_d_hat": tel.tau_d_hat.tolist(),
+                               "sgn": tel.sgn.tolist(), "tau": tau.tolist(),
+                               "mode": wire.TORQUE_MODE, "command": tau.tolist()})
+        else:
+            target = np.clip(q_d, robot.POSITION_LOWER, robot.POSITION_UPPER)
+            self._cmd_pub.put({**base, "mode": self.pid_mode, "names": NAMES, "command": target.tolist()})
+            self._tel_pub.put({**base, "controller": "pid", "e": (q_d - q).tolist(), "mode": self.pid_mode,
+                               "command": target.tolist()})
+        self.published += 1
+        self._ref_pub.put({**base, "q_d": q_d.tolist(), "qd_d": None if qd_d is None else qd_d.tolist()})

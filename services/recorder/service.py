@@ -1,0 +1,154 @@
+"""The recorder service: everything under the namespace into one MCAP per trial.
+
+The Zenoh callback only appends ``(suffix, payload)`` to a queue; a writer
+thread decodes, validates and writes, so recording never sits on the control
+loop's critical path. ``open`` starts a file, ``close`` waits (bounded) for
+the message counts the other services report, then finishes the file with
+per-channel counts and sequence gaps in its metadata.
+"""
+
+from __future__ import annotations
+
+import queue
+import re
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from of2 import codec, wire
+from of2.bus import Bus
+from of2.errors import InvalidMessage
+from of2.service import Service, require_number
+
+from .writer import TrialWriter
+
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}\.mcap$")
+
+
+class RecorderService(Service):
+    name = "recorder"
+
+    def __init__(self, bus: Bus, out_dir: Path):
+        super().__init__(bus)
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._q: "queue.SimpleQueue[tuple[str, bytes] | None]" = queue.SimpleQueue()
+        self._writer: TrialWriter | None = None
+        self._file = None
+        self.path: Path | None = None
+        self.trial_id = ""
+        self._wlock = threading.Lock()
+        self._thread = threading.Thread(target=self._drain, name="recorder-writer", daemon=True)
+        self._thread.start()
+        self._sub = bus.subscribe("**", self._on_sample)
+        self.start_serving()
+
+    def _on_sample(self, full_key: str, payload: bytes) -> None:
+        self._q.put((full_key, payload))
+
+    def _drain(self) -> None:
+        prefix = self.bus.namespace + "/"
+        while True:
+            try:
+                item = self._q.get(timeout=0.05)
+            except queue.Empty:
+                with self._wlock:
+                    if self._writer is not None:
+                        self._writer.maybe_flush()
+                continue
+            if item is None:
+                return
+            full_key, payload = item
+            suffix = full_key[len(prefix):] if full_key.startswith(prefix) else None
+            msg_type = wire.MESSAGE_TYPE.get(suffix) if suffix else None
+            if msg_type is None:
+                self.counters["unknown_key"] += 1
+                continue
+            try:
+                msg = codec.decode(msg_type, payload)
+            except InvalidMessage as exc:
+                self.reject(suffix, exc)
+                continue
+            with self._wlock:
+                if self._writer is None:
+                    self.counters["unrecorded"] += 1
+                    continue
+                self._writer.write(suffix, msg)
+
+    # --- control ops -------------------------------------------------------------
+    def op_open(self, params: dict) -> dict:
+        name = str(params.get("name", ""))
+        if not _SAFE_NAME.match(name):
+            raise ValueError(f"file name {name!r} must be a plain name ending in .mcap (letters, digits, . _ -)")
+        t0_ns = int(params.get("t0_ns", time.time_ns()))
+        meta = params.get("metadata", {})
+        if not isinstance(meta, dict):
+            raise ValueError("metadata must be a map")
+        with self._wlock:
+            if self._writer is not None:
+                raise ValueError(f"a recording is already open: {self.path}")
+            path = self.out_dir / name
+            if path.exists() and not params.get("overwrite", False):
+                raise ValueError(f"{path} exists; choose another name or pass overwrite")
+            self._file = open(path, "wb", buffering=0)
+            self._writer = TrialWriter(self._file, self.bus.namespace, t0_ns, trial_metadata=meta)
+            self.path = path
+            self.trial_id = str(params.get("trial_id", ""))
+        self.bus.event("info", f"recording {path}", code="recording_open", trial_id=self.trial_id)
+        return {"path": str(path.resolve())}
+
+    def op_close(self, params: dict) -> dict:
+        """Finish the file. ``expected`` maps key suffixes to the number of
+        messages their publishers sent; wait up to ``wait_s`` for them."""
+        expected = params.get("expected", {}) or {}
+        wait_s = require_number(params, "wait_s", 10.0, lo=0.0, hi=600.0)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            with self._wlock:
+                if self._writer is None:
+                    raise ValueError("no recording is open")
+                stats = self._writer.stats
+                if all(stats.get(k) is not None and stats[k].count >= int(n) for k, n in expected.items()):
+                    break
+            time.sleep(0.01)
+        return self._finish({"expected": expected, "closed_by": "request",
+                             **({"extra": params["extra"]} if isinstance(params.get("extra"), dict) else {})})
+
+    def _finish(self, extra: dict[str, Any]) -> dict:
+        with self._wlock:
+            if self._writer is None:
+                raise ValueError("no recording is open")
+            extra = {**extra, "rejected": dict(self.rejected), "trial_id": self.trial_id}
+            channels = self._writer.finish(extra)
+            self._file.close()
+            path = self.path
+            self._writer = self._file = self.path = None
+        self.bus.event("info", f"recording finished: {path}", code="recording_closed", trial_id=self.trial_id)
+        return {"path": str(path.resolve()), "channels": channels, "rejected": dict(self.rejected)}
+
+    def op_status(self, params: dict) -> dict:
+        base = super().op_status(params)
+        with self._wlock:
+            base.update({"open": self._writer is not None, "path": str(self.path) if self.path else None,
+                         "channels": self._writer.summary() if self._writer else {}})
+        return base
+
+    def close(self) -> None:
+        """Finish any open file (normal stop, SIGINT, SIGTERM), then leave the bus."""
+        super().close()
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+        # Let the writer thread write what is already queued.
+        deadline = time.monotonic() + 2.0
+        while not self._q.empty() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        with self._wlock:
+            open_now = self._writer is not None
+        if open_now:
+            self._finish({"closed_by": "shutdown"})
+        self._q.put(None)
+        self._thread.join(timeout=2.0)
+
