@@ -30,26 +30,6 @@ PID_MODES = {"position": wire.POSITION_MODE, "raw": wire.RAW_POSITION_MODE}
 NAMES = list(robot.JOINT_NAMES)
 
 
-def gains_from_params(g: dict | None) -> OF2Gains:
-    """OF2Gains from a JSON-able map; missing entries keep the paper's values."""
-    g = dict(g or {})
-    unknown = set(g) - {"k2", "kd", "k1"}
-    if unknown:
-        raise ValueError(f"unknown OF² gain(s): {', '.join(sorted(unknown))}; known: k1, k2, kd")
-    kw = {}
-    if "k2" in g:
-        kw["k2"] = float(g["k2"])
-    if "kd" in g:
-        kw["kd"] = float(g["kd"])
-    if "k1" in g:
-        kw["k1"] = np.asarray(g["k1"], dtype=float)
-    return OF2Gains(**kw)
-
-
-def gains_to_params(g: OF2Gains) -> dict:
-    return {"k2": float(g.k2), "kd": float(g.kd), "k1": np.asarray(g.k1, dtype=float).tolist()}
-
-
 class ControllerService(Service):
     name = "controller"
 
@@ -75,7 +55,7 @@ class ControllerService(Service):
         if kind not in CONTROLLERS:
             raise ValueError(f"controller must be one of {CONTROLLERS}, not {kind!r}")
         traj = from_spec(params.get("trajectory") or {"kind": "elbow_sine"})
-        gains = gains_from_params(params.get("gains"))
+        gains = OF2Gains.from_dict(params.get("gains") or {})
         pid_mode = params.get("pid_mode", "position")
         if pid_mode not in PID_MODES:
             raise ValueError(f"pid_mode must be one of {tuple(PID_MODES)}, not {pid_mode!r}")
@@ -86,7 +66,7 @@ class ControllerService(Service):
             self.law = OF2Law(gains, dt=float(params.get("dt", 0.001)))
             self.pid_mode = PID_MODES[pid_mode]
             self.trial_id = str(params.get("trial_id", ""))[:128]
-        return {"controller": kind, "gains": gains_to_params(gains), "trajectory": traj.to_spec(),
+        return {"controller": kind, "gains": gains.to_dict(), "trajectory": traj.to_spec(),
                 "pid_mode": pid_mode}
 
     def op_start(self, params: dict) -> dict:

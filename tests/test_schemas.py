@@ -1,0 +1,89 @@
+"""Every message type round-trips through the codec and matches its schema;
+bad payloads are rejected with a reason, never half-decoded."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jsonschema
+import msgpack
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from of2 import codec, wire
+from of2.errors import InvalidMessage
+
+from .messages import EXAMPLES
+
+
+@pytest.mark.parametrize("msg_type", wire.ALL_MESSAGE_TYPES)
+def test_round_trip_and_schema(msg_type):
+    msg = EXAMPLES[msg_type]
+    schema = codec.schema(msg_type)
+    jsonschema.Draft7Validator.check_schema(schema)
+    jsonschema.validate(msg, schema)  # the reference validator agrees with the example
+    assert codec.decode(msg_type, codec.encode(msg)) == msg
+    # JSON (the MCAP encoding) round-trips float64 exactly
+    assert json.loads(codec.to_json(msg)) == msg
+
+
+def test_every_stream_key_has_a_schema_file():
+    for suffix, msg_type in wire.MESSAGE_TYPE.items():
+        assert (codec.schemas_dir() / f"{msg_type}.json").is_file(), suffix
+
+
+@pytest.mark.parametrize("mutate, reason", [
+    (lambda m: m.update(position=[0.0] * 6), "position"),
+    (lambda m: m.update(position=[0.0] * 6 + [math.nan]), "non-finite"),
+    (lambda m: m.update(effort=[math.inf] * 7), "non-finite"),
+    (lambda m: m.update(mode=2), "mode"),
+    (lambda m: m.update(seq=-1), "seq"),
+    (lambda m: m.update(seq="1"), "seq"),
+    (lambda m: m.pop("names"), "names"),
+    (lambda m: m.update(names=["a"] * 7), "names"),
+    (lambda m: m.update(extra=1), "must not contain"),
+])
+def test_joint_state_rejections(mutate, reason):
+    msg = json.loads(json.dumps(EXAMPLES["JointState"]))
+    mutate(msg)
+    with pytest.raises(InvalidMessage) as err:
+        codec.decode("JointState", codec.encode(msg))
+    assert err.value.msg_type == "JointState"
+    assert reason in str(err.value)
+
+
+def test_garbage_and_oversize_are_rejected():
+    with pytest.raises(InvalidMessage, match="msgpack"):
+        codec.decode("JointCommand", b"\xc1\xff\x00garbage")
+    with pytest.raises(InvalidMessage, match="exceeds"):
+        codec.decode("JointCommand", b"\x00" * (wire.MAX_PAYLOAD_BYTES + 1))
+    with pytest.raises(InvalidMessage):
+        codec.decode("JointCommand", msgpack.packb([1, 2, 3]))
+
+
+_json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**63, 2**63 - 1) | st.floats(allow_nan=True) | st.text(max_size=8),
+    lambda kids: st.lists(kids, max_size=8) | st.dictionaries(st.text(max_size=8), kids, max_size=8),
+    max_leaves=30)
+
+
+@settings(max_examples=300, deadline=None)
+@given(msg_type=st.sampled_from(wire.ALL_MESSAGE_TYPES), value=_json_values)
+def test_decode_never_lets_an_invalid_message_through(msg_type, value):
+    """Any msgpack value either decodes to a schema-valid, all-finite message or raises InvalidMessage."""
+    try:
+        out = codec.decode(msg_type, msgpack.packb(value))
+    except InvalidMessage:
+        return
+    jsonschema.validate(out, codec.schema(msg_type))
+    assert json.loads(codec.to_json(out)) == out  # allow_nan=False proves finiteness
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.binary(max_size=256))
+def test_random_bytes_never_crash(data):
+    try:
+        codec.decode("JointState", data)
+    except InvalidMessage:
+        pass
