@@ -91,7 +91,7 @@ class RecorderService(Service):
             path = self.out_dir / name
             if path.exists() and not params.get("overwrite", False):
                 raise ValueError(f"{path} exists; choose another name or pass overwrite")
-            self._file = open(path, "wb", buffering=0)
+            self._file = open(path, "wb")  # buffered: mcap ignores short writes; Writer.flush() flushes it
             self._writer = TrialWriter(self._file, self.bus.namespace, t0_ns, trial_metadata=meta)
             self.path = path
             self.trial_id = str(params.get("trial_id", ""))
