@@ -5,9 +5,11 @@ Publishes a JointState every physics step and applies JointCommands.
 Timing (DESIGN.md):
 
 * ``lockstep`` — publish state k, wait for the command answering k (matched by
-  ``seq``), then step. When no command arrives within ``command_timeout`` the
-  watchdog trips: the arm leaves torque mode and holds its current angles in
-  position mode (as Baxter does after 0.2 s), and the remaining steps wait only
+  ``seq``), then step. When no command arrives within ``lockstep_timeout``
+  (default 1 s of wall time: sim time stands still meanwhile, so the arm does
+  not move while the sim waits) the watchdog trips: the arm leaves torque mode
+  and holds its current angles in position mode (as Baxter does after 0.2 s
+  without commands), and the remaining steps wait only
   one timestep each, so the trial goes on at about real-time pace until
   commands resume.
 * ``realtime`` — step on the wall clock at 1 kHz and apply the newest command
@@ -34,6 +36,7 @@ from of2.service import Service, require_number, require_vector
 from .physics import BaxterSim, SimConfig
 
 TIMINGS = ("lockstep", "realtime")
+LOCKSTEP_TIMEOUT = 1.0  # s of wall time a lockstep step waits for its command before the watchdog trips
 NAMES = list(robot.JOINT_NAMES)
 
 
@@ -105,10 +108,13 @@ class SimService(Service):
             raise ValueError(f"timing must be one of {TIMINGS}, not {timing!r}")
         duration = require_number(params, "duration", 20.0, lo=1e-3, hi=3600.0)
         timeout = require_number(params, "command_timeout", robot.DEFAULT_COMMAND_TIMEOUT, lo=1e-3, hi=60.0)
+        # Lockstep: sim time stands still while the sim waits, so the arm cannot move; the wait is
+        # only there to notice a dead controller, and a loaded machine must not trip it.
+        lockstep_timeout = require_number(params, "lockstep_timeout", LOCKSTEP_TIMEOUT, lo=1e-3, hi=60.0)
         trial_id = str(params.get("trial_id", ""))[:128]
         steps = int(round(duration / self.sim.config.timestep))
         self.trial = {"trial_id": trial_id, "timing": timing, "duration": duration,
-                      "command_timeout": timeout, "steps": steps}
+                      "command_timeout": timeout, "lockstep_timeout": lockstep_timeout, "steps": steps}
         self.summary = {"trial_id": trial_id, "done": False, "step": 0, "t": 0.0, "published": 0,
                         "commands_applied": 0, "missed": 0, "late": 0, "stale": 0, "future": 0,
                         "holding_steps": 0, "watchdog_trips": 0, "faults": []}
@@ -228,7 +234,7 @@ class SimService(Service):
         return False
 
     def _lockstep(self) -> None:
-        steps, timeout, dt = self.trial["steps"], self.trial["command_timeout"], self.sim.config.timestep
+        steps, timeout, dt = self.trial["steps"], self.trial["lockstep_timeout"], self.sim.config.timestep
         for k in range(steps):
             if self._abort.is_set():
                 break
