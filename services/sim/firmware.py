@@ -1,0 +1,410 @@
+"""Emulated Baxter joint firmware, pure numpy.
+
+What runs "inside the robot" every 1 ms control tick, between the JointCommand and the
+actuators:
+
+* mode handling as baxter_core_msgs/JointCommand: position (1), torque (3), raw position (4);
+* position mode: the speed-ratio rate limiter (baxter_interface ``set_joint_position_speed``)
+  moving the PID setpoint toward the commanded angles at most ``speed_ratio`` × the joint's
+  velocity limit, then the factory position PID; raw position mode skips the limiter;
+* torque mode passes the commanded torque through;
+* effort clipping of the controller's torque to :data:`of2.robot.EFFORT_LIMIT`;
+* a joint-velocity watch against :data:`of2.robot.VELOCITY_LIMIT`: every tick with a joint
+  over its limit is counted (``overspeed_steps``, ``overspeed_peak``); with
+  ``velocity_guard="damp"`` the firmware also, in torque mode, drops the part of the
+  controller's torque that would speed such a joint up further and brakes it in proportion
+  to the excess (:meth:`Firmware._watch_velocity`);
+* Baxter-style gravity compensation from the robot's own NOMINAL model (the URDF arm,
+  no payload, gravity only) at the measured angles, added to the controller's torque
+  in every mode unless switched off; the sum is clipped to the effort limit as well.
+
+The SEA torque loop that turns the resulting joint-torque demand into motor torque lives
+in :mod:`services.sim.actuator`. Joint order [s0, s1, e0, e1, w0, w1, w2]; rad, rad/s, N·m.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from of2.robot import (
+    DEFAULT_SPEED_RATIO,
+    EFFORT_LIMIT,
+    FACTORY_PID_D,
+    FACTORY_PID_I,
+    FACTORY_PID_P,
+    N_JOINTS,
+    POSITION_LOWER,
+    POSITION_UPPER,
+    VELOCITY_LIMIT,
+)
+from of2.wire import ACCEPTED_MODES, MODE_NAMES, POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
+
+from .model import ARM_LINKS, GRAVITY, rpy_to_quat
+
+VELOCITY_GUARDS = ("monitor", "damp")
+# Brake gain of the "damp" velocity guard (N·m·s/rad): full effort at twice the velocity limit.
+VELOCITY_GUARD_GAIN = EFFORT_LIMIT / VELOCITY_LIMIT
+
+
+@dataclass(frozen=True)
+class PidGains:
+    """Joint position PID gains, per joint [s0 … w2].
+
+    u = P·e + I·∫e dt + D·(ṡ − q̇), e = s − q, with s the setpoint. In position mode ṡ is the
+    rate limiter's own setpoint rate; in raw position mode ṡ = 0 (derivative on the
+    measured velocity, as ros_control's JointPositionController with no velocity target,
+    so a step command gives no derivative kick). A low-pass on the derivative term was
+    tried (15–30 Hz) and left out: its lag lowered the damping of the SEA loops.
+
+    Attributes:
+        p: N·m/rad.
+        i: N·m/(rad·s).
+        d: N·m·s/rad.
+        i_limit: anti-windup bound on the integral term |I·∫e| (N·m); integration also
+            stops while the output is saturated in the direction of the error.
+    """
+
+    p: tuple[float, ...]
+    i: tuple[float, ...]
+    d: tuple[float, ...]
+    i_limit: tuple[float, ...] = tuple(float(v) for v in 0.5 * EFFORT_LIMIT)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            try:
+                arr = tuple(float(v) for v in value)
+            except TypeError as exc:
+                raise ValueError(f"PidGains.{f.name} must be a sequence of {N_JOINTS} numbers") from exc
+            if len(arr) != N_JOINTS:
+                raise ValueError(f"PidGains.{f.name} needs {N_JOINTS} values, got {len(arr)}")
+            if not all(math.isfinite(v) and v >= 0.0 for v in arr):
+                raise ValueError(f"PidGains.{f.name} must be finite and >= 0, got {arr}")
+            object.__setattr__(self, f.name, arr)
+
+
+def _t(a: np.ndarray) -> tuple[float, ...]:
+    return tuple(float(v) for v in a)
+
+
+# baxter_simulator's right-arm position-controller gains: the public stand-in for the
+# unpublished firmware gains (of2.robot).
+PUBLIC_PID_GAINS = PidGains(_t(FACTORY_PID_P), _t(FACTORY_PID_I), _t(FACTORY_PID_D))
+
+
+class GravityModel:
+    """Nominal gravity torques g(q) of the right arm from the URDF numbers (no payload).
+
+    g(q) is the joint torque that holds the arm still against gravity (MuJoCo's
+    ``qfrc_bias`` at zero velocity). Fixed helper links are merged into their moving
+    parent (mass and first moment), which is exact for gravity.
+    """
+
+    def __init__(self, gravity: tuple[float, float, float] = GRAVITY):
+        by_name = {link.name: link for link in ARM_LINKS}
+
+        def moving_ancestor(name: str) -> str | None:
+            while name in by_name and by_name[name].joint is None:
+                name = by_name[name].parent
+            return name if name in by_name else None
+
+        def fixed_chain(name: str, stop: str | None) -> tuple[np.ndarray, np.ndarray]:
+            """Rotation and position of link ``name`` in the frame of ``stop`` (fixed joints only)."""
+            rot, pos = np.eye(3), np.zeros(3)
+            while name != stop and name in by_name:
+                link = by_name[name]
+                r = _quat_to_mat(rpy_to_quat(*link.rpy))
+                rot, pos = r @ rot, r @ pos + np.array(link.xyz)
+                name = link.parent
+            return rot, pos
+
+        moving = [link for link in ARM_LINKS if link.joint is not None]
+        index = {link.name: k for k, link in enumerate(moving)}
+        self._mass = np.zeros(N_JOINTS)
+        self._moment = np.zeros((N_JOINTS, 3))  # Σ m·c in the moving link's frame (kg·m)
+        for link in ARM_LINKS:
+            owner = moving_ancestor(link.name)
+            if owner is None:
+                continue  # the arm mount is welded to the torso: no torque on any joint
+            rot, pos = fixed_chain(link.name, owner)
+            k = index[owner]
+            self._mass[k] += link.inertial.mass
+            self._moment[k] += link.inertial.mass * (rot @ np.array(link.inertial.com) + pos)
+        # Joint origins: each moving link's frame in its moving parent's frame (or the torso for s0).
+        self._rot0 = np.zeros((N_JOINTS, 3, 3))
+        self._pos0 = np.zeros((N_JOINTS, 3))
+        for k, link in enumerate(moving):
+            parent = moving_ancestor(link.parent)
+            rot_p, pos_p = fixed_chain(link.parent, parent)  # parent frame in the moving ancestor (or torso)
+            r = _quat_to_mat(rpy_to_quat(*link.rpy))
+            self._rot0[k] = rot_p @ r
+            self._pos0[k] = rot_p @ np.array(link.xyz) + pos_p
+        self._neg_g = tuple(-float(v) for v in gravity)
+        # Plain-float copies for torque(): scalar arithmetic on 7 joints is ~8x faster than
+        # numpy calls on 3-vectors (≈15 µs against ≈120 µs per call, measured).
+        self._rot0_f = [tuple(float(v) for v in r.ravel()) for r in self._rot0]
+        self._pos0_f = [tuple(float(v) for v in p) for p in self._pos0]
+        self._moment_f = [tuple(float(v) for v in s) for s in self._moment]
+        self._mass_f = [float(v) for v in self._mass]
+
+    def torque(self, q: np.ndarray) -> np.ndarray:
+        """Holding torque g(q) (N·m, shape (7,)) at joint angles ``q`` (rad, shape (7,)).
+
+        Forward pass: joint origins p_j, axes z_j and link first moments m_j·c_j in the
+        torso frame. Backward pass: τ_j = (−g) · (z_j × Σ_{i≥j} m_i (c_i − p_j)).
+        """
+        r00 = r11 = r22 = 1.0
+        r01 = r02 = r10 = r12 = r20 = r21 = 0.0
+        px = py = pz = 0.0
+        axes, origins, moments = [], [], []
+        for k, qk in enumerate(q.tolist()):
+            a, p, s, m = self._rot0_f[k], self._pos0_f[k], self._moment_f[k], self._mass_f[k]
+            px += r00 * p[0] + r01 * p[1] + r02 * p[2]
+            py += r10 * p[0] + r11 * p[1] + r12 * p[2]
+            pz += r20 * p[0] + r21 * p[1] + r22 * p[2]
+            c, sn = math.cos(qk), math.sin(qk)
+            # local rotation A_k · Rz(q_k)
+            l00, l01, l02 = c * a[0] + sn * a[1], c * a[1] - sn * a[0], a[2]
+            l10, l11, l12 = c * a[3] + sn * a[4], c * a[4] - sn * a[3], a[5]
+            l20, l21, l22 = c * a[6] + sn * a[7], c * a[7] - sn * a[6], a[8]
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
+                r00 * l00 + r01 * l10 + r02 * l20, r00 * l01 + r01 * l11 + r02 * l21, r00 * l02 + r01 * l12 + r02 * l22,
+                r10 * l00 + r11 * l10 + r12 * l20, r10 * l01 + r11 * l11 + r12 * l21, r10 * l02 + r11 * l12 + r12 * l22,
+                r20 * l00 + r21 * l10 + r22 * l20, r20 * l01 + r21 * l11 + r22 * l21, r20 * l02 + r21 * l12 + r22 * l22)
+            axes.append((r02, r12, r22))
+            origins.append((px, py, pz))
+            moments.append((m * px + r00 * s[0] + r01 * s[1] + r02 * s[2],
+                            m * py + r10 * s[0] + r11 * s[1] + r12 * s[2],
+                            m * pz + r20 * s[0] + r21 * s[1] + r22 * s[2]))
+        gx, gy, gz = self._neg_g
+        out = [0.0] * N_JOINTS
+        sx = sy = sz = smass = 0.0
+        for k in range(N_JOINTS - 1, -1, -1):
+            sx, sy, sz = sx + moments[k][0], sy + moments[k][1], sz + moments[k][2]
+            smass += self._mass_f[k]
+            o, z = origins[k], axes[k]
+            lx, ly, lz = sx - smass * o[0], sy - smass * o[1], sz - smass * o[2]
+            out[k] = gx * (z[1] * lz - z[2] * ly) + gy * (z[2] * lx - z[0] * lz) + gz * (z[0] * ly - z[1] * lx)
+        return np.array(out)
+
+
+def _quat_to_mat(q: tuple[float, float, float, float]) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+@dataclass(frozen=True)
+class FirmwareOutput:
+    """One control tick's torques (N·m, shape (7,) each).
+
+    Attributes:
+        commanded_effort: the controller's torque after clipping: the command in torque
+            mode, the PID output in position modes.
+        gravity_effort: gravity compensation added (zeros when switched off).
+        joint_torque: the joint-torque demand sent to the actuators,
+            clip(commanded_effort + gravity_effort).
+        setpoint: the PID setpoint after the rate limiter (rad); the measured angles in
+            torque mode.
+    """
+
+    commanded_effort: np.ndarray
+    gravity_effort: np.ndarray
+    joint_torque: np.ndarray
+    setpoint: np.ndarray
+
+
+class Firmware:
+    """Baxter's joint-level firmware for one arm; call :meth:`step` once per control tick.
+
+    Args:
+        gains: position PID gains.
+        speed_ratio: position-mode speed ratio in [0, 1] (fraction of VELOCITY_LIMIT).
+        gravity_comp: add nominal gravity compensation.
+        dt: control period (s).
+        velocity_guard: ``"monitor"`` (count joints over VELOCITY_LIMIT) or ``"damp"``
+            (count, and limit the torque-mode torque on them); see :meth:`_watch_velocity`.
+    """
+
+    def __init__(self, gains: PidGains, speed_ratio: float = DEFAULT_SPEED_RATIO, gravity_comp: bool = True,
+                 dt: float = 0.001, velocity_guard: str = "monitor"):
+        if velocity_guard not in VELOCITY_GUARDS:
+            raise ValueError(f"velocity_guard must be one of {VELOCITY_GUARDS}, not {velocity_guard!r}")
+        self.velocity_guard = velocity_guard
+        self.overspeed_steps = 0  # ticks with some |q̇_j| > VELOCITY_LIMIT_j since the last reset
+        self.overspeed_peak = np.zeros(N_JOINTS)  # max |q̇_j| / VELOCITY_LIMIT_j seen over the limit
+        if not (0.0 <= speed_ratio <= 1.0):
+            raise ValueError(f"speed_ratio must be in [0, 1], not {speed_ratio!r}")
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be > 0 s, not {dt!r}")
+        self.gains = gains
+        self.speed_ratio = float(speed_ratio)
+        self.gravity_comp = bool(gravity_comp)
+        self.dt = float(dt)
+        self.gravity_model = GravityModel()
+        self._p = np.array(gains.p)
+        self._i = np.array(gains.i)
+        self._d = np.array(gains.d)
+        self._i_limit = np.array(gains.i_limit)
+        # bound on ∫e dt (rad·s) so that |I·∫e| ≤ i_limit; joints without I keep no integral
+        self._i_bound = np.divide(self._i_limit, self._i, out=np.zeros(N_JOINTS), where=self._i > 0.0)
+        self.mode = POSITION_MODE
+        self._command = np.zeros(N_JOINTS)
+        self._setpoint = np.zeros(N_JOINTS)
+        self._integral = np.zeros(N_JOINTS)  # ∫e dt (rad·s)
+
+    def reset(self, q: np.ndarray) -> None:
+        """Enable the arm at rest holding angles ``q`` (rad) in position mode, counters cleared."""
+        self.overspeed_steps = 0
+        self.overspeed_peak = np.zeros(N_JOINTS)
+        self.hold(q)
+
+    def hold(self, q: np.ndarray) -> np.ndarray:
+        """Switch to position mode holding ``q`` (rad, (7,)); returns the held angles (copy)."""
+        q = np.clip(np.asarray(q, dtype=float), POSITION_LOWER, POSITION_UPPER)
+        self.mode = POSITION_MODE
+        self._command = q.copy()
+        self._setpoint = q.copy()
+        self._integral[:] = 0.0
+        return q.copy()
+
+    def set_speed_ratio(self, ratio: float) -> None:
+        """Position-mode speed ratio in [0, 1]."""
+        if not (math.isfinite(ratio) and 0.0 <= ratio <= 1.0):
+            raise ValueError(f"speed_ratio must be in [0, 1], not {ratio!r}")
+        self.speed_ratio = float(ratio)
+
+    @property
+    def setpoint(self) -> np.ndarray:
+        """Current PID setpoint (rad, copy)."""
+        return self._setpoint.copy()
+
+    def step(self, mode: int, command: np.ndarray, q: np.ndarray, qd: np.ndarray) -> FirmwareOutput:
+        """One control tick.
+
+        Args:
+            mode: POSITION_MODE, TORQUE_MODE or RAW_POSITION_MODE (of2.wire).
+            command: joint angles (rad) in position modes, joint torques (N·m) in torque mode; (7,).
+            q: measured joint angles (rad), (7,).
+            qd: measured joint velocities (rad/s), (7,).
+
+        Raises:
+            ValueError: unknown mode, wrong shape or non-finite command.
+        """
+        if mode not in ACCEPTED_MODES:
+            raise ValueError(f"mode must be one of {ACCEPTED_MODES} ({MODE_NAMES}), not {mode!r}")
+        command = np.asarray(command, dtype=float)
+        if command.shape != (N_JOINTS,):
+            raise ValueError(f"command must have shape ({N_JOINTS},), not {command.shape}")
+        if not np.all(np.isfinite(command)):
+            raise ValueError(f"command must be finite, got {command.tolist()}")
+        if mode == TORQUE_MODE:
+            self.mode = mode
+            self._setpoint = q.copy()
+            self._integral[:] = 0.0
+            tau = np.minimum(np.maximum(command, -EFFORT_LIMIT), EFFORT_LIMIT)
+        else:
+            if self.mode == TORQUE_MODE:  # bumpless entry into position control
+                self._setpoint = q.copy()
+                self._integral[:] = 0.0
+            self.mode = mode
+            self._command = np.minimum(np.maximum(command, POSITION_LOWER), POSITION_UPPER)
+            if mode == RAW_POSITION_MODE:
+                # Raw: the command is the setpoint; derivative on the measurement only (as
+                # ros_control's JointPositionController), so a step command gives no kick.
+                self._setpoint = self._command.copy()
+                setpoint_rate = 0.0
+            else:
+                # Position: the limiter is the setpoint interpolator; its own rate (at most
+                # speed_ratio × VELOCITY_LIMIT) feeds the derivative term, so a ramp is
+                # tracked without the lag D·q̇/P of a derivative on the measurement.
+                max_step = self.speed_ratio * VELOCITY_LIMIT * self.dt
+                step = np.minimum(np.maximum(self._command - self._setpoint, -max_step), max_step)
+                self._setpoint = self._setpoint + step
+                setpoint_rate = step / self.dt
+            tau = self._pid(self._setpoint - q, setpoint_rate - qd)
+        tau = self._watch_velocity(tau, qd)
+        grav = self.gravity_model.torque(q) if self.gravity_comp else np.zeros(N_JOINTS)
+        total = np.minimum(np.maximum(tau + grav, -EFFORT_LIMIT), EFFORT_LIMIT)
+        return FirmwareOutput(tau, grav, total, self._setpoint.copy())
+
+    def _watch_velocity(self, tau: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Count joints over VELOCITY_LIMIT; with ``velocity_guard="damp"``, limit torque mode's torque.
+
+        For each joint j with |q̇_j| > v_j in torque mode, the guard keeps only the part of
+        τ_j that opposes the motion and adds a brake −sign(q̇_j)·(τ_max,j / v_j)·(|q̇_j| − v_j)
+        (full effort at twice the limit), clipped to the effort limit. Position modes are
+        left alone: their setpoints already move at most at the limit (speed ratio ≤ 1).
+        Gravity compensation is added afterwards, unchanged.
+        """
+        speed = np.abs(qd)
+        over = speed > VELOCITY_LIMIT
+        if not over.any():
+            return tau
+        self.overspeed_steps += 1
+        np.maximum(self.overspeed_peak, np.where(over, speed / VELOCITY_LIMIT, 0.0), out=self.overspeed_peak)
+        if self.velocity_guard != "damp" or self.mode != TORQUE_MODE:
+            return tau
+        direction = np.sign(qd)
+        braked = np.where(tau * direction > 0.0, 0.0, tau) - direction * VELOCITY_GUARD_GAIN * (speed - VELOCITY_LIMIT)
+        return np.where(over, np.clip(braked, -EFFORT_LIMIT, EFFORT_LIMIT), tau)
+
+    def _pid(self, e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
+        """PID torque (N·m, clipped) from position error ``e`` (rad) and error rate (rad/s)."""
+        pd = self._p * e + self._d * e_dot
+        # Conditional integration: hold the integral while the output is saturated and the
+        # error would push it further; then bound the integral term itself (anti-windup).
+        unclipped = pd + self._i * self._integral
+        saturated = (np.abs(unclipped) >= EFFORT_LIMIT) & (unclipped * e > 0.0)
+        integral = np.where(saturated, self._integral, self._integral + e * self.dt)
+        self._integral = np.minimum(np.maximum(integral, -self._i_bound), self._i_bound)
+        u = pd + self._i * self._integral
+        return np.minimum(np.maximum(u, -EFFORT_LIMIT), EFFORT_LIMIT)
+
+# --- Openly retuned gains -------------------------------------------------------------
+# The public gains ring or go unstable in our model at 1 kHz, so the emulated factory PID
+# uses the gains below. Measured with BaxterSim (raw 0.02 rad step per joint
+# at PAPER_Q0, encoder quantisation off) and with the eigenvalues of the linearised
+# closed loop (one-step map of BaxterSim, 25 configurations within the limits):
+#
+# Rigid actuators (with reflected motor inertia): the public D gains are 1–2 orders too
+# small for the link inertias: overshoot s1 70 %, e0 56 %, e1 26 %, w0 78 %, w1 67 %,
+# w2 76 %; least-damped closed-loop mode ζ = 0.02 (13 Hz). Without the motor inertia
+# (bare URDF links) e0 is unstable outright at some configurations (P·h/2 > D + 0.7).
+# Retune: every P and I kept; D raised to the value minimising the 2 % settling time
+# with ≤ 5 % overshoot over the joint's inertia range (s0 keeps its public 100; s1 and
+# e1 higher still, so that 0.2 rad steps that saturate the effort limit against gravity
+# overshoot ≤ 4 % instead of 74 % / 30 %). Result: overshoot ≤ 2 % (0.02 rad) and
+# ≤ 4 % (0.2 rad) at PAPER_Q0 and a second pose, least-damped mode ζ ≥ 0.76.
+TUNED_PID_GAINS_RIGID = PidGains(_t(FACTORY_PID_P), _t(FACTORY_PID_I), (100.0, 600.0, 97.0, 150.0, 10.9, 9.4, 7.0))
+
+# Series-elastic actuators: with the public gains every joint goes into a limit cycle
+# (0.02 rad step: 60–900 % overshoot, 0.02–0.4 rad peak-to-peak ringing; linearised
+# spectral radius 1.04, an unstable 36 Hz mode). A link-position PID acts through the
+# torque loop and the 843 / 250 N·m/rad springs; stiffness gains of 5–40× the spring
+# rate (s1 10000, e1 5500, w2 1000 N·m/rad) destabilise the motor–spring modes, and
+# no D rescues them. Retune: P and D lowered to the largest values found (Nelder–Mead on
+# the linearised closed loop at PAPER_Q0 and 5 random configurations) for which every
+# mode below 10 Hz has ζ ≥ 0.5 and every mode ζ ≥ 0.2; checked at 24 further
+# configurations (all stable, slow modes ζ ≥ 0.5, motor–spring modes ζ ≥ 0.09). Then
+# wrist D raised (w0 1.8 → 3.5, w1 2.7 → 4.5) and w2 P lowered 862 → 500 (its 0.02 rad
+# step saturated the 15 N·m limit), until 0.02 rad steps overshoot ≤ 3 %. Result:
+# overshoot ≤ 6.5 % for 0.02 and 0.2 rad steps, 2 % settling 0.01 s (w2) to 0.64 s (e0).
+# I kept public. These gains assume the default SeaParams; retune if you change them.
+TUNED_PID_GAINS_SEA = PidGains((305.0, 1350.0, 191.0, 923.0, 314.0, 322.0, 500.0), _t(FACTORY_PID_I),
+                               (44.4, 109.0, 17.7, 40.0, 3.5, 4.5, 2.0))
+
+
+def tuned_pid_gains(actuator: str) -> PidGains:
+    """The emulated factory PID gains for an actuator model (``"rigid"`` or ``"sea"``)."""
+    if actuator == "rigid":
+        return TUNED_PID_GAINS_RIGID
+    if actuator == "sea":
+        return TUNED_PID_GAINS_SEA
+    raise ValueError(f"actuator must be 'rigid' or 'sea', not {actuator!r}")
