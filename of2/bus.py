@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 import socket
 import threading
 import time
@@ -139,6 +140,7 @@ class Bus:
             raise ServiceUnavailable(f"could not open a Zenoh session ({config.mode}, connect={list(config.connect)}): {exc}") from exc
         self._closed = False
         self._lock = threading.Lock()
+        self._control_queues: list[queue.SimpleQueue] = []
         self._events = self.publisher(wire.EVENTS, express=False)
 
     # --- keys ---------------------------------------------------------
@@ -198,8 +200,20 @@ class Bus:
         call ``handler(op, params)`` and reply with a ControlReply. Handler
         exceptions become ``ok: false`` replies with the message."""
         suffix = wire.CONTROL_KEYS[service]
+        # Requests are handled on a worker thread, never on Zenoh's receive thread: a handler
+        # that waits (the recorder's close waits for the last messages) must not stall the
+        # very link that delivers what it waits for.
+        pending: "queue.SimpleQueue[zenoh.Query | None]" = queue.SimpleQueue()
 
-        def _q(query: zenoh.Query) -> None:
+        def _worker() -> None:
+            while True:
+                query = pending.get()
+                if query is None:
+                    return
+                _handle(query)
+                del query  # dropping the query finalises it for the requester
+
+        def _handle(query: zenoh.Query) -> None:
             op = "?"
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
@@ -220,7 +234,10 @@ class Bus:
             except zenoh.ZError:
                 log.warning("could not reply to %s request %s", service, op)
 
-        return self.session.declare_queryable(self.key(suffix), _q)
+        threading.Thread(target=_worker, name=f"{service}-control", daemon=True).start()
+        queryable = self.session.declare_queryable(self.key(suffix), pending.put)
+        self._control_queues.append(pending)
+        return queryable
 
     def request(self, service: str, op: str, params: dict | None = None, *, timeout: float = 5.0) -> dict:
         """Send a ControlRequest to a service and return its reply's ``data``.
@@ -271,6 +288,8 @@ class Bus:
             if self._closed:
                 return
             self._closed = True
+        for q in self._control_queues:
+            q.put(None)
         try:
             self.session.close()
         except zenoh.ZError:

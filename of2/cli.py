@@ -267,6 +267,10 @@ def run_cli_trials(specs: list, cfg: BusConfig, out: Path, spawn: str, json_out:
     return results
 
 
+from .commands import recording as _recording  # noqa: E402  (replay, rerun, recover, view)
+_recording.register(app)
+
+
 def main() -> None:
     app()
 

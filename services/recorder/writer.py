@@ -10,11 +10,22 @@ The writer flushes a chunk at least every ``flush_interval`` seconds of wall
 time, so a killed recorder loses at most that much (plus one chunk's worth
 at high rates): :mod:`services.recorder.recover` reads back every complete
 chunk.
+
+Beside the bus channels, the writer derives Foxglove channels (``foxglove=True``,
+the default): transforms, scene primitives and joint states at ``viz_rate_hz``
+of simulated time, and a ``foxglove.Log`` per event (see
+:mod:`services.recorder.viz`). They are named ``<namespace>/viz/...`` and are
+counted apart from the bus channels (``viz_stats``, metadata ``of2.summary``
+key ``foxglove``); a failure while deriving them disables them and never costs
+a bus message. ``OF2_FOXGLOVE=0`` in the recorder's environment turns them off.
 """
 
 from __future__ import annotations
 
+import io
 import json
+import logging
+import os
 import time
 from dataclasses import dataclass, field
 from typing import IO, Any
@@ -24,11 +35,15 @@ from mcap.writer import CompressionType, Writer
 import of2
 from of2 import codec, wire
 
+log = logging.getLogger(__name__)
+
 PROFILE = ""  # no ROS profile: plain JSON channels
 LIBRARY = f"of2 {of2.__version__}"
 METADATA_TRIAL = "of2.trial"
 METADATA_SUMMARY = "of2.summary"
 CHUNK_SIZE = 64 * 1024
+# bus channels the Foxglove channels are derived from (ContactState places the pick object)
+_DERIVED_FROM = frozenset(k for k in (wire.JOINT_STATES, wire.EVENTS, getattr(wire, "CONTACTS", None)) if k)
 
 
 @dataclass
@@ -73,17 +88,27 @@ class TrialWriter:
     trial_metadata: dict[str, Any] = field(default_factory=dict)
     flush_interval: float = 0.1
     chunk_size: int = CHUNK_SIZE
+    foxglove: bool = field(default_factory=lambda: os.environ.get("OF2_FOXGLOVE", "1") != "0")
+    viz_rate_hz: float = 50.0
 
     def __post_init__(self) -> None:
-        self._w = Writer(self.stream, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
+        # mcap's Writer wraps a raw (unbuffered) stream in a BufferedWriter of its own and
+        # never flushes it in finish(): the footer would stay in that buffer when the
+        # caller closes the raw file. Own the buffer, so finish() and flushes reach the OS.
+        self._out: IO[bytes] = io.BufferedWriter(self.stream) if isinstance(self.stream, io.RawIOBase) else self.stream
+        self._w = Writer(self._out, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library=LIBRARY)
         self._channels: dict[str, int] = {}
         self.stats: dict[str, ChannelStats] = {}
+        self.viz_stats: dict[str, int] = {}
+        self._viz = None
         self._last_t = 0.0
         self._last_flush = time.monotonic()
         self._finished = False
         for suffix in wire.STREAM_KEYS:
             self._register(suffix, wire.MESSAGE_TYPE[suffix])
+        if self.foxglove:
+            self._register_foxglove()
         if self.trial_metadata:
             self._w.add_metadata(METADATA_TRIAL, {k: json.dumps(v) for k, v in self.trial_metadata.items()})
         # Channels and schemas reach the disk at once, so even an early crash leaves a readable file.
@@ -99,6 +124,28 @@ class TrialWriter:
         self._channels[suffix] = cid
         self.stats[suffix] = ChannelStats()
         return cid
+
+    def _register_foxglove(self) -> None:
+        from . import foxglove as fx
+        from .viz import FoxgloveDeriver
+
+        try:
+            texts = {suffix: fx.schema_text(name).encode() for suffix, name in fx.FOXGLOVE_TYPES.items()}
+            self._viz = FoxgloveDeriver(self.trial_metadata, rate_hz=self.viz_rate_hz)
+            self._viz.warm_up()
+        except (fx.FoxgloveUnavailable, ValueError) as exc:
+            log.warning("recording without Foxglove channels: %s", exc)
+            return
+        schema_ids: dict[str, int] = {}
+        for suffix, name in fx.FOXGLOVE_TYPES.items():
+            sid = schema_ids.get(name)
+            if sid is None:
+                sid = schema_ids[name] = self._w.register_schema(name=name, encoding=wire.MCAP_SCHEMA_ENCODING,
+                                                                 data=texts[suffix])
+            self._channels[suffix] = self._w.register_channel(topic=wire.key(self.namespace, suffix),
+                                                              message_encoding=wire.MCAP_MESSAGE_ENCODING,
+                                                              schema_id=sid)
+            self.viz_stats[suffix] = 0
 
     def log_time_ns(self, t: float | None) -> int:
         if t is not None:
@@ -117,7 +164,21 @@ class TrialWriter:
         self._w.add_message(channel_id=cid, log_time=lt, publish_time=lt,
                             data=json_bytes if json_bytes is not None else codec.to_json(msg),
                             sequence=(seq if isinstance(seq, int) else st.count) & 0xFFFFFFFF)
+        if self._viz is not None and suffix in _DERIVED_FROM:
+            self._derive(suffix, msg, lt)
         self.maybe_flush()
+
+    def _derive(self, suffix: str, msg: dict, lt: int) -> None:
+        try:
+            derived = self._viz.derive(suffix, msg, lt)
+        except Exception:  # a bug in the 3D view must not cost bus messages: stop deriving
+            log.exception("deriving Foxglove channels failed; recording the bus channels only")
+            self._viz = None
+            return
+        for vsuffix, data in derived:
+            n = self.viz_stats[vsuffix] = self.viz_stats[vsuffix] + 1
+            self._w.add_message(channel_id=self._channels[vsuffix], log_time=lt, publish_time=lt,
+                                data=data, sequence=n & 0xFFFFFFFF)
 
     def maybe_flush(self) -> None:
         now = time.monotonic()
@@ -134,11 +195,16 @@ class TrialWriter:
             return self.summary()
         self._finished = True
         summary = self.summary()
-        meta = {"channels": summary}
+        meta: dict[str, Any] = {"channels": summary}
+        if self.viz_stats:
+            meta["foxglove"] = {"channels": dict(self.viz_stats), "rate_hz": self.viz_rate_hz,
+                                "active": self._viz is not None}
         meta.update(extra or {})
         self._w.add_metadata(METADATA_SUMMARY, {k: json.dumps(v) for k, v in meta.items()})
         self._w.finish()
-        self.stream.flush()
+        self._out.flush()
+        if self._out is not self.stream:
+            self.stream.flush()
         return summary
 
     def __enter__(self) -> "TrialWriter":

@@ -1,0 +1,351 @@
+"""Replay onto the bus, validation before any traffic, offline controller re-runs, and
+re-running whole trials from their recordings."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+from typer.testing import CliRunner
+
+from of2 import codec, wire
+from of2.bus import Bus, BusConfig, free_tcp_port
+from of2.cli import app
+from of2.errors import RecordingError
+from services.recorder import foxglove as fx
+from services.recorder import replay as rp
+from services.recorder.writer import TrialWriter
+from tests.recordings import event, read_messages, running_services, synthetic_stream, unique_namespace
+
+T0 = 1_700_000_000_000_000_000
+runner = CliRunner()
+
+
+def write_recording(path, n_steps=300, namespace="of2", mutate=None, events=2):
+    """A recording as the recorder writes it; ``mutate(writer)`` may add damage at the end."""
+    with open(path, "wb") as f:
+        w = TrialWriter(f, namespace, T0, {"spec": {"duration": n_steps / 1000}, "t0_ns": T0, "trial_id": "syn"})
+        w.write(wire.EVENTS, event("start"))
+        for i, (suffix, msg) in enumerate(synthetic_stream(n_steps)):
+            w.write(suffix, msg)
+            if events > 1 and i == 2 * n_steps:
+                w.write(wire.EVENTS, event("half way", t=msg["t"]))
+        if mutate is not None:
+            mutate(w)
+        w.finish({})
+    return path
+
+
+def _raw_message(w: TrialWriter, suffix: str, data: bytes) -> None:
+    w._w.add_message(channel_id=w._channels[suffix], log_time=T0 + 10**9, publish_time=T0 + 10**9, data=data)
+
+
+# ------------------------------------------------------------------ validation before traffic
+
+def test_inspect_reads_a_recording(tmp_path):
+    info = rp.inspect(write_recording(tmp_path / "ok.mcap", n_steps=500))
+    assert info.namespace == "of2" and info.t0_ns == T0 and info.library.startswith("of2")
+    assert info.counts[wire.JOINT_STATES] == 500 and info.counts[wire.EVENTS] == 2
+    assert info.counts[fx.VIZ_TRANSFORMS] == 25
+    assert info.bus_messages == 4 * 500 + 2
+    assert info.duration_s == pytest.approx(0.499)
+
+
+def _other_library(path):
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(library="ros2 bag")
+        sid = w.register_schema("JointState", "jsonschema", codec.schema_text("JointState").encode())
+        cid = w.register_channel("of2/baxter/right/joint_states", "json", sid)
+        w.add_message(cid, T0, codec.to_json(next(synthetic_stream(1))[1]), T0)
+        w.finish()
+
+
+def _unknown_channel(path):
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(library="of2 0.1.0")
+        cid = w.register_channel("of2/somewhere/else", "json", 0)
+        w.add_message(cid, T0, b"{}", T0)
+        w.finish()
+
+
+def _wrong_schema(path):
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(library="of2 0.1.0")
+        sid = w.register_schema("JointCommand", "jsonschema", codec.schema_text("JointCommand").encode())
+        cid = w.register_channel("of2/baxter/right/joint_states", "json", sid)
+        w.add_message(cid, T0, codec.to_json(next(synthetic_stream(1))[1]), T0)
+        w.finish()
+
+
+def _bad_joint_state(w):
+    msg = next(synthetic_stream(1))[1]
+    msg["position"] = msg["position"][:6]
+    _raw_message(w, wire.JOINT_STATES, json.dumps(msg).encode())
+
+
+def _not_json(w):
+    _raw_message(w, wire.JOINT_COMMAND, b"\x93\x01\x02\x03")
+
+
+def _nan_in_telemetry(w):
+    _raw_message(w, wire.TELEMETRY, b'{"seq":1,"t":0.1,"controller":"of2","e":[NaN,0,0,0,0,0,0],"mode":3,'
+                                    b'"command":[0,0,0,0,0,0,0]}')
+
+
+def _bad_foxglove(w):
+    _raw_message(w, fx.VIZ_TRANSFORMS, b'{"transforms":[{"parent_frame_id":"world"}]}')
+
+
+@pytest.mark.parametrize("damage, match", [
+    (lambda p: p.write_bytes(b"not an mcap file at all, just text"), "not a readable MCAP"),
+    (lambda p: p.write_bytes(b""), "MCAP"),
+    (_other_library, "not by of2"),
+    (_unknown_channel, "not one this project writes"),
+    (_wrong_schema, "expected 'JointState'"),
+    (lambda p: write_recording(p, mutate=_bad_joint_state), "invalid JointState"),
+    (lambda p: write_recording(p, mutate=_not_json), "not JSON"),
+    (lambda p: write_recording(p, mutate=_nan_in_telemetry), "not JSON|non-finite"),
+    (lambda p: write_recording(p, mutate=_bad_foxglove), "not a valid foxglove.FrameTransforms"),
+    (lambda p: p.write_bytes(write_recording(p).read_bytes()[:-5000]), "recover"),
+], ids=["text", "empty", "other-library", "unknown-channel", "wrong-schema", "bad-message", "not-json", "nan",
+        "bad-foxglove", "truncated"])
+def test_inspect_refuses_files_this_project_did_not_write(tmp_path, damage, match):
+    path = tmp_path / "bad.mcap"
+    damage(path)
+    with pytest.raises(RecordingError, match=match):
+        rp.inspect(path)
+
+
+def test_parse_topics():
+    assert rp.parse_topics(None, "of2") == wire.STREAM_KEYS
+    assert rp.parse_topics(["baxter/right/joint_states,events"], "of2") == (wire.JOINT_STATES, wire.EVENTS)
+    assert rp.parse_topics(["of2/controller/right/telemetry", "/events"], "of2") == (wire.TELEMETRY, wire.EVENTS)
+    with pytest.raises(ValueError, match="not a bus channel"):
+        rp.parse_topics(["viz/transforms"], "of2")
+    with pytest.raises(ValueError):
+        rp.parse_topics(["baxter/left/joint_states"], "of2")
+
+
+class Collector:
+    """A subscriber on every key of a namespace, decoding as live services do."""
+
+    def __init__(self, bus: Bus):
+        self.got: dict[str, list[dict]] = {}
+        self._lock = threading.Lock()
+        self._sub = bus.subscribe("**", self._cb)
+        self.prefix = bus.namespace + "/"
+
+    def _cb(self, key: str, payload: bytes) -> None:
+        suffix = key[len(self.prefix):]
+        msg = codec.decode(wire.MESSAGE_TYPE[suffix], payload) if suffix in wire.MESSAGE_TYPE else payload
+        with self._lock:
+            self.got.setdefault(suffix, []).append(msg)
+
+    def total(self) -> int:
+        with self._lock:
+            return sum(len(v) for v in self.got.values())
+
+    def wait_for(self, n: int, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while self.total() < n:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+
+def _listener(namespace: str):
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    return ep, Bus(BusConfig(listen=(ep,), namespace=namespace))
+
+
+def test_a_bad_file_publishes_nothing(tmp_path):
+    """The damage is in the last message: nothing at all may reach the bus."""
+    path = write_recording(tmp_path / "late-damage.mcap", n_steps=300, mutate=_bad_joint_state)
+    ns = unique_namespace("bad")
+    ep, bus = _listener(ns)
+    with bus:
+        col = Collector(bus)
+        res = runner.invoke(app, ["replay", str(path), "--speed", "0", "--connect", ep, "--namespace", ns])
+        assert res.exit_code == 1, res.output
+        assert "invalid JointState" in " ".join(res.output.split()) and "Traceback" not in res.output
+        time.sleep(0.5)  # a publisher that slipped through would have delivered by now
+        assert col.total() == 0
+
+
+def test_replay_publishes_the_recorded_stream_as_live(tmp_path):
+    path = write_recording(tmp_path / "ok.mcap", n_steps=400)
+    recorded = read_messages(path)
+    ns = unique_namespace("rp")
+    ep, bus = _listener(ns)
+    with bus:
+        col = Collector(bus)
+        res = runner.invoke(app, ["replay", str(path), "--speed", "0", "--connect", ep, "--namespace", ns, "--json"])
+        assert res.exit_code == 0, res.output
+        out = json.loads(res.stdout)
+        assert out["messages"] == 4 * 400 + 2 and out["subscribers"] is True
+        assert col.wait_for(out["messages"], timeout=30), col.total()
+    for suffix in wire.STREAM_KEYS:
+        want = [json.loads(d) for _lt, d in recorded.get(wire.key("of2", suffix), [])]
+        assert col.got.get(suffix, []) == want, suffix  # same messages, same order, msgpack-decoded, validated
+    assert not any(k.startswith("viz/") for k in col.got)  # derived channels are not replayed
+
+
+def test_replay_only_selected_topics(tmp_path):
+    path = write_recording(tmp_path / "ok.mcap", n_steps=200)
+    ns = unique_namespace("tp")
+    ep, bus = _listener(ns)
+    with bus:
+        col = Collector(bus)
+        res = runner.invoke(app, ["replay", str(path), "--speed", "0", "--connect", ep, "--namespace", ns,
+                                  "--topics", "baxter/right/joint_states", "--json"])
+        assert res.exit_code == 0, res.output
+        assert json.loads(res.stdout)["published"] == {wire.JOINT_STATES: 200}
+        assert col.wait_for(200, timeout=30)
+        time.sleep(0.2)
+        assert set(col.got) == {wire.JOINT_STATES}
+
+
+def test_replay_is_paced_by_simulated_time(tmp_path):
+    info = rp.inspect(write_recording(tmp_path / "one-and-a-half-seconds.mcap", n_steps=1500))
+    with Bus(BusConfig(namespace=unique_namespace("pace"))) as bus:
+        walls = {}
+        for speed in (1.0, 2.0, 0.0):
+            res = rp.replay(info, bus, speed=speed, wait_subscribers=0.0)
+            assert res.messages == info.bus_messages
+            walls[speed] = res.wall_s
+    # never ahead of the simulated timeline; late only by what a loaded machine costs
+    assert 1.49 <= walls[1.0] < 1.5 + 2.0, walls
+    assert 0.745 <= walls[2.0] < 0.75 + 2.0, walls
+    assert walls[0.0] < walls[1.0], walls
+    print(f"\nreplay of {info.bus_messages} messages: speed 1 {walls[1.0]:.3f} s, 2 {walls[2.0]:.3f} s, "
+          f"0 {walls[0.0]:.3f} s ({info.bus_messages / walls[0.0]:,.0f} msg/s)")
+
+
+def test_replay_loops_until_stopped(tmp_path):
+    info = rp.inspect(write_recording(tmp_path / "short.mcap", n_steps=50))
+    stop = threading.Event()
+    with Bus(BusConfig(namespace=unique_namespace("loop"))) as bus:
+        timer = threading.Timer(0.35, stop.set)
+        timer.start()
+        res = rp.replay(info, bus, speed=1.0, loop=True, stop=stop, wait_subscribers=0.0)
+    assert res.stopped and res.loops >= 3
+    with pytest.raises(ValueError):
+        rp.replay(info, None, loop=True, record="x.mcap")
+    with pytest.raises(ValueError):
+        rp.replay(info, None, speed=-1)
+
+
+def test_record_and_loop_together_is_a_usage_error(tmp_path):
+    path = write_recording(tmp_path / "ok.mcap", n_steps=20)
+    res = runner.invoke(app, ["replay", str(path), "--loop", "--record", "x.mcap"])
+    assert res.exit_code == 2
+
+
+def _rewrite(src, dst, change):
+    """Copy a recording message by message through a TrialWriter, letting ``change`` edit messages."""
+    info = rp.inspect(src)
+    with open(dst, "wb") as f:
+        w = TrialWriter(f, info.namespace, info.t0_ns, info.trial, foxglove=False)
+        for suffix, _lt, msg in rp.iter_bus_messages(src):
+            w.write(suffix, change(suffix, msg))
+        w.finish({})
+    return dst
+
+
+# ------------------------------------------------------------------ with the real services
+
+@pytest.fixture(scope="module")
+def trials(tmp_path_factory):
+    """One lockstep OF² and one PID trial recorded by the real services; the services stay up."""
+    from of2.trial import TrialSpec, run_trial
+
+    out = tmp_path_factory.mktemp("replay")
+    with running_services(out) as (local, bus):
+        paths = {}
+        for controller, duration in (("of2", 1.0), ("pid", 0.5)):
+            res = run_trial(TrialSpec(controller=controller, duration=duration), bus, out_dir=out,
+                            service_check=lambda: None)
+            assert res.problems == []
+            paths[controller] = res.path
+        yield {"local": local, "bus": bus, "out": out, **paths}
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("controller", ["of2", "pid"])
+def test_offline_controller_rerun_matches_recorded_commands_exactly(trials, controller):
+    info = rp.inspect(trials[controller])
+    res = rp.rerun_controller(info)
+    n = info.counts[wire.JOINT_STATES]
+    assert res.exact and res.steps == res.compared == n and res.max_abs_diff == 0.0 and res.missing_commands == 0
+    out = runner.invoke(app, ["replay", str(trials[controller]), "--rerun-controller", "--json"])
+    assert out.exit_code == 0, out.output
+    assert json.loads(out.stdout)["exact"] is True and json.loads(out.stdout)["steps"] == n
+
+
+@pytest.mark.integration
+def test_offline_rerun_detects_a_one_ulp_change(trials, tmp_path):
+    def nudge(suffix, msg):
+        if suffix == wire.JOINT_COMMAND and msg["seq"] == 500:
+            msg = {**msg, "command": list(msg["command"])}
+            msg["command"][3] = float(np.nextafter(msg["command"][3], np.inf))
+        return msg
+
+    path = _rewrite(trials["of2"], tmp_path / "nudged.mcap", nudge)
+    res = rp.rerun_controller(rp.inspect(path))
+    assert not res.exact and res.mismatched == 1 and res.first_mismatch_seq == 500
+    assert 0 < res.max_abs_diff < 1e-12
+    out = runner.invoke(app, ["replay", str(path), "--rerun-controller"])
+    assert out.exit_code == 1 and "does not reproduce" in " ".join(out.output.split())
+
+
+@pytest.mark.integration
+def test_recording_a_replay_gives_the_same_messages(trials):
+    """Replay the OF² trial onto the services' namespace, have the recorder record it
+    (with the original t0), and compare the two files channel by channel."""
+    bus, src = trials["bus"], trials["of2"]
+    info = rp.inspect(src)
+    res = rp.replay(info, bus, speed=0.0, record="replayed.mcap")
+    again = trials["out"] / "replayed.mcap"
+    assert res.recorded and res.recorded["path"] == str(again.resolve())
+    a, b = read_messages(src), read_messages(again)
+    ns = info.namespace
+    for suffix in tuple(k for k in wire.STREAM_KEYS if k != wire.EVENTS) + (
+            fx.VIZ_TRANSFORMS, fx.VIZ_TRANSFORMS_STATIC, fx.VIZ_SCENE, fx.VIZ_JOINT_STATES):
+        topic = wire.key(ns, suffix)
+        assert b.get(topic) == a.get(topic), f"{suffix}: the replay's recording differs"
+        assert topic in a or suffix not in (wire.JOINT_STATES, fx.VIZ_TRANSFORMS)
+    # events: the original ones, plus the new recorder's own "recording …" notice
+    old_events = [d for _lt, d in a[wire.key(ns, wire.EVENTS)]]
+    new_events = [d for _lt, d in b[wire.key(ns, wire.EVENTS)]]
+    assert all(e in new_events for e in old_events) and len(new_events) <= len(old_events) + 1
+    meta = rp.inspect(again).trial
+    assert meta["replayed_from"] == str(src) and meta["spec"] == info.trial["spec"]
+
+
+@pytest.mark.integration
+def test_replay_command_records_through_the_running_recorder(trials):
+    local, src = trials["local"], trials["pid"]
+    res = runner.invoke(app, ["replay", str(src), "--speed", "0", "--connect", local.endpoint,
+                              "--record", "replayed-cli.mcap", "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["recorded"]["path"].endswith("replayed-cli.mcap")
+    assert rp.inspect(out["recorded"]["path"]).counts[wire.JOINT_STATES] == 500
+
+
+@pytest.mark.integration
+def test_rerun_command_reproduces_a_lockstep_trial(trials, tmp_path):
+    res = runner.invoke(app, ["rerun", str(trials["pid"]), "--out", str(tmp_path), "--spawn", "always",
+                              "--namespace", unique_namespace("rerun"), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["identical"] is True and out["differences"] == {} and out["problems"] == []
+    assert out["old"] == out["new"]
