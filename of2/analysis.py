@@ -44,6 +44,10 @@ class TrialData:
     commands: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+# The streams read_trial keeps; the others are counted without being decoded.
+_DECODED = (wire.JOINT_STATES, wire.REFERENCE, wire.JOINT_COMMAND, wire.EVENTS)
+
+
 def _decode_meta(rec) -> dict:
     out = {}
     for k, v in rec.metadata.items():
@@ -92,6 +96,8 @@ def read_trial(path: str | Path) -> TrialData:
                 if suffix is None:
                     continue
                 counts[suffix] = counts.get(suffix, 0) + 1
+                if suffix not in _DECODED:
+                    continue  # counted only: nothing of it is kept (telemetry, contacts: the biggest messages)
                 msg = json.loads(message.data)
                 if suffix == wire.JOINT_STATES:
                     states[msg["seq"]] = msg

@@ -27,6 +27,11 @@ log = logging.getLogger(__name__)
 
 MODES = ("peer", "client", "router")
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+# Client mode: how long zenoh.open waits for a router, and how often a lost router is re-dialled.
+CLIENT_CONNECT_TIMEOUT_MS = 5000
+CLIENT_CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
+# How often a service checks that it still reaches the network (Bus.watch_connectivity).
+CONNECTIVITY_POLL_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -66,6 +71,14 @@ class BusConfig:
             conf.insert_json5("scouting/multicast/enabled", "false")
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.mode == "client":
+            # A client keeps trying to reach its router: for a bounded time at open (then
+            # zenoh.open raises), and again, quickly, whenever the link drops. A config
+            # file's own connect/timeout_ms and connect/retry win.
+            if json.loads(conf.get_json("connect/timeout_ms")) is None:
+                conf.insert_json5("connect/timeout_ms", str(CLIENT_CONNECT_TIMEOUT_MS))
+            if json.loads(conf.get_json("connect/retry")) is None:
+                conf.insert_json5("connect/retry", json.dumps(CLIENT_CONNECT_RETRY))
         if self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         elif self.mode == "peer" and not self.config_file:
@@ -119,8 +132,208 @@ class Publisher:
         self._pub.put(payload)
         self.count += 1
 
+    def matched(self) -> bool:
+        """True once some subscriber (anywhere on the network) matches this publisher."""
+        return bool(self._pub.matching_status.matching)
+
     def undeclare(self) -> None:
         self._pub.undeclare()
+
+
+# A wake-up sample for a Channel's own session: empty payload and this attachment prefix.
+# Real messages are never empty (a msgpack map is at least one byte).
+_WAKE_PREFIX = b"of2/wake/"
+# Channel.recv waits at most this long by polling try_recv (every _SHORT_POLL_S); longer
+# waits block in recv() and the waker ends them.
+_SHORT_WAIT_S = 0.004
+_SHORT_POLL_S = 0.00005
+
+
+def _is_wake(sample: zenoh.Sample) -> bool:
+    """True for a Channel's wake-up sample (never for a message from the network)."""
+    if len(sample.payload) != 0:
+        return False
+    att = sample.attachment
+    return att is not None and att.to_bytes().startswith(_WAKE_PREFIX)
+
+
+class _Waker(threading.Thread):
+    """Ends a Channel's blocking ``recv()`` at a deadline.
+
+    zenoh-python's channel handlers have a blocking ``recv()`` (GIL released, woken by
+    Zenoh's own thread: the fastest way for a Python thread to get a sample) but no
+    timeout. This thread gives them one: ``arm(gen, deadline)`` is two attribute writes
+    (no lock, no notify, on the hot path); the thread polls every ``poll`` s while
+    armed or recently armed and, once the deadline has passed, puts an empty sample
+    with attachment ``of2/wake/<gen>`` on the channel's key, session-local
+    (``Locality.SESSION_LOCAL``: it never leaves the process). A deadline is met to
+    within ``poll`` s; shorter waits are polled by the Channel itself.
+    """
+
+    def __init__(self, fire: Callable[[int], None], poll: float = 0.002, linger: float = 2.0):
+        super().__init__(name="bus-channel-waker", daemon=True)
+        self._fire = fire
+        self._poll = poll
+        self._linger = linger
+        self._armed: tuple[int, float] | None = None
+        self._idle = True
+        self._closed = False
+        self._cond = threading.Condition()
+
+    def arm(self, gen: int, deadline: float) -> None:
+        self._armed = (gen, deadline)
+        if self._idle:
+            with self._cond:
+                self._idle = False
+                self._cond.notify()
+
+    def disarm(self) -> None:
+        self._armed = None
+
+    def close(self) -> None:
+        self._closed = True
+        with self._cond:
+            self._cond.notify()
+
+    def run(self) -> None:
+        fired = -1
+        last_active = time.perf_counter()
+        while not self._closed:
+            armed = self._armed
+            now = time.perf_counter()
+            if armed is None or armed[0] == fired:
+                if now - last_active > self._linger:
+                    with self._cond:
+                        self._idle = True
+                        while (self._armed is None or self._armed[0] == fired) and not self._closed:
+                            self._cond.wait()
+                    last_active = time.perf_counter()
+                    continue
+                time.sleep(self._poll)
+                continue
+            last_active = now
+            gen, deadline = armed
+            if now >= deadline:
+                fired = gen
+                try:
+                    self._fire(gen)
+                except Exception:  # the session is closing: the recv() ends with it
+                    return
+            else:
+                time.sleep(min(self._poll, deadline - now))
+
+
+class Channel:
+    """The samples of one subscription, pulled by the thread that handles them.
+
+    Backed by a Zenoh FIFO channel of ``capacity`` samples (``ring=True``: a ring that
+    drops the oldest when full; the receiver must then count sequence gaps). Zenoh's
+    receiving thread only pushes into it and never takes Python's GIL, so a busy
+    consumer never stalls the network; a FIFO that is full makes Zenoh push back
+    (reliable publishers with CongestionControl.BLOCK then wait), it never drops.
+
+    :meth:`recv` returns ``(full_key, payload)`` or None at its timeout. Use one
+    receiving thread per Channel.
+    """
+
+    def __init__(self, bus: "Bus", suffix: str, capacity: int, ring: bool):
+        if capacity < 1:
+            raise ValueError(f"a channel needs a capacity of at least 1, not {capacity}")
+        self._session = bus.session
+        self.key_expr = bus.key(suffix)
+        # A concrete key inside the subscription for wake-ups ('**' and '*' each stand for one chunk).
+        self._wake_key = "/".join("_wake" if ("*" in c or "$" in c) else c for c in self.key_expr.split("/"))
+        handler = zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity)
+        self._sub = self._session.declare_subscriber(self.key_expr, handler)
+        self._h = self._sub.handler
+        self._gen = 0
+        self._waker: _Waker | None = None
+        self.capacity = capacity
+        # Wake-ups name their channel: another Channel of this session on an overlapping
+        # key (a '**' recorder beside a concrete one) sees them too, and must not take them.
+        self._wake_tag = _WAKE_PREFIX + f"{id(self):x}/".encode()
+
+    def _fire(self, gen: int) -> None:
+        self._session.put(self._wake_key, b"", attachment=self._wake_tag + str(gen).encode(),
+                          allowed_destination=zenoh.Locality.SESSION_LOCAL)
+
+    def _unwrap(self, sample: zenoh.Sample) -> tuple[str, bytes] | None:
+        if len(sample.payload) == 0 and _is_wake(sample):
+            return None
+        return str(sample.key_expr), sample.payload.to_bytes()
+
+    def try_recv(self) -> tuple[str, bytes] | None:
+        """The next sample if one is waiting, else None; never blocks."""
+        while True:
+            sample = self._h.try_recv()
+            if sample is None:
+                return None
+            item = self._unwrap(sample)
+            if item is not None:
+                return item  # a stray wake-up is skipped
+
+    def recv(self, timeout: float | None = None) -> tuple[str, bytes] | None:
+        """The next sample, waiting at most ``timeout`` s (None: until one comes).
+
+        Raises:
+            ServiceUnavailable: the session was closed while waiting.
+        """
+        item = self.try_recv()
+        if item is not None or (timeout is not None and timeout <= 0):
+            return item
+        try:
+            if timeout is None:
+                while True:
+                    item = self._unwrap(self._h.recv())
+                    if item is not None:
+                        return item
+            deadline = time.perf_counter() + timeout
+            if timeout <= _SHORT_WAIT_S:
+                while True:  # too short for the waker's resolution: poll
+                    left = deadline - time.perf_counter()
+                    if left <= 0:
+                        return None
+                    time.sleep(min(left, _SHORT_POLL_S))
+                    item = self.try_recv()
+                    if item is not None:
+                        return item
+            if self._waker is None:
+                self._waker = _Waker(self._fire)
+                self._waker.start()
+            self._gen += 1
+            gen = self._gen
+            self._waker.arm(gen, deadline)
+            try:
+                while True:
+                    sample = self._h.recv()
+                    if len(sample.payload) == 0 and _is_wake(sample):
+                        if sample.attachment.to_bytes() == self._wake_tag + str(gen).encode():
+                            return None
+                        continue  # the wake-up of an earlier wait that ended on a sample
+                    return str(sample.key_expr), sample.payload.to_bytes()
+            finally:
+                self._waker.disarm()
+        except zenoh.ZError as exc:
+            raise ServiceUnavailable(f"the bus closed while waiting on {self.key_expr}: {exc}") from None
+
+    def __iter__(self):
+        """Samples until the session closes."""
+        while True:
+            try:
+                yield self.recv()
+            except ServiceUnavailable:
+                return
+
+    def close(self) -> None:
+        """Stop the waker and undeclare the subscription (not while another thread is in recv())."""
+        if self._waker is not None:
+            self._waker.close()
+        try:
+            self._sub.undeclare()
+        except (zenoh.ZError, RuntimeError):
+            pass
+
+    undeclare = close
 
 
 class Bus:
@@ -165,12 +378,20 @@ class Bus:
         (which may hold wildcards). The callback runs on a Zenoh thread: keep it short."""
 
         def _cb(sample: zenoh.Sample) -> None:
+            if len(sample.payload) == 0 and _is_wake(sample):
+                return  # a Channel's session-local wake-up, not a message
             try:
                 callback(str(sample.key_expr), sample.payload.to_bytes())
             except Exception:  # a bug in a handler must not kill Zenoh's thread silently
                 log.exception("subscriber callback for %s failed", suffix)
 
         return self.session.declare_subscriber(self.key(suffix), _cb)
+
+    def channel(self, suffix: str, *, capacity: int = 1024, ring: bool = False) -> Channel:
+        """Subscribe to ``suffix`` (wildcards allowed) through a :class:`Channel` that
+        the handling thread pulls from with ``recv(timeout)``: no callback thread and
+        no Python-side queue between Zenoh and the consumer (the 1 kHz loop's path)."""
+        return Channel(self, suffix, capacity, ring)
 
     def event(self, level: str, text: str, *, code: str | None = None, t: float | None = None,
               trial_id: str | None = None, data: dict | None = None) -> None:
@@ -195,10 +416,15 @@ class Bus:
                 log.warning("could not publish event (session closing?)")
 
     # --- control queryables -------------------------------------------------
-    def serve_control(self, service: str, handler: Callable[[str, dict], dict]):
+    def serve_control(self, service: str, handler: Callable[[str, dict], dict],
+                      on_reject: Callable[[str, Exception], None] | None = None):
         """Serve ``<service>/control``: decode + validate each ControlRequest,
         call ``handler(op, params)`` and reply with a ControlReply. Handler
-        exceptions become ``ok: false`` replies with the message."""
+        exceptions become ``ok: false`` replies with the message.
+
+        ``on_reject(op, exc)``, if given, is told of every refused request (an
+        invalid ControlRequest, or params the handler refused) and reports it
+        (the service counts it); without it an invalid request is only an event."""
         suffix = wire.CONTROL_KEYS[service]
         # Requests are handled on a worker thread, never on Zenoh's receive thread: a handler
         # that waits (the recorder's close waits for the last messages) must not stall the
@@ -222,9 +448,14 @@ class Bus:
                 data = handler(op, req.get("params", {}))
                 reply = {"ok": True, "op": op, "service": service, "data": data or {}}
             except InvalidMessage as exc:
-                self.event("warning", f"rejected control request: {exc}", code="rejected_message")
+                if on_reject is not None:
+                    on_reject(op, exc)
+                else:
+                    self.event("warning", f"rejected control request: {exc}", code="rejected_message")
                 reply = {"ok": False, "op": op, "service": service, "error": str(exc)}
             except (ValueError, KeyError, TypeError, ControlError) as exc:
+                if on_reject is not None:
+                    on_reject(op, exc)
                 reply = {"ok": False, "op": op, "service": service, "error": f"{type(exc).__name__}: {exc}"}
             except Exception as exc:
                 log.exception("control handler %s/%s crashed", service, op)
@@ -272,6 +503,72 @@ class Bus:
             if r.ok is not None:
                 found.add(str(r.ok.key_expr)[len(prefix):])
         return found
+
+    def watch_alive(self, callback: Callable[[str, bool], None]):
+        """Call ``callback(service, present)`` whenever a service's liveliness token
+        appears (True) or goes (False); tokens already up are reported at once.
+        Runs on a Zenoh thread. Returns the subscriber (undeclare it when done)."""
+        prefix = wire.alive_key(self.namespace, "")
+
+        def _cb(sample: zenoh.Sample) -> None:
+            try:
+                callback(str(sample.key_expr)[len(prefix):], sample.kind == zenoh.SampleKind.PUT)
+            except Exception:
+                log.exception("liveliness callback failed")
+
+        return self.session.liveliness().declare_subscriber(wire.alive_key(self.namespace, "*"), _cb, history=True)
+
+    # --- connectivity ------------------------------------------------------
+    def _linked(self) -> bool:
+        """True while the session reaches a router (client) or a router or peer (peer)."""
+        info = self.session.info
+        if any(True for _ in info.routers_zid()):
+            return True
+        return self.config.mode == "peer" and any(True for _ in info.peers_zid())
+
+    def watch_connectivity(self, interval: float = CONNECTIVITY_POLL_S) -> None:
+        """Watch, in a daemon thread, whether the session still reaches the network.
+
+        Polls the session's routers (and peers, in peer mode) every ``interval`` s. When
+        the last one goes after the session had been linked, logs and publishes a
+        ``bus_disconnected`` warning (it reaches others only if some link is left); when
+        a link is back, a ``bus_reconnected`` event with the outage's length. The figures
+        are kept in ``self.connectivity`` (services show them in op ``status``). Zenoh
+        itself re-dials a lost router (client mode: ``CLIENT_CONNECT_RETRY``).
+        """
+        if getattr(self, "_watcher", None) is not None:
+            return
+        self.connectivity: dict[str, Any] = {"linked": False, "disconnects": 0, "reconnects": 0,
+                                             "last_outage_s": None}
+
+        def loop() -> None:
+            ever, down_at = False, None
+            while not self._closed:
+                try:
+                    up = self._linked()
+                except Exception:  # session closing under us
+                    return
+                c = self.connectivity
+                if up and not c["linked"]:
+                    c["linked"] = True
+                    if down_at is not None:
+                        outage = time.monotonic() - down_at
+                        c["reconnects"] += 1
+                        c["last_outage_s"] = round(outage, 3)
+                        self.event("info", f"{self.source} reconnected to the bus after {outage:.1f} s",
+                                   code="bus_reconnected", data={"outage_s": round(outage, 3)})
+                    ever, down_at = True, None
+                elif not up and c["linked"]:
+                    c["linked"] = False
+                    down_at = time.monotonic()
+                    c["disconnects"] += 1
+                    if ever:
+                        self.event("warning", f"{self.source} lost the bus (no router or peer reachable); "
+                                   "Zenoh keeps re-dialling", code="bus_disconnected")
+                time.sleep(interval)
+
+        self._watcher = threading.Thread(target=loop, name="bus-connectivity", daemon=True)
+        self._watcher.start()
 
     def wait_alive(self, services: Iterable[str], timeout: float) -> set[str]:
         """Wait until every named service is alive; return the ones still missing."""

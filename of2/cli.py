@@ -218,6 +218,7 @@ def trial_tracking(
     timing: Annotated[Timing, typer.Option(help="lockstep (deterministic, fast) or realtime (1 kHz wall clock).")] = Timing.lockstep,
     seed: Annotated[int, typer.Option(min=0, help="Seed for encoder noise.")] = 0,
     encoder_noise: Annotated[float, typer.Option(min=0.0, max=0.1, help="Encoder noise σ (rad); 0 = off.")] = 0.0,
+    command_timeout: Annotated[float, typer.Option(min=0.001, max=60.0, help="Realtime timing: seconds without a command before the robot's watchdog holds the arm (Baxter: 0.2).")] = 0.2,
     spawn: Annotated[Spawn, typer.Option(help="auto: use running services if found, else start our own; always; never.")] = Spawn.auto,
     mode: Mode = "peer", connect: Connect = None, config: ZConfig = None, namespace: Namespace = DEFAULT_NS,
     json_out: Json = False,
@@ -234,7 +235,7 @@ def trial_tracking(
         spec = TrialSpec(kind="tracking", controller=controller.value, omega=speed, payload_kg=payload,
                          duration=duration, actuator=actuator.value, speed_ratio=speed_ratio,
                          pid_mode="raw" if raw else "position", timing=timing.value, seed=seed,
-                         encoder_noise_std=encoder_noise)
+                         encoder_noise_std=encoder_noise, command_timeout=command_timeout)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     cfg = bus_config(mode if not connect else ("client" if mode == "peer" else mode), connect, None, config, namespace)
@@ -248,7 +249,10 @@ def run_cli_trials(specs: list, cfg: BusConfig, out: Path, spawn: str, json_out:
     """Run trials in one session with a progress bar; print table or JSON."""
     from .trial import Session
 
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise fail(f"cannot create the output folder {out}: {exc.strerror or exc}")
     results = []
     try:
         with Session(cfg, out, spawn=spawn) as session, _progress() as prog:
@@ -269,6 +273,8 @@ def run_cli_trials(specs: list, cfg: BusConfig, out: Path, spawn: str, json_out:
 
 from .commands import recording as _recording  # noqa: E402  (replay, rerun, recover, view)
 _recording.register(app)
+from .commands import safety as _safety  # noqa: E402  (estop)
+_safety.register(app)
 
 
 def main() -> None:

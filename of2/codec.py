@@ -2,8 +2,11 @@
 
 Every payload received from the bus goes through :func:`decode`, which checks,
 in order: size (``MAX_PAYLOAD_BYTES``), msgpack well-formedness, the message's
-JSON Schema from ``schemas/`` (compiled once with fastjsonschema), and that
-every number is finite. A failure raises :class:`of2.errors.InvalidMessage`
+JSON Schema from ``schemas/`` and that every number is finite. The loop-rate
+stream types (:data:`FAST_TYPES`) are checked in one pass by
+:mod:`of2.fastcheck`, equivalent to the schema plus finiteness (a Hypothesis
+test against ``jsonschema`` shows it); the rest by the schema compiled with
+fastjsonschema, then a finiteness walk. A failure raises :class:`of2.errors.InvalidMessage`
 naming the message type and the reason; nothing half-decoded escapes.
 """
 
@@ -19,8 +22,14 @@ from typing import Any, Callable
 import fastjsonschema
 import msgpack
 
-from . import wire
+from . import fastcheck, wire
 from .errors import InvalidMessage
+
+# Validated with the one-pass checker of of2.fastcheck: the messages of the 1 kHz loop.
+FAST_TYPES = ("JointState", "JointCommand", "Reference", "ControllerTelemetry")
+
+# Control messages may carry a sampled trajectory: they get the larger size limit.
+_CONTROL_TYPES = (wire.CONTROL_REQUEST, wire.CONTROL_REPLY)
 
 _REPO_SCHEMAS = Path(__file__).resolve().parent.parent / "schemas"
 
@@ -71,8 +80,35 @@ def _all_finite(obj: Any) -> bool:
     return True
 
 
+@functools.lru_cache(maxsize=None)
+def _fast_checker(msg_type: str) -> Callable[[Any], None] | None:
+    """The one-pass schema + finiteness check of :mod:`of2.fastcheck` for the
+    message types that go by at the loop rate, or None (use the generic path)."""
+    if msg_type not in FAST_TYPES:
+        return None
+    try:
+        return fastcheck.compile_checker(schema(msg_type))
+    except fastcheck.Unsupported:  # a schema edit beyond the fast subset: stay correct, just slower
+        return None
+
+
 def validate(msg_type: str, msg: Any) -> dict:
-    """Check a decoded message against its schema and finiteness; return it."""
+    """Check a decoded message against its schema and finiteness; return it.
+
+    The stream types in :data:`FAST_TYPES` take :mod:`of2.fastcheck`'s one-pass
+    check, proven to accept exactly what the JSON Schema plus the finiteness
+    rule accept (tests/test_fastcheck.py); values outside the msgpack/JSON
+    domain, and every other type, take the compiled JSON Schema.
+    """
+    fast = _fast_checker(msg_type)
+    if fast is not None:
+        try:
+            fast(msg)
+            return msg
+        except fastcheck.Reject as exc:
+            raise InvalidMessage(msg_type, str(exc)) from None
+        except fastcheck.Unsure:
+            pass
     try:
         _validator(msg_type)(msg)
     except fastjsonschema.JsonSchemaValueException as exc:
@@ -90,8 +126,9 @@ def encode(msg: dict) -> bytes:
 def decode(msg_type: str, payload: bytes | bytearray | memoryview) -> dict:
     """Bytes from the bus → validated message map, or InvalidMessage."""
     n = len(payload)
-    if n > wire.MAX_PAYLOAD_BYTES:
-        raise InvalidMessage(msg_type, f"payload of {n} bytes exceeds the {wire.MAX_PAYLOAD_BYTES}-byte limit")
+    limit = wire.MAX_CONTROL_PAYLOAD_BYTES if msg_type in _CONTROL_TYPES else wire.MAX_PAYLOAD_BYTES
+    if n > limit:
+        raise InvalidMessage(msg_type, f"payload of {n} bytes exceeds the {limit}-byte limit")
     try:
         msg = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types for garbage
@@ -102,6 +139,23 @@ def decode(msg_type: str, payload: bytes | bytearray | memoryview) -> dict:
 def to_json(msg: dict) -> bytes:
     """Compact JSON of a validated message (MCAP message encoding ``json``).
 
-    Python's float repr round-trips float64 exactly, so nothing is lost.
+    Floats are written in their shortest round-tripping form, so float64 comes back
+    exactly. ``msg`` must have passed :func:`validate` (every number finite): orjson,
+    used when installed (~1.5 µs for a JointState against ~20 µs), would write a NaN
+    as null where the fallback raises ValueError. Values JSON cannot hold (bytes,
+    integers beyond 64 bits, non-string keys) raise TypeError either way.
     """
-    return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+    if _orjson is not None:
+        # numpy scalars (a float subclass orjson refuses otherwise) are written as numbers,
+        # as the json fallback does.
+        return _orjson.dumps(msg, option=_orjson.OPT_SERIALIZE_NUMPY)
+    return _JSON.encode(msg).encode()
+
+
+try:
+    import orjson as _orjson
+except ImportError:  # pragma: no cover - a dependency; the fallback is only slower
+    _orjson = None
+# One encoder for every message: json.dumps with options builds a new JSONEncoder per
+# call, which costs as much as encoding a JointState.
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)

@@ -9,12 +9,13 @@ from pathlib import Path
 from typing import Annotated, Any, Optional
 
 import typer
+import zenoh
 from rich.console import Console
 
 from . import wire
 from .bus import BusConfig
 
-console = Console(stderr=True)  # human output on stderr, so --json stdout stays machine-readable
+console = Console(stderr=True, soft_wrap=True)  # no hard wraps in messages; human output on stderr, so --json stdout stays machine-readable
 
 Mode = Annotated[str, typer.Option("--mode", envvar="OF2_MODE",
                                    help="Zenoh mode of this process: peer or client (router only for `of2 router`).")]
@@ -33,7 +34,20 @@ Json = Annotated[bool, typer.Option("--json", help="Print one JSON object on std
 
 def bus_config(mode: str, connect: list[str] | None, listen: list[str] | None, config: Path | None,
                namespace: str) -> BusConfig:
-    """BusConfig from CLI flags; bad values become a usage error naming the flag."""
+    """BusConfig from CLI flags; bad values become a usage error naming the flag.
+
+    With ``--config``, a file that says ``mode: "client"`` (the secure profile's client
+    files) is not overridden by the default ``peer``: the file's mode is used unless
+    ``--mode`` asks for client or router explicitly.
+    """
+    if config is not None:
+        try:
+            file_mode = json.loads(zenoh.Config.from_file(str(config)).get_json("mode"))
+        except (zenoh.ZError, ValueError) as exc:
+            raise typer.BadParameter(f"{config} is not a readable Zenoh configuration: {exc}",
+                                     param_hint="--config") from None
+        if mode == "peer" and file_mode in ("client", "router"):
+            mode = file_mode
     try:
         return BusConfig(mode=mode, connect=tuple(connect or ()), listen=tuple(listen or ()),
                          config_file=config, namespace=namespace)

@@ -15,7 +15,7 @@ from typing import Any
 from .bus import Bus
 from .errors import InvalidMessage
 
-# At most this many rejection events per second per service; the rest are counted.
+# At most this many rejection events per second per service and key; the rest are only counted.
 REJECT_EVENTS_PER_S = 20
 
 
@@ -29,7 +29,8 @@ class Service:
         self.counters: collections.Counter[str] = collections.Counter()
         self.rejected: collections.Counter[str] = collections.Counter()
         self._stop = threading.Event()
-        self._reject_window = (0.0, 0)
+        self._reject_windows: dict[str, tuple[float, int]] = {}  # per key: (window start, events in it)
+        self._reject_lock = threading.Lock()  # rejections come from Zenoh, loop and writer threads
         self._lock = threading.RLock()
         self._ctl = None
         self._token = None
@@ -37,33 +38,51 @@ class Service:
     def start_serving(self) -> None:
         """Declare the control queryable and the liveliness token (last, so a
         service is only seen alive once it can answer)."""
-        self._ctl = self.bus.serve_control(self.name, self._dispatch)
+        self._ctl = self.bus.serve_control(self.name, self._dispatch, on_reject=self._reject_control)
         self._token = self.bus.declare_alive(self.name)
+        watch = getattr(self.bus, "watch_connectivity", None)  # a scripted test bus may not have one
+        if watch is not None:
+            watch()
         self.bus.event("info", f"{self.name} service up", code="service_up")
+
+    def _reject_control(self, op: str, exc: Exception) -> None:
+        """A control request that was invalid, or whose params the handler refused."""
+        from . import wire
+
+        what = exc if isinstance(exc, InvalidMessage) else f"refused {op!r}: {type(exc).__name__}: {exc}"
+        self.reject(wire.CONTROL_KEYS[self.name], what, op=op)
 
     def _dispatch(self, op: str, params: dict) -> dict:
         handler = getattr(self, f"op_{op}", None)
         if handler is None:
             raise ValueError(f"the {self.name} service does not support {op!r}")
+        if not _json_like(params):
+            raise ValueError("params must hold JSON values only (no binary or extension types)")
         with self._lock:
             return handler(params) or {}
 
     def op_status(self, params: dict) -> dict:
-        return {"service": self.name, "counters": dict(self.counters), "rejected": dict(self.rejected)}
+        return {"service": self.name, "counters": dict(self.counters), "rejected": dict(self.rejected),
+                "bus": dict(getattr(self.bus, "connectivity", {}))}
+
+    def rejected_since(self, mark: "collections.Counter[str]") -> dict[str, int]:
+        """Rejections per key since ``mark`` (a copy of :attr:`rejected` taken at a trial's start)."""
+        return {k: n - mark.get(k, 0) for k, n in self.rejected.items() if n - mark.get(k, 0) > 0}
 
     def reject(self, key_suffix: str, exc: InvalidMessage | str, **data: Any) -> None:
         """Count a rejected input and report it on ``events`` (rate-limited)."""
-        self.rejected[key_suffix] += 1
-        now = time.monotonic()
-        start, n = self._reject_window
-        if now - start >= 1.0:
-            start, n = now, 0
-        n += 1
-        self._reject_window = (start, n)
+        with self._reject_lock:
+            self.rejected[key_suffix] += 1
+            count = self.rejected[key_suffix]
+            now = time.monotonic()
+            start, n = self._reject_windows.get(key_suffix, (0.0, 0))
+            if now - start >= 1.0:
+                start, n = now, 0
+            n += 1
+            self._reject_windows[key_suffix] = (start, n)
         if n <= REJECT_EVENTS_PER_S:
-            self.bus.event("warning", f"{self.name} rejected a message on {key_suffix}: {exc}",
-                           code="rejected_message",
-                           data={"key": key_suffix, "count": self.rejected[key_suffix], **data})
+            self.bus.event("warning", f"{self.name} rejected a message on {key_suffix}: {str(exc)[:1000]}",
+                           code="rejected_message", data={"key": key_suffix, "count": count, **data})
 
     def run(self) -> None:
         """Block until :meth:`stop`."""
@@ -81,6 +100,20 @@ class Service:
                 except Exception:
                     pass
         self._token = self._ctl = None
+
+
+def _json_like(obj: Any, depth: int = 0) -> bool:
+    """True when ``obj`` is made of JSON values only (msgpack also carries bytes and
+    extension types, which params, metadata and recordings cannot hold)."""
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return True
+    if depth > 64:
+        return False
+    if isinstance(obj, (list, tuple)):
+        return all(_json_like(v, depth + 1) for v in obj)
+    if isinstance(obj, dict):
+        return all(isinstance(k, str) and _json_like(v, depth + 1) for k, v in obj.items())
+    return False
 
 
 def require_vector(params: dict, name: str, n: int = 7, default: Any = None) -> list[float]:

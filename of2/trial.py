@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import platform
+import queue
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -22,7 +23,7 @@ import numpy as np
 import of2
 from . import analysis, robot, wire
 from .bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
-from .errors import ServiceUnavailable, TrialFailed
+from .errors import ControlError, ServiceUnavailable, TrialFailed
 from .local import LocalServices
 
 CONTROLLERS = ("of2", "pid")
@@ -55,6 +56,8 @@ class TrialSpec:
     gains: dict | None = None
     trajectory: dict | None = None
     label: str = ""
+    pick_object: bool = False  # the pick-and-place object on the table (experiment 3)
+    scenario: dict | None = None  # sim-side pushes/grasps/teaching (services/sim/scenario.py ScenarioSpec)
 
     def __post_init__(self) -> None:
         def bad(msg: str) -> None:
@@ -79,6 +82,17 @@ class TrialSpec:
         q0 = np.asarray(self.q0, dtype=float)
         if not np.all(np.isfinite(q0)) or np.any(q0 < robot.POSITION_LOWER) or np.any(q0 > robot.POSITION_UPPER):
             bad(f"q0 {self.q0} is outside the joint limits")
+        if not isinstance(self.pick_object, bool) or not (self.scenario is None or isinstance(self.scenario, dict)):
+            bad("pick_object must be true/false and scenario a map (or None)")
+        if self.gains is not None:
+            from services.controller.of2_law import OF2Gains  # the controller's own check, here at the boundary
+
+            if not isinstance(self.gains, dict):
+                bad(f"gains must be a map such as {{'k2': 30, 'kd': 1, 'k1': [...]}}, not {self.gains!r}")
+            try:
+                OF2Gains.from_dict(self.gains)
+            except (TypeError, ValueError) as exc:
+                bad(f"gains {self.gains} are not usable: {exc}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -134,7 +148,8 @@ def software_versions() -> dict[str, str]:
 
 def sim_config(spec: TrialSpec) -> dict:
     return {"actuator": spec.actuator, "payload_kg": float(spec.payload_kg), "speed_ratio": float(spec.speed_ratio),
-            "encoder_noise_std": float(spec.encoder_noise_std), "seed": int(spec.seed)}
+            "encoder_noise_std": float(spec.encoder_noise_std), "seed": int(spec.seed),
+            **({"pick_object": True} if spec.pick_object else {})}
 
 
 def run_trial(spec: TrialSpec, bus: Bus, *, progress: Callable[[float, float], None] | None = None,
@@ -166,19 +181,38 @@ def run_trial(spec: TrialSpec, bus: Bus, *, progress: Callable[[float, float], N
     try:
         rec = bus.request("recorder", "open", {"name": name, "t0_ns": t0_ns, "trial_id": trial_id, "metadata": meta})
         opened = True
-        ctl = bus.request("controller", "configure", {"controller": spec.controller, "trial_id": trial_id,
-                                                       "trajectory": spec.trajectory_spec(), "gains": spec.gains,
-                                                       "pid_mode": spec.pid_mode})
+        ctl_params = {"controller": spec.controller, "trial_id": trial_id, "trajectory": spec.trajectory_spec(),
+                      "gains": spec.gains, "pid_mode": spec.pid_mode}
+        ctl = bus.request("controller", "configure", ctl_params)
         meta_sim = bus.request("sim", "reset", {"q0": list(spec.q0), "config": sim_config(spec)})
         bus.request("controller", "start", {})
         bus.request("sim", "start", {"trial_id": trial_id, "duration": spec.duration, "timing": spec.timing,
-                                     "command_timeout": spec.command_timeout})
-        summary = _follow(bus, spec, progress, service_check)
-        ctl_stop = bus.request("controller", "stop", {})
-        expected = {wire.JOINT_STATES: summary["published"], wire.JOINT_COMMAND: ctl_stop["published"],
-                    wire.REFERENCE: ctl_stop["published"], wire.TELEMETRY: ctl_stop["published"]}
+                                     "command_timeout": spec.command_timeout,
+                                     **({"scenario": spec.scenario} if spec.scenario is not None else {})})
+        def rearm() -> None:  # a restarted controller: the same trial, its law reset (e(0) at its first step)
+            bus.request("controller", "configure", ctl_params)
+            bus.request("controller", "start", {})
+
+        watch: dict[str, Any] = {"faults": [], "present": True}
+        summary = _follow(bus, spec, progress, service_check, rearm=rearm, watch=watch)
+        faults = watch["faults"]
+        ctl_stop: dict[str, Any] = {"published": None}
+        if watch["present"]:
+            try:
+                ctl_stop = bus.request("controller", "stop", {})
+            except ServiceUnavailable as exc:
+                faults.append(f"controller did not answer stop: {exc}")
+        else:
+            faults.append("controller absent at the end of the trial")
+        expected = {wire.JOINT_STATES: summary["published"]}
+        if ctl_stop["published"] is not None:
+            expected.update({wire.JOINT_COMMAND: ctl_stop["published"], wire.REFERENCE: ctl_stop["published"],
+                             wire.TELEMETRY: ctl_stop["published"]})
+        if "scenario" in summary:
+            expected[wire.CONTACTS] = summary["scenario"]["contacts_published"]
         closed = bus.request("recorder", "close", {"expected": expected, "wait_s": 15.0,
                                                    "extra": {"sim": summary, "controller": ctl_stop,
+                                                             "faults": faults,
                                                              "sim_config": meta_sim.get("config", {}),
                                                              "controller_config": ctl}}, timeout=30.0)
         opened = False
@@ -203,13 +237,19 @@ def run_trial(spec: TrialSpec, bus: Bus, *, progress: Callable[[float, float], N
     data = analysis.read_trial(path)
     result = TrialResult(spec=spec, trial_id=trial_id, path=path, metrics=analysis.tracking_metrics(data),
                          sim_summary=summary, recorder=closed, wall_s=wall)
-    result.problems = find_problems(summary, closed, expected)
+    result.problems = find_problems(summary, closed, expected, controller=ctl_stop, faults=faults)
     return result
 
 
-def find_problems(summary: dict, closed: dict, expected: dict) -> list[str]:
-    """Everything that makes a trial's data incomplete or suspect."""
-    problems = []
+def find_problems(summary: dict, closed: dict, expected: dict, *, controller: dict | None = None,
+                  faults: list[str] | None = None) -> list[str]:
+    """Everything that makes a trial's data incomplete or suspect.
+
+    ``summary`` is the sim's trial summary, ``closed`` the recorder's answer to close,
+    ``expected`` the message counts the publishers reported, ``controller`` the
+    controller's answer to stop, ``faults`` what the orchestrator saw (services lost).
+    """
+    problems = [f"fault: {f}" for f in faults or ()]
     for suffix, st in closed["channels"].items():
         if st["gaps"]:
             problems.append(f"{suffix}: {st['gaps']} message(s) missing (sequence gaps)")
@@ -218,10 +258,13 @@ def find_problems(summary: dict, closed: dict, expected: dict) -> list[str]:
         want = expected.get(suffix)
         if want is not None and st["count"] < want:
             problems.append(f"{suffix}: recorded {st['count']} of {want} published messages")
-    for where, rej in (("sim", summary.get("rejected", {})), ("recorder", closed.get("rejected", {}))):
+    for where, rej in (("sim", summary.get("rejected", {})), ("recorder", closed.get("rejected", {})),
+                       ("controller", (controller or {}).get("rejected", {}))):
         for key, n in rej.items():
             if n:
                 problems.append(f"{where} rejected {n} message(s) on {key}")
+    if summary.get("estop"):
+        problems.append("sim: emergency stop engaged during the trial (the arm held its angles from then on)")
     if summary.get("missed"):
         problems.append(f"sim: {summary['missed']} step(s) without their command"
                         f" (watchdog trips: {summary.get('watchdog_trips', 0)})")
@@ -230,15 +273,64 @@ def find_problems(summary: dict, closed: dict, expected: dict) -> list[str]:
     return problems
 
 
-def _follow(bus: Bus, spec: TrialSpec, progress, service_check) -> dict:
-    """Poll the sim until its trial is done; return the sim's summary."""
+def _follow(bus: Bus, spec: TrialSpec, progress, service_check, *, rearm: Callable[[], None] | None = None,
+            watch: dict | None = None) -> dict:
+    """Poll the sim until its trial is done; return the sim's summary.
+
+    Meanwhile it watches the services' liveliness tokens. A service that goes is noted in
+    ``watch["faults"]`` (with the sim time); the sim's watchdog holds the arm if it was the
+    controller. When the controller's token comes back (a restarted process), ``rearm()``
+    configures and starts it again for this trial; the sim leaves its hold at the first
+    command that answers its current state. ``watch["present"]`` says whether the
+    controller is there at the end.
+    """
+    watch = watch if watch is not None else {"faults": [], "present": True}
+    seen: "queue.SimpleQueue[tuple[str, bool, float]]" = queue.SimpleQueue()
+    token_sub = bus.watch_alive(lambda name, up: seen.put((name, up, time.monotonic())))
+    try:
+        return _follow_sim(bus, spec, progress, service_check, rearm, watch, seen)
+    finally:
+        try:
+            token_sub.undeclare()
+        except Exception:
+            pass
+
+
+def _follow_sim(bus: Bus, spec: TrialSpec, progress, service_check, rearm, watch: dict, seen) -> dict:
     wall_limit = spec.duration * 50 + 60  # a stuck trial must not hang the CLI
     t_end = time.monotonic() + wall_limit
+    gone: dict[str, float] = {}
+    t_sim = 0.0
     while True:
         if service_check is not None:
             service_check()
+        while True:
+            try:
+                name, up, when = seen.get_nowait()
+            except queue.Empty:
+                break
+            if not up and name not in gone and name in wire.SERVICES:
+                gone[name] = when
+                watch["faults"].append(f"{name} lost at t≈{t_sim:.3f} s (sim time)")
+                if name == "controller":
+                    watch["present"] = False
+            elif up and name in gone:
+                away = when - gone.pop(name)
+                if name == "controller":
+                    watch["present"] = True
+                    note = f"controller back after {away:.1f} s"
+                    if rearm is not None:
+                        try:
+                            rearm()
+                            note += f"; configured and started again at t≈{t_sim:.3f} s"
+                        except (ServiceUnavailable, ControlError) as exc:
+                            note += f"; could not re-arm it: {exc}"
+                    watch["faults"].append(note)
+                else:
+                    watch["faults"].append(f"{name} back after {away:.1f} s")
         st = bus.request("sim", "status", {}, timeout=5.0)
         summ = st["summary"]
+        t_sim = float(summ.get("t", 0.0))
         if progress is not None:
             progress(summ.get("t", 0.0), spec.duration)
         if summ.get("done"):

@@ -14,6 +14,7 @@ JOINT_COMMAND = "baxter/right/joint_command"
 REFERENCE = "baxter/right/reference"
 TELEMETRY = "controller/right/telemetry"
 EVENTS = "events"
+CONTACTS = "baxter/right/contacts"  # sim → all, each step of a trial whose scenario asks for it
 SIM_CONTROL = "sim/control"
 CONTROLLER_CONTROL = "controller/control"
 RECORDER_CONTROL = "recorder/control"
@@ -27,7 +28,7 @@ CONTROL_KEYS = {
 }
 
 # Streams published with pub/sub (the recorder records each as one channel).
-STREAM_KEYS = (JOINT_STATES, JOINT_COMMAND, REFERENCE, TELEMETRY, EVENTS)
+STREAM_KEYS = (JOINT_STATES, JOINT_COMMAND, REFERENCE, TELEMETRY, EVENTS, CONTACTS)
 
 # Message type carried on each stream key: the schema file is schemas/<type>.json.
 MESSAGE_TYPE = {
@@ -36,6 +37,7 @@ MESSAGE_TYPE = {
     REFERENCE: "Reference",
     TELEMETRY: "ControllerTelemetry",
     EVENTS: "Event",
+    CONTACTS: "ContactState",
 }
 CONTROL_REQUEST = "ControlRequest"
 CONTROL_REPLY = "ControlReply"
@@ -57,6 +59,9 @@ WIRE_ENCODING = "msgpack"  # payloads on the bus
 MCAP_SCHEMA_ENCODING = "jsonschema"
 MCAP_MESSAGE_ENCODING = "json"  # Foxglove/Lichtblick decode JSON, not msgpack
 MAX_PAYLOAD_BYTES = 64 * 1024  # anything larger is rejected before decoding
+# ControlRequest / ControlReply only: a replayed demonstration (a sampled trajectory)
+# travels in the controller's configure request and the recorder's metadata.
+MAX_CONTROL_PAYLOAD_BYTES = 4 * 1024 * 1024
 
 # --- control operations ----------------------------------------------------
 CONTROL_OPS = ("status", "reset", "configure", "start", "stop", "open", "close", "estop")

@@ -15,6 +15,11 @@ the controller's internal signals go out on their own keys for recording.
 
 from __future__ import annotations
 
+import logging
+import math
+import threading
+import time
+
 import numpy as np
 
 from of2 import codec, robot, wire
@@ -28,6 +33,11 @@ from .trajectories import from_spec
 CONTROLLERS = ("of2", "pid")
 PID_MODES = {"position": wire.POSITION_MODE, "raw": wire.RAW_POSITION_MODE}
 NAMES = list(robot.JOINT_NAMES)
+# JointStates the bus may hold for the controller before Zenoh pushes back on the sim.
+STATE_CHANNEL_CAPACITY = 256
+ANSWER_TIMES = 1 << 16
+log = logging.getLogger(__name__)
+_NEG_EFFORT_LIMIT = -robot.EFFORT_LIMIT
 
 
 class ControllerService(Service):
@@ -43,11 +53,30 @@ class ControllerService(Service):
         self.armed = False
         self.last_seq = -1
         self.published = 0
+        # State in → command handed to Zenoh, s, for the last ANSWER_TIMES states (op stop reports it).
+        self._answer_s = np.zeros(ANSWER_TIMES)
+        self._t_cmd = 0.0
         self._cmd_pub = bus.publisher(wire.JOINT_COMMAND, express=True, realtime=True)
         self._ref_pub = bus.publisher(wire.REFERENCE, express=False)
         self._tel_pub = bus.publisher(wire.TELEMETRY, express=False)
-        self._state_sub = bus.subscribe(wire.JOINT_STATES, self._on_state)
+        # JointStates are pulled by a thread of our own straight from Zenoh's channel (no
+        # callback thread, no Python queue): the state → command path is the loop's latency.
+        self._state_sub = bus.channel(wire.JOINT_STATES, capacity=STATE_CHANNEL_CAPACITY)
+        self._rx = threading.Thread(target=self._receive, name="controller-rx", daemon=True)
+        self._rx.start()
         self.start_serving()
+
+    def _receive(self) -> None:
+        """Answer every JointState until the bus closes."""
+        for key, payload in self._state_sub:
+            t0 = time.perf_counter()
+            n = self.published
+            try:
+                self._on_state(key, payload)
+            except Exception:  # a bug must not stop the controller answering
+                log.exception("handling a joint state failed")
+            if self.published != n:
+                self._answer_s[n % ANSWER_TIMES] = self._t_cmd - t0
 
     # --- control ops ------------------------------------------------------------
     def op_configure(self, params: dict) -> dict:
@@ -59,11 +88,12 @@ class ControllerService(Service):
         pid_mode = params.get("pid_mode", "position")
         if pid_mode not in PID_MODES:
             raise ValueError(f"pid_mode must be one of {tuple(PID_MODES)}, not {pid_mode!r}")
+        law = OF2Law(gains, dt=float(params.get("dt", 0.001)))  # refused params change nothing
         with self._lock:
             self.armed = False
             self.kind = kind
             self.trajectory = traj
-            self.law = OF2Law(gains, dt=float(params.get("dt", 0.001)))
+            self.law = law
             self.pid_mode = PID_MODES[pid_mode]
             self.trial_id = str(params.get("trial_id", ""))[:128]
         return {"controller": kind, "gains": gains.to_dict(), "trajectory": traj.to_spec(),
@@ -75,12 +105,18 @@ class ControllerService(Service):
         self.law.reset()
         self.last_seq = -1
         self.published = 0
+        self._answer_s[:] = 0.0
+        self._rejected_mark = self.rejected.copy()
         self.armed = True
         return {"armed": True}
 
     def op_stop(self, params: dict) -> dict:
         self.armed = False
-        return {"published": self.published, "last_seq": self.last_seq}
+        us = self._answer_s[:min(self.published, ANSWER_TIMES)] * 1e6
+        answer = ({"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
+                   "n": int(us.size)} if us.size else {})
+        return {"published": self.published, "last_seq": self.last_seq,
+                "rejected": self.rejected_since(getattr(self, "_rejected_mark", {})), "answer_us": answer}
 
     def op_status(self, params: dict) -> dict:
         base = super().op_status(params)
@@ -111,26 +147,33 @@ class ControllerService(Service):
     def _answer(self, st: dict) -> None:
         k, t = st["seq"], st["t"]
         q = np.asarray(st["position"], dtype=float)  # positions only: observer-free
-        q_d, qd_d = self.trajectory.q_d(t), self.trajectory.qd_d(t)
+        ref = self.trajectory.sample(t)  # one evaluation for q_d and q̇_d
+        q_d, qd_d = ref.q, ref.qd
         base = {"seq": k, "t": t, "trial_id": self.trial_id}
         if self.kind == "of2":
             tau = self.law.step(q, q_d)
-            if not np.all(np.isfinite(tau)):
+            # τ·τ is finite for any sane torque (one dot product); only when it is not does
+            # the exact element-wise test decide.
+            if not math.isfinite(tau.dot(tau)) and not np.isfinite(tau).all():
                 # Never send it: the sim's watchdog will hold the arm.
                 self.bus.event("error", f"OF² produced a non-finite torque at step {k}; command withheld",
                                code="nonfinite_torque", t=t, trial_id=self.trial_id)
                 return
-            tau = np.clip(tau, -robot.EFFORT_LIMIT, robot.EFFORT_LIMIT)
-            cmd = {**base, "mode": wire.TORQUE_MODE, "names": NAMES, "command": tau.tolist()}
-            self._cmd_pub.put(cmd)
+            np.maximum(tau, _NEG_EFFORT_LIMIT, out=tau)  # = np.clip for finite τ, in place (τ is ours)
+            np.minimum(tau, robot.EFFORT_LIMIT, out=tau)
+            tau_l = tau.tolist()
+            self._cmd_pub.put({**base, "mode": wire.TORQUE_MODE, "names": NAMES, "command": tau_l})
+            self._t_cmd = time.perf_counter()
+            # Off the critical path from here: the sim is already stepping with the command.
             tel = self.law.telemetry()
             self._tel_pub.put({**base, "controller": "of2", "e": tel.e.tolist(), "e_f": tel.e_f.tolist(),
                                "r_f": tel.r_f.tolist(), "p": tel.p.tolist(), "tau_d_hat": tel.tau_d_hat.tolist(),
-                               "sgn": tel.sgn.tolist(), "tau": tau.tolist(),
-                               "mode": wire.TORQUE_MODE, "command": tau.tolist()})
+                               "sgn": tel.sgn.tolist(), "tau": tau_l,
+                               "mode": wire.TORQUE_MODE, "command": tau_l})
         else:
             target = np.clip(q_d, robot.POSITION_LOWER, robot.POSITION_UPPER)
             self._cmd_pub.put({**base, "mode": self.pid_mode, "names": NAMES, "command": target.tolist()})
+            self._t_cmd = time.perf_counter()
             self._tel_pub.put({**base, "controller": "pid", "e": (q_d - q).tolist(), "mode": self.pid_mode,
                                "command": target.tolist()})
         self.published += 1

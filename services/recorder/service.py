@@ -9,6 +9,7 @@ per-channel counts and sequence gaps in its metadata.
 
 from __future__ import annotations
 
+import logging
 import queue
 import re
 import threading
@@ -18,11 +19,16 @@ from typing import Any
 
 from of2 import codec, wire
 from of2.bus import Bus
-from of2.errors import InvalidMessage
+from of2.errors import InvalidMessage, ServiceUnavailable
 from of2.service import Service, require_number
 
 from .writer import TrialWriter
 
+log = logging.getLogger(__name__)
+# Samples the recorder's FIFO holds before Zenoh pushes back on publishers: 2^16 is
+# about 3 s of the lockstep loop at 5x real time (4 messages a step), ~40 MB at most.
+CHANNEL_CAPACITY = 1 << 16
+IDLE_POLL_S = 0.001
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}\.mcap$")
 
 
@@ -33,7 +39,11 @@ class RecorderService(Service):
         super().__init__(bus)
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self._q: "queue.SimpleQueue[tuple[str, bytes] | None]" = queue.SimpleQueue()
+        # Zenoh's receiving thread pushes every sample into this FIFO without taking the GIL,
+        # so a busy writer thread never stalls the network; it drops nothing (a full FIFO
+        # makes Zenoh push back on the publishers instead), and ChannelStats counts any gap.
+        self._sub = bus.channel("**", capacity=CHANNEL_CAPACITY)
+        self._stopping = threading.Event()
         self._writer: TrialWriter | None = None
         self._file = None
         self.path: Path | None = None
@@ -41,24 +51,42 @@ class RecorderService(Service):
         self._wlock = threading.Lock()
         self._thread = threading.Thread(target=self._drain, name="recorder-writer", daemon=True)
         self._thread.start()
-        self._sub = bus.subscribe("**", self._on_sample)
         self.start_serving()
 
-    def _on_sample(self, full_key: str, payload: bytes) -> None:
-        self._q.put((full_key, payload))
+    def _next(self, stop_by: list) -> tuple[str, bytes] | None:
+        """The next sample; None when idle for a moment; raises StopIteration once
+        stopping and the channel is empty (or after 2 s of stopping)."""
+        try:
+            if not self._stopping.is_set():
+                item = self._sub.try_recv()
+                if item is None:
+                    # Idle for now: look again in a millisecond and then drain everything that
+                    # came meanwhile. One wake-up a millisecond instead of one per message
+                    # saves the 2-core machine ~10 µs of CPU per message (the FIFO holds them).
+                    time.sleep(IDLE_POLL_S)
+                return item
+            if not stop_by:
+                stop_by.append(time.monotonic() + 2.0)
+            item = self._sub.try_recv()
+        except ServiceUnavailable:  # the session closed under us
+            raise StopIteration from None
+        if item is None or time.monotonic() > stop_by[0]:
+            raise StopIteration
+        return item
 
     def _drain(self) -> None:
         prefix = self.bus.namespace + "/"
+        stop_by: list = []
         while True:
             try:
-                item = self._q.get(timeout=0.05)
-            except queue.Empty:
+                item = self._next(stop_by)
+            except StopIteration:
+                return
+            if item is None:
                 with self._wlock:
                     if self._writer is not None:
                         self._writer.maybe_flush()
                 continue
-            if item is None:
-                return
             full_key, payload = item
             suffix = full_key[len(prefix):] if full_key.startswith(prefix) else None
             msg_type = wire.MESSAGE_TYPE.get(suffix) if suffix else None
@@ -67,14 +95,24 @@ class RecorderService(Service):
                 continue
             try:
                 msg = codec.decode(msg_type, payload)
+                data = codec.to_json(msg)
             except InvalidMessage as exc:
                 self.reject(suffix, exc)
+                continue
+            except (TypeError, ValueError) as exc:  # binary or extension values: valid msgpack, not JSON
+                self.reject(suffix, f"not representable as JSON ({type(exc).__name__}: {exc})")
                 continue
             with self._wlock:
                 if self._writer is None:
                     self.counters["unrecorded"] += 1
                     continue
-                self._writer.write(suffix, msg)
+                try:
+                    self._writer.write(suffix, msg, json_bytes=data)
+                except Exception as exc:  # the writer thread must outlive any one message
+                    self.counters["write_errors"] += 1
+                    log.exception("could not record a message on %s", suffix)
+                    self.bus.event("error", f"recorder could not write a message on {suffix}: {exc}",
+                                   code="write_error")
 
     # --- control ops -------------------------------------------------------------
     def op_open(self, params: dict) -> dict:
@@ -95,6 +133,7 @@ class RecorderService(Service):
             self._writer = TrialWriter(self._file, self.bus.namespace, t0_ns, trial_metadata=meta)
             self.path = path
             self.trial_id = str(params.get("trial_id", ""))
+            self._rejected_mark = self.rejected.copy()  # the file's metadata counts this recording's only
         self.bus.event("info", f"recording {path}", code="recording_open", trial_id=self.trial_id)
         return {"path": str(path.resolve())}
 
@@ -119,13 +158,14 @@ class RecorderService(Service):
         with self._wlock:
             if self._writer is None:
                 raise ValueError("no recording is open")
-            extra = {**extra, "rejected": dict(self.rejected), "trial_id": self.trial_id}
+            rejected = self.rejected_since(getattr(self, "_rejected_mark", {}))
+            extra = {**extra, "rejected": rejected, "trial_id": self.trial_id}
             channels = self._writer.finish(extra)
             self._file.close()
             path = self.path
             self._writer = self._file = self.path = None
         self.bus.event("info", f"recording finished: {path}", code="recording_closed", trial_id=self.trial_id)
-        return {"path": str(path.resolve()), "channels": channels, "rejected": dict(self.rejected)}
+        return {"path": str(path.resolve()), "channels": channels, "rejected": rejected}
 
     def op_status(self, params: dict) -> dict:
         base = super().op_status(params)
@@ -137,18 +177,13 @@ class RecorderService(Service):
     def close(self) -> None:
         """Finish any open file (normal stop, SIGINT, SIGTERM), then leave the bus."""
         super().close()
-        try:
-            self._sub.undeclare()
-        except Exception:
-            pass
-        # Let the writer thread write what is already queued.
-        deadline = time.monotonic() + 2.0
-        while not self._q.empty() and time.monotonic() < deadline:
-            time.sleep(0.01)
+        # Let the writer thread write what is already queued (at most 2 s), then finish the file.
+        self._stopping.set()
+        self._thread.join(timeout=3.0)
         with self._wlock:
             open_now = self._writer is not None
         if open_now:
             self._finish({"closed_by": "shutdown"})
-        self._q.put(None)
-        self._thread.join(timeout=2.0)
+        if not self._thread.is_alive():
+            self._sub.close()
 

@@ -34,10 +34,18 @@ from of2.errors import InvalidMessage
 from of2.service import Service, require_number, require_vector
 
 from .physics import BaxterSim, SimConfig
+from .scenario import Scenario, ScenarioSpec
 
 TIMINGS = ("lockstep", "realtime")
 LOCKSTEP_TIMEOUT = 1.0  # s of wall time a lockstep step waits for its command before the watchdog trips
 NAMES = list(robot.JOINT_NAMES)
+
+
+# JointCommands the bus may hold for the sim (a lockstep loop has at most a few in flight).
+COMMAND_CHANNEL_CAPACITY = 256
+# _spin_until sleeps until this long before its deadline, then spins (with the timer
+# slack lowered, a sleep ends within ~20-70 µs of its target; the spin absorbs that).
+SPIN_S = 0.00015
 
 
 def _spin_until(deadline: float) -> float:
@@ -47,8 +55,66 @@ def _spin_until(deadline: float) -> float:
         left = deadline - now
         if left <= 0:
             return now
-        if left > 0.0006:
-            time.sleep(left - 0.0005)
+        if left > SPIN_S + 0.0001:
+            time.sleep(left - SPIN_S)
+
+
+def _fine_timer_slack() -> None:
+    """Ask Linux to end this thread's sleeps within 1 µs of their target instead of the
+    default 50 µs slack (prctl PR_SET_TIMERSLACK); a no-op where that is unavailable."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK = 29, 1 ns
+    except (OSError, AttributeError):
+        pass
+
+
+def _percentiles_us(seconds: np.ndarray) -> dict:
+    """p50/p99/max of durations in s, in µs (zeros for an empty array)."""
+    if seconds.size == 0:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0, "n": 0}
+    us = seconds * 1e6
+    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
+            "n": int(us.size)}
+
+
+class _CommandInbox:
+    """JointCommands pulled by the sim loop's own thread straight from the bus channel.
+
+    Decoding and validation happen here, in the loop's thread (no callback thread and
+    no Python queue between Zenoh and the loop); invalid commands are rejected and
+    counted by ``decode``. The interface is a queue's: ``get(timeout)`` and
+    ``get_nowait()`` return a valid command map (with ``_rx``, its arrival time on
+    ``time.perf_counter()``) or raise :class:`queue.Empty`.
+    """
+
+    def __init__(self, channel, decode):
+        self._ch = channel
+        self._decode = decode
+
+    def get(self, timeout: float) -> dict:
+        deadline = time.perf_counter() + timeout
+        while True:
+            item = self._ch.recv(deadline - time.perf_counter())
+            if item is None:
+                raise queue.Empty
+            rx = time.perf_counter()
+            msg = self._decode(item[1])
+            if msg is not None:
+                msg["_rx"] = rx
+                return msg
+
+    def get_nowait(self) -> dict:
+        while True:
+            item = self._ch.try_recv()
+            if item is None:
+                raise queue.Empty
+            rx = time.perf_counter()
+            msg = self._decode(item[1])
+            if msg is not None:
+                msg["_rx"] = rx
+                return msg
 
 
 class SimService(Service):
@@ -60,27 +126,34 @@ class SimService(Service):
         super().__init__(bus)
         self.sim: BaxterSim | None = None
         self.sim_config: SimConfig | None = None
-        self._cmds: "queue.SimpleQueue[dict]" = queue.SimpleQueue()
         self._state_pub = bus.publisher(wire.JOINT_STATES, express=True, realtime=True)
-        self._cmd_sub = bus.subscribe(wire.JOINT_COMMAND, self._on_command)
+        self._cmd_sub = bus.channel(wire.JOINT_COMMAND, capacity=COMMAND_CHANNEL_CAPACITY)
+        self._cmds = _CommandInbox(self._cmd_sub, self._decode_command)
+        self._t_pub = 0.0  # perf_counter() when the latest state went out
+        self._contacts_pub = bus.publisher(wire.CONTACTS, express=False)
+        self._scenario: Scenario | None = None  # pushes, grasps, teaching operator: services/sim/scenario.py
         self._thread: threading.Thread | None = None
         self._abort = threading.Event()
         self.trial: dict[str, Any] = {}
         self.summary: dict[str, Any] = {}
         self._estop = False
+        self._rejected_mark = self.rejected.copy()  # rejections before the current trial
+        self._overspeed_seen = 0
+        self._idle_thread: threading.Thread | None = None
+        self._start_idle_drain()
         self.start_serving()
 
     # --- bus input ---------------------------------------------------------
-    def _on_command(self, key: str, payload: bytes) -> None:
+    def _decode_command(self, payload: bytes) -> dict | None:
+        """A validated JointCommand, or None after rejecting (and counting) it."""
         try:
             msg = codec.decode("JointCommand", payload)
             if msg["names"] != NAMES:
                 raise InvalidMessage("JointCommand", f"names must be {NAMES} in this order")
         except InvalidMessage as exc:
             self.reject(wire.JOINT_COMMAND, exc)
-            return
-        msg["_rx"] = time.perf_counter()
-        self._cmds.put(msg)
+            return None
+        return msg
 
     # --- control ops ---------------------------------------------------------
     def op_reset(self, params: dict) -> dict:
@@ -94,8 +167,7 @@ class SimService(Service):
             self.sim = BaxterSim(cfg)
             self.sim_config = cfg
         self.sim.reset(q0)
-        self._estop = False
-        self._drain()
+        self._drain()  # an engaged e-stop stays engaged: only op estop {"release": true} clears it
         return {"q0": q0.tolist(), "config": _config_dict(cfg)}
 
     def op_start(self, params: dict) -> dict:
@@ -103,6 +175,8 @@ class SimService(Service):
             raise ValueError("reset the sim before start")
         if self.running:
             raise ValueError("a trial is already running")
+        if self._estop:
+            raise ValueError("the emergency stop is engaged; release it first (of2 estop --release)")
         timing = params.get("timing", "lockstep")
         if timing not in TIMINGS:
             raise ValueError(f"timing must be one of {TIMINGS}, not {timing!r}")
@@ -118,9 +192,19 @@ class SimService(Service):
         self.summary = {"trial_id": trial_id, "done": False, "step": 0, "t": 0.0, "published": 0,
                         "commands_applied": 0, "missed": 0, "late": 0, "stale": 0, "future": 0,
                         "holding_steps": 0, "watchdog_trips": 0, "faults": []}
+        self.summary.update(estop=self._estop, overspeed_steps=0)
+        self._stop_idle_drain()  # the loop owns the command channel from here
+        self._drain()  # what came between trials is judged (and counted) before this trial's mark
+        self._rejected_mark = self.rejected.copy()
+        self._overspeed_seen = self.sim.firmware.overspeed_steps
+        scenario = params.get("scenario")
+        self._scenario = None if scenario is None else Scenario(ScenarioSpec.from_dict(scenario), self.sim,
+                                                                self._scenario_event)
         self._abort.clear()
         self._drain()
         target = self._lockstep if timing == "lockstep" else self._realtime
+        if self._scenario is not None and self._scenario.free_running:
+            target = self._free_run  # zero-G teaching: no controller to wait for
         self._thread = threading.Thread(target=self._run_trial, args=(target,), name="sim-loop", daemon=True)
         self._thread.start()
         self.bus.event("info", f"trial {trial_id} started: {timing}, {duration:g} s", code="trial_started",
@@ -140,11 +224,27 @@ class SimService(Service):
         return base
 
     def op_estop(self, params: dict) -> dict:
-        """Emergency stop: hold the current angles in position mode at once."""
-        self._estop = True
-        self.bus.event("warning", "emergency stop: holding current angles", code="estop",
-                       trial_id=self.trial.get("trial_id"))
-        return {"estop": True}
+        """Emergency stop: from the next step on, hold the current angles in position mode
+        whatever the commands say, until ``{"release": true}`` (reset does not clear it, and
+        no trial starts while it is engaged). After a release during a trial the hold ends
+        with the next command that answers its state."""
+        release = params.get("release", False)
+        if not isinstance(release, bool):
+            raise ValueError(f"release must be true or false, not {release!r}")
+        tid = self.trial.get("trial_id") if self.running else None
+        was = self._estop
+        if release:
+            self._estop = False
+            self.bus.event("warning", "emergency stop released: the next matching command ends the hold",
+                           code="estop_released", trial_id=tid)
+        else:
+            self._estop = True
+            if self.running:
+                self.summary["estop"] = True
+            self.bus.event("warning", "emergency stop: holding current angles", code="estop", trial_id=tid,
+                           t=self.summary.get("t") if self.running else None)
+        return {"estop": self._estop, "was_engaged": was, "running": self.running, "trial_id": tid or "",
+                "t": float(self.summary.get("t", 0.0)) if self.running else 0.0}
 
     @property
     def running(self) -> bool:
@@ -152,8 +252,41 @@ class SimService(Service):
 
     def _public_summary(self) -> dict:
         s = dict(self.summary)
-        s["rejected"] = dict(self.rejected)
+        if not s.get("done"):  # once done, the trial's count is frozen (see _run_trial)
+            s["rejected"] = self.rejected_since(self._rejected_mark)  # this trial's; op status has the totals
         return s
+
+    # --- between trials --------------------------------------------------------------
+    def _start_idle_drain(self) -> None:
+        """Between trials a thread empties the command channel every 10 ms: invalid commands
+        are rejected (counted, reported) at once, valid ones only counted
+        (``commands_while_idle``); nothing is applied, and the channel never fills up (a
+        full FIFO makes Zenoh push back on whoever sends). It polls with ``try_recv`` so
+        that it never competes for the channel's wake-ups; the loop takes over at start."""
+        stop = threading.Event()
+        self._idle_stop = stop
+        self._idle_thread = threading.Thread(target=self._idle_drain, args=(stop,), name="sim-idle-inbox",
+                                             daemon=True)
+        self._idle_thread.start()
+
+    def _stop_idle_drain(self) -> None:
+        th = self._idle_thread
+        if th is not None:
+            self._idle_stop.set()
+            th.join(timeout=2.0)
+            self._idle_thread = None
+
+    def _idle_drain(self, stop: threading.Event) -> None:
+        while not stop.wait(0.01):
+            while not stop.is_set():
+                try:
+                    item = self._cmd_sub.try_recv()
+                except Exception:  # the session is closing
+                    return
+                if item is None:
+                    break
+                if self._decode_command(item[1]) is not None:
+                    self.counters["commands_while_idle"] += 1
 
     def _drain(self) -> None:
         while True:
@@ -175,8 +308,12 @@ class SimService(Service):
 
     def _publish_state(self, k: int) -> dict:
         msg = self._state_msg(k)
-        self._state_pub.put(msg)
+        payload = codec.encode(msg)
+        self._t_pub = time.perf_counter()  # the loop round trip starts here (bench: loop_rtt_us)
+        self._state_pub.put_bytes(payload)
         self.summary["published"] += 1
+        if self._scenario is not None and self._scenario.spec.contacts:
+            self._contacts_pub.put(self._scenario.contact_message(k, msg["t"], msg["trial_id"]))
         return msg
 
     def _trip(self, k: int, t: float, why: str) -> None:
@@ -193,6 +330,8 @@ class SimService(Service):
                        trial_id=self.trial["trial_id"], data={"step": k})
 
     def _apply(self, cmd: dict | None) -> None:
+        if self._scenario is not None:
+            self._scenario.before_step()
         if self._estop or cmd is None:
             if not self._holding:
                 self._holding = True
@@ -202,6 +341,21 @@ class SimService(Service):
         else:
             self.sim.step(cmd["mode"], np.asarray(cmd["command"], dtype=float))
             self.summary["commands_applied"] += 1
+        if self.sim.firmware.overspeed_steps != self._overspeed_seen:
+            self._overspeed()
+
+    def _overspeed(self) -> None:
+        """A joint went past its velocity limit this step: count it, say so once per trial."""
+        fw = self.sim.firmware
+        first = self.summary["overspeed_steps"] == 0
+        self._overspeed_seen = fw.overspeed_steps
+        self.summary["overspeed_steps"] += 1
+        if first:
+            joints = [robot.JOINTS[j] for j in np.flatnonzero(fw.overspeed_peak > 1.0)]
+            self.bus.event("warning", f"joint velocity over Baxter's limit on {', '.join(joints)} "
+                           f"(firmware velocity_guard={fw.velocity_guard}); further steps are only counted",
+                           code="velocity_limit", t=self.sim.time, trial_id=self.trial["trial_id"],
+                           data={"peak_ratio": fw.overspeed_peak.round(3).tolist()})
 
     def _run_trial(self, loop) -> None:
         self._holding = False
@@ -212,22 +366,43 @@ class SimService(Service):
             self.summary["faults"].append(f"{type(exc).__name__}: {exc}")
             self.bus.event("error", f"sim loop stopped: {exc}", code="sim_fault", trial_id=self.trial["trial_id"])
         finally:
+            if self._scenario is not None:
+                self.summary["scenario"] = self._scenario.summary()
+            self.summary["rejected"] = self.rejected_since(self._rejected_mark)
             self.summary["done"] = True
-            self.summary["rejected"] = dict(self.rejected)
+            self._start_idle_drain()
             self.bus.event("info", f"trial {self.trial['trial_id']} finished after {self.summary['step']} steps",
                            code="trial_finished", t=self.summary["t"], trial_id=self.trial["trial_id"],
                            data={k: v for k, v in self.summary.items() if k != "faults"})
+
+    def _scenario_event(self, level: str, text: str, code: str, t: float, data: dict) -> None:
+        self.bus.event(level, text, code=code, t=t, trial_id=self.trial["trial_id"], data=data)
+
+    def _free_run(self) -> None:
+        """Zero-G teaching mode: torque mode with no controller torque, so the firmware adds
+        gravity compensation only; states are published as usual, nothing is awaited, and
+        the trial ends when the scenario's operator lets go (or at its duration)."""
+        zero = {"mode": wire.TORQUE_MODE, "command": [0.0] * len(NAMES)}
+        for k in range(self.trial["steps"]):
+            if self._abort.is_set() or self._scenario.finished:
+                break
+            st = self._publish_state(k)
+            self._apply(zero)
+            self.summary["step"] = k + 1
+            self.summary["t"] = st["t"]
 
     def _match(self, c: dict, k: int) -> bool:
         """True when ``c`` answers state ``k``; counts stale and future commands."""
         tid = c.get("trial_id")
         if tid is not None and tid != self.trial["trial_id"]:
             self.summary["stale"] += 1
+            self.reject(wire.JOINT_COMMAND, f"command for trial {tid[:40]!r}, not this one", seq=c["seq"])
             return False
         if c["seq"] == k:
             return True
         if c["seq"] < k:
             self.summary["stale"] += 1
+            self.reject(wire.JOINT_COMMAND, f"command seq {c['seq']} is behind state {k} (duplicate or late)")
         else:
             self.summary["future"] += 1
             self.reject(wire.JOINT_COMMAND, f"command seq {c['seq']} is ahead of state {k}")
@@ -235,10 +410,17 @@ class SimService(Service):
 
     def _lockstep(self) -> None:
         steps, timeout, dt = self.trial["steps"], self.trial["lockstep_timeout"], self.sim.config.timestep
+        rtt = np.empty(steps)  # state k out → command k in, s (the loop's round trip)
+        n_rtt = 0
+        # Where a step's wall time goes: building + publishing the state, and firmware + physics.
+        pub_s, step_s = np.zeros(steps), np.zeros(steps)
+        wall0 = time.perf_counter()
         for k in range(steps):
             if self._abort.is_set():
                 break
+            t0 = time.perf_counter()
             st = self._publish_state(k)
+            pub_s[k] = time.perf_counter() - t0
             wait = dt if (self._holding or self._estop) else timeout
             deadline = time.perf_counter() + wait
             cmd = None
@@ -252,21 +434,34 @@ class SimService(Service):
                     break
                 if self._match(c, k):
                     cmd = c
+            if cmd is not None:
+                rtt[n_rtt] = cmd["_rx"] - self._t_pub
+                n_rtt += 1
             if cmd is None:
                 self.summary["missed"] += 1
                 if not self._holding:
                     self._trip(k, st["t"], f"no command for step {k} within {timeout:g} s")
             elif self._holding and not self._estop:
                 self._resume(k, st["t"])
+            t0 = time.perf_counter()
             self._apply(cmd)
+            step_s[k] = time.perf_counter() - t0
             self.summary["step"] = k + 1
             self.summary["t"] = st["t"]
+        n = self.summary["step"]
+        self.summary["wall_s"] = time.perf_counter() - wall0
+        self.summary["loop_rtt_us"] = _percentiles_us(rtt[:n_rtt])
+        self.summary["publish_us"] = _percentiles_us(pub_s[:n])
+        self.summary["physics_us"] = _percentiles_us(step_s[:n])
 
     def _realtime(self) -> None:
         steps, timeout, dt = self.trial["steps"], self.trial["command_timeout"], self.sim.config.timestep
         latest: dict | None = None
         last_valid = time.perf_counter()
         jitter = np.zeros(steps)
+        rtt = np.empty(steps)
+        n_rtt = 0
+        _fine_timer_slack()
         t_start = time.perf_counter()
         for k in range(steps):
             if self._abort.is_set():
@@ -275,24 +470,39 @@ class SimService(Service):
             wake = _spin_until(tick)
             jitter[k] = wake - tick
             st = self._publish_state(k)
-            # The command answering state k must arrive before tick k+1.
-            _spin_until(tick + dt * 0.9)
+            # The command answering state k must arrive before tick + 0.9 dt. Wait for it
+            # (sleeping, not spinning: the controller needs the CPU) and step as soon as it
+            # is here, so that state k+1 is ready well before tick k+1.
+            deadline = tick + dt * 0.9
             got_k = False
             while True:
                 try:
-                    c = self._cmds.get_nowait()
+                    if got_k:
+                        c = self._cmds.get_nowait()  # whatever else is queued, then step
+                    else:
+                        c = self._cmds.get(timeout=deadline - time.perf_counter())
                 except queue.Empty:
                     break
                 if c.get("trial_id") not in (None, self.trial["trial_id"]):
                     self.summary["stale"] += 1
+                    self.reject(wire.JOINT_COMMAND, "command for another trial", seq=c["seq"])
                     continue
                 if c["seq"] > k:
                     self.summary["future"] += 1
+                    self.reject(wire.JOINT_COMMAND, f"command seq {c['seq']} is ahead of state {k}")
+                    continue
+                if latest is not None and c["seq"] <= latest["seq"]:
+                    self.summary["stale"] += 1
+                    self.reject(wire.JOINT_COMMAND, f"command seq {c['seq']} is not after {latest['seq']} "
+                                "(duplicate or out of order)")
                     continue
                 if latest is None or c["seq"] >= latest["seq"]:
                     latest = c
                 last_valid = c["_rx"]
-                got_k = got_k or c["seq"] == k
+                if c["seq"] == k and not got_k:
+                    got_k = True
+                    rtt[n_rtt] = c["_rx"] - self._t_pub
+                    n_rtt += 1
                 if c["seq"] < k:
                     self.summary["late"] += 1
             if not got_k:
@@ -311,12 +521,14 @@ class SimService(Service):
         self.summary["jitter_us"] = {"p50": float(np.percentile(j, 50)), "p99": float(np.percentile(j, 99)),
                                      "max": float(j.max())}
         self.summary["deadline_miss_ratio"] = self.summary["missed"] / n
+        self.summary["loop_rtt_us"] = _percentiles_us(rtt[:n_rtt])
+        self.summary["wall_s"] = time.perf_counter() - t_start
 
 
 def _sim_config_params(params: dict) -> dict:
     """SimConfig keyword arguments from control params (unknown keys refused)."""
     allowed = {"actuator", "payload_kg", "speed_ratio", "gravity_comp", "encoder_resolution",
-               "encoder_noise_std", "seed", "pick_object"}
+               "encoder_noise_std", "seed", "pick_object", "velocity_guard"}
     cfg = params.get("config", {})
     if not isinstance(cfg, dict):
         raise ValueError("config must be a map")

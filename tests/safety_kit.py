@@ -1,0 +1,221 @@
+"""Helpers for the safety, bad-input, fault and security tests: waiting on conditions,
+watching ``events``, answering the sim from the test process, reading recordings back,
+and running services as client processes behind a router."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Callable, Iterable
+
+from mcap.reader import make_reader
+
+from of2 import codec, robot, wire
+from of2.bus import Bus, BusConfig, free_tcp_port
+from of2.local import service_command
+
+ROOT = Path(__file__).resolve().parents[1]
+NAMES = list(robot.JOINT_NAMES)
+
+
+def unique_ns(prefix: str) -> str:
+    """A namespace no other test (or concurrent run) uses."""
+    return f"{prefix}-{uuid.uuid4().hex[:8]}"
+
+
+def wait_for(predicate: Callable[[], object], timeout: float, interval: float = 0.01):
+    """Poll ``predicate`` until it returns something truthy (returned) or ``timeout`` s pass (None)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(interval)
+
+
+class EventLog:
+    """Every valid ``events`` message seen by a bus, with its local arrival time."""
+
+    def __init__(self, bus: Bus):
+        self._lock = threading.Lock()
+        self.items: list[tuple[float, dict]] = []
+        self._sub = bus.subscribe(wire.EVENTS, self._on)
+
+    def _on(self, key: str, payload: bytes) -> None:
+        try:
+            ev = codec.decode("Event", payload)
+        except Exception:
+            return
+        with self._lock:
+            self.items.append((time.monotonic(), ev))
+
+    def with_code(self, code: str, source: str | None = None) -> list[dict]:
+        with self._lock:
+            return [e for _, e in self.items if e.get("code") == code and (source is None or e["source"] == source)]
+
+    def wait_code(self, code: str, timeout: float, source: str | None = None) -> list[dict]:
+        return wait_for(lambda: self.with_code(code, source), timeout) or []
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class FakeController:
+    """Answers each JointState with ``policy(state) -> (mode, command)`` (or None: no answer),
+    from the test process; keeps every state it saw."""
+
+    def __init__(self, bus: Bus, policy: Callable[[dict], tuple[int, list[float]] | None]):
+        self.policy = policy
+        self._lock = threading.Lock()
+        self.states: list[dict] = []
+        self.sent = 0
+        self._pub = bus.publisher(wire.JOINT_COMMAND, express=True)
+        self._sub = bus.subscribe(wire.JOINT_STATES, self._on_state)
+
+    def _on_state(self, key: str, payload: bytes) -> None:
+        st = codec.decode("JointState", payload)
+        with self._lock:
+            self.states.append(st)
+        answer = self.policy(st)
+        if answer is None:
+            return
+        mode, command = answer
+        self._pub.put({"seq": st["seq"], "t": st["t"], "trial_id": st["trial_id"], "mode": mode, "names": NAMES,
+                       "command": [float(c) for c in command]})
+        self.sent += 1
+
+    def snapshot(self) -> list[dict]:
+        with self._lock:
+            return list(self.states)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._pub.undeclare()
+
+
+def start_sim_trial(bus: Bus, trial_id: str, duration: float, *, config: dict | None = None,
+                    q0: Iterable[float] = robot.PAPER_Q0, **start) -> dict:
+    """reset + start the sim alone (no controller configured): the test answers its states."""
+    bus.request("sim", "reset", {"q0": [float(v) for v in q0], "config": config or {}})
+    return bus.request("sim", "start", {"trial_id": trial_id, "duration": duration, **start})
+
+
+def wait_sim_done(bus: Bus, timeout: float) -> dict:
+    """The sim's summary once its trial is done; AssertionError after ``timeout`` s."""
+    def done():
+        summ = bus.request("sim", "status", {})["summary"]
+        return summ if summ.get("done") else None
+
+    summ = wait_for(done, timeout, interval=0.05)
+    assert summ is not None, f"the sim's trial did not finish within {timeout} s"
+    return summ
+
+
+def read_recording(path: Path, namespace: str) -> tuple[dict[str, list[dict]], dict[str, dict]]:
+    """(messages per key suffix in log order, metadata records with JSON-decoded values)."""
+    prefix = namespace + "/"
+    msgs: dict[str, list[dict]] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            if channel.topic.startswith(prefix) and not channel.topic.startswith(prefix + "viz/"):
+                msgs.setdefault(channel.topic[len(prefix):], []).append(json.loads(message.data))
+        meta = {m.name: {k: json.loads(v) for k, v in m.metadata.items()} for m in reader.iter_metadata()}
+    return msgs, meta
+
+
+class ClientServices:
+    """sim, controller and recorder as ``of2 serve <name> --mode client --connect <router>``
+    processes (optionally each with its own ``--config``), logs in ``log_dir``."""
+
+    def __init__(self, endpoint: str, namespace: str, out_dir: Path, *, names: tuple[str, ...] = wire.SERVICES,
+                 configs: dict[str, Path] | None = None):
+        self.endpoint, self.namespace, self.out_dir = endpoint, namespace, Path(out_dir)
+        self.log_dir = self.out_dir / "logs"
+        self.names, self.configs = names, configs or {}
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def bus_config(self, name: str) -> BusConfig:
+        return BusConfig(mode="client", connect=(self.endpoint,), namespace=self.namespace,
+                         config_file=self.configs.get(name))
+
+    def start(self, name: str) -> None:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        with open(self.log_dir / f"{name}.log", "ab") as log:
+            self.procs[name] = subprocess.Popen(
+                service_command(name, self.bus_config(name), self.out_dir), cwd=ROOT, stdout=log,
+                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def log(self, name: str) -> str:
+        path = self.log_dir / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def dead(self) -> dict[str, int]:
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def __enter__(self) -> "ClientServices":
+        for name in self.names:
+            self.start(name)
+        return self
+
+    def stop(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class RouterProcess:
+    """``of2 router --listen tcp/127.0.0.1:<port>`` as a process that can be stopped and
+    started again on the same port."""
+
+    def __init__(self, port: int | None = None, log_path: Path | None = None):
+        self.port = port or free_tcp_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.log_path = log_path
+        self.proc: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        log = open(self.log_path, "ab") if self.log_path else subprocess.DEVNULL
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-m", "of2.cli", "router", "--listen", self.endpoint],
+                                         cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        finally:
+            if self.log_path:
+                log.close()
+        from of2.bus import endpoint_reachable
+
+        assert wait_for(lambda: endpoint_reachable(self.endpoint, timeout=0.2), 20.0, 0.05), "router did not start"
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+
+    def __enter__(self) -> "RouterProcess":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.kill()

@@ -1,0 +1,277 @@
+"""Robot-side safety of the sim, tested through the running service over real Zenoh.
+
+The test process plays the controller (tests/safety_kit.FakeController) where it needs
+to send what a real controller never would: torques of 1e6 N·m, maximum torque until the
+joints race, silence. The e-stop is tested on real trials with the real controller.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from of2 import robot, wire
+from of2.bus import Bus
+from of2.cli import app
+from of2.errors import ControlError
+from of2.local import LocalServices
+from of2.trial import TrialSpec, run_trial
+
+from .safety_kit import EventLog, FakeController, read_recording, start_sim_trial, unique_ns, wait_for, wait_sim_done
+
+pytestmark = pytest.mark.integration
+
+TORQUE, POSITION = wire.TORQUE_MODE, wire.POSITION_MODE
+ZERO = [0.0] * 7
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    out = tmp_path_factory.mktemp("safety")
+    ns = unique_ns("safety")
+    with LocalServices(namespace=ns, out_dir=out) as local, Bus(local.bus) as bus:
+        missing = bus.wait_alive(wire.SERVICES, timeout=60.0)
+        assert not missing, {m: local.log_tail(m) for m in missing}
+        events = EventLog(bus)
+        yield local, bus, events, out
+        events.close()
+
+
+def _events_of_trial(events: EventLog, code: str, trial_id: str) -> list[dict]:
+    return [e for e in events.with_code(code) if e.get("trial_id") == trial_id]
+
+
+def test_torque_of_1e6_is_clipped_to_baxters_effort_limits(rig):
+    local, bus, events, _ = rig
+    signs = np.array([1, -1, 1, -1, 1, -1, 1], dtype=float)
+    fake = FakeController(bus, lambda st: (TORQUE, (1e6 * signs).tolist()))
+    try:
+        start_sim_trial(bus, "clip", 0.3, timing="lockstep")
+        summ = wait_sim_done(bus, 30.0)
+    finally:
+        fake.close()
+    assert summ["faults"] == [] and summ["missed"] == 0
+    assert summ["commands_applied"] == 300  # applied, clipped: not refused
+    states = [s for s in fake.snapshot() if s["trial_id"] == "clip" and s["seq"] >= 1]
+    assert len(states) >= 299
+    effort = np.array([s["commanded_effort"] for s in states])
+    assert np.all(np.abs(effort) <= robot.EFFORT_LIMIT + 1e-9)
+    np.testing.assert_allclose(effort, np.tile(signs * robot.EFFORT_LIMIT, (len(states), 1)))
+    assert all(s["mode"] == TORQUE for s in states)
+
+
+@pytest.mark.parametrize("guard", ["monitor", "damp"])
+def test_joint_velocity_over_the_limit_is_counted_and_damped(rig, guard):
+    """Full torque on e1 and w2: the firmware counts every step over VELOCITY_LIMIT and says
+    so once per trial; with velocity_guard="damp" it also brakes those joints."""
+    local, bus, events, _ = rig
+    push = [0.0, 0.0, 0.0, 50.0, 0.0, 0.0, 15.0]
+    fake = FakeController(bus, lambda st: (TORQUE, push))
+    trial_id = f"overspeed-{guard}"
+    try:
+        start_sim_trial(bus, trial_id, 0.4, config={"velocity_guard": guard})
+        summ = wait_sim_done(bus, 30.0)
+    finally:
+        fake.close()
+    assert summ["faults"] == []
+    assert summ["overspeed_steps"] > 0
+    ev = wait_for(lambda: _events_of_trial(events, "velocity_limit", trial_id), 5.0)
+    assert ev and len(ev) == 1, "one velocity_limit event per trial"
+    assert "w2" in ev[0]["text"]  # the first joint past its limit is named
+    vel = np.abs(np.array([s["velocity"] for s in fake.snapshot() if s["trial_id"] == trial_id]))
+    peak = vel.max(axis=0) / robot.VELOCITY_LIMIT
+    if guard == "monitor":
+        assert peak[3] > 2.0 and peak[6] > 2.0  # nothing stops them
+    else:
+        assert peak[3] < 2.0 and peak[6] < 2.0, peak  # SEA: the brake acts through the spring, so not a hard clamp
+
+
+def test_lockstep_watchdog_holds_the_arm_and_commands_resume_it(rig):
+    local, bus, events, _ = rig
+    silent = threading.Event()
+    stop_at = 200
+
+    def policy(st):
+        if st["seq"] == stop_at and not silent.is_set() and not policy.tripped:
+            policy.tripped = True
+            silent.set()  # go silent from step 200 on, until the test clears it
+        return None if silent.is_set() else (TORQUE, ZERO)
+
+    policy.tripped = False
+    fake = FakeController(bus, policy)
+    trial_id = "watchdog-lockstep"
+    try:
+        start_sim_trial(bus, trial_id, 1.5, lockstep_timeout=0.3)
+        hold = wait_for(lambda: _events_of_trial(events, "watchdog_hold", trial_id), 10.0)
+        assert hold, "the watchdog did not trip"
+        assert hold[0]["data"]["step"] == stop_at
+        # hold for a while (the sim keeps stepping at ~1 kHz, holding), then answer again
+        wait_for(lambda: any(s["seq"] > stop_at + 100 for s in fake.snapshot()), 10.0)
+        silent.clear()
+        summ = wait_sim_done(bus, 30.0)
+    finally:
+        fake.close()
+    resume = wait_for(lambda: _events_of_trial(events, "watchdog_resume", trial_id), 5.0)
+    assert resume, "the sim did not leave its hold when commands came back"
+    k_resume = resume[0]["data"]["step"]
+    states = {s["seq"]: s for s in fake.snapshot() if s["trial_id"] == trial_id}
+    held = [states[k] for k in range(stop_at + 1, k_resume + 1) if k in states]
+    assert len(held) > 50
+    assert all(s["holding"] and s["mode"] == POSITION for s in held)
+    q_trip = np.array(states[stop_at]["position"])
+    drift = max(np.abs(np.array(s["position"]) - q_trip).max() for s in held)
+    assert drift < 0.01, f"the arm moved {drift:.4f} rad while held"
+    after = [s for k, s in states.items() if k > k_resume + 1]
+    assert after and all(not s["holding"] and s["mode"] == TORQUE for s in after)
+    assert summ["watchdog_trips"] == 1 and summ["missed"] >= 1
+
+
+def test_realtime_watchdog_trips_after_the_command_timeout(rig):
+    local, bus, events, _ = rig
+    silent = threading.Event()
+    last_answered = []
+
+    def policy(st):
+        if silent.is_set():
+            return None
+        last_answered.append(st["t"])
+        return TORQUE, ZERO
+
+    fake = FakeController(bus, policy)
+    trial_id = "watchdog-realtime"
+    timeout = 0.1
+    try:
+        start_sim_trial(bus, trial_id, 1.2, timing="realtime", command_timeout=timeout)
+        wait_for(lambda: any(s["t"] > 0.3 for s in fake.snapshot()), 10.0)
+        silent.set()
+        t_silent = time.monotonic()
+        hold = wait_for(lambda: _events_of_trial(events, "watchdog_hold", trial_id), 10.0)
+        wait_sim_done(bus, 30.0)
+    finally:
+        fake.close()
+    assert hold, "the realtime watchdog did not trip"
+    holds = _events_of_trial(events, "watchdog_hold", trial_id)
+    resumes = _events_of_trial(events, "watchdog_resume", trial_id)
+    trip = holds[-1]
+    # On a loaded machine the answers may already have been late by more than the timeout
+    # before the test went silent: then the arm was already held and must have stayed so.
+    assert all(r["t"] < trip["t"] for r in resumes), "the arm left its hold while no command came"
+    if trip["t"] >= last_answered[-1]:
+        # The watchdog runs on wall time: the event arrives within the timeout plus delivery.
+        # In sim time the gap can be longer: a realtime loop that fell behind catches up by
+        # stepping faster than the wall clock.
+        wall = next(t for t, e in events.items if e is trip) - t_silent
+        gap = trip["t"] - last_answered[-1]
+        assert wall <= timeout + 0.2, f"the hold was reported {wall:.3f} s after the commands stopped"
+        print(f"\nFIGURE realtime watchdog ({timeout} s): hold reported {wall * 1e3:.0f} ms (wall) after the "
+              f"commands stopped, {gap * 1e3:.0f} ms of sim time after the last one")
+    after = [s for s in fake.snapshot() if s["trial_id"] == trial_id and s["t"] > max(trip["t"], last_answered[-1]) + 0.002]
+    assert after and all(s["holding"] and s["mode"] == POSITION for s in after)
+
+
+def _run_in_thread(fn):
+    box: dict = {}
+
+    def target():
+        try:
+            box["result"] = fn()
+        except BaseException as exc:  # re-raised in the test thread
+            box["error"] = exc
+
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    return th, box
+
+
+def _sim_t(bus, label: str) -> float:
+    """Sim time of the running trial whose id starts with ``label`` (0 before it starts)."""
+    st = bus.request("sim", "status", {})
+    if not st["running"] or not st["summary"].get("trial_id", "").startswith(label + "-"):
+        return 0.0
+    return st["summary"].get("t", 0.0)
+
+
+@pytest.fixture
+def released(rig):
+    """Whatever a test does, it leaves the e-stop released."""
+    yield
+    rig[1].request("sim", "estop", {"release": True})
+
+
+def _running(box, bus, label, t):
+    if "error" in box:
+        raise box["error"]
+    return _sim_t(bus, label) >= t
+
+
+def test_estop_holds_at_once_blocks_new_trials_and_is_reported(rig, released):
+    local, bus, events, out = rig
+    spec = TrialSpec(duration=2.5, command_timeout=0.15, label="estop")
+    th, box = _run_in_thread(lambda: run_trial(spec, bus, out_dir=out))
+    assert wait_for(lambda: _running(box, bus, "estop", 0.8), 60.0, 0.02)
+    runner = CliRunner()
+    res = runner.invoke(app, ["estop", "--connect", local.endpoint, "--namespace", local.namespace])
+    assert res.exit_code == 0, res.output
+    assert "E-STOP engaged" in res.output
+    th.join(120)
+    assert "error" not in box, box.get("error")
+    result = box["result"]
+    assert any("emergency stop" in p for p in result.problems), result.problems
+    assert bus.request("sim", "status", {})["trial"]["command_timeout"] == 0.15  # TrialSpec → sim start
+
+    msgs, meta = read_recording(result.path, local.namespace)
+    ev = [e for e in msgs[wire.EVENTS] if e.get("code") == "estop"]
+    assert ev, "the e-stop event is in the recording"
+    t_e = ev[0]["t"]
+    states = msgs[wire.JOINT_STATES]
+    before = [s for s in states if 1 <= s["seq"] and s["t"] <= t_e - 0.002]  # seq 0: before any command
+    after = [s for s in states if s["t"] >= t_e + 0.002]
+    assert before and all(s["mode"] == TORQUE for s in before)
+    assert len(after) > 1000 and all(s["holding"] and s["mode"] == POSITION for s in after)
+    # the hold keeps the angles of the last state published before it began
+    q_e = np.array([s for s in states if not s["holding"] and s["t"] < after[0]["t"]][-1]["position"])
+    dev = np.array([np.abs(np.array(s["position"]) - q_e) for s in after])
+    # shoulder and elbow stay put; the light SEA wrists, oscillating at several rad/s under
+    # OF², overshoot while the hold brakes them, then settle on the held angles
+    assert dev[:, :4].max() < 0.03 and dev.max() < 0.1, dev.max(axis=0)
+    assert dev[300:].max() < 0.005, "the arm did not settle on the held angles"
+    first_held = next(s for s in states if s["holding"])
+    assert first_held["t"] - t_e <= 0.0025, "the hold began within two steps of the request"
+    print(f"\nFIGURE e-stop: first held state {(first_held['t'] - t_e) * 1e3:.1f} ms after the request (sim time); "
+          f"max deviation per joint (mrad) {np.round(dev.max(axis=0) * 1e3, 1).tolist()}")
+    assert result.sim_summary["holding_steps"] >= len(after)
+
+    # Still engaged after the trial: a reset does not clear it and no trial starts ...
+    bus.request("sim", "reset", {"q0": list(robot.PAPER_Q0)})
+    with pytest.raises(ControlError, match="emergency stop is engaged"):
+        bus.request("sim", "start", {"trial_id": "refused", "duration": 0.1})
+    # ... until it is released explicitly.
+    res = runner.invoke(app, ["estop", "--release", "--connect", local.endpoint, "--namespace", local.namespace])
+    assert res.exit_code == 0, res.output
+    clean = run_trial(TrialSpec(duration=0.3, label="after-estop"), bus, out_dir=out)
+    assert clean.problems == []
+
+
+def test_estop_release_mid_trial_lets_the_next_command_move_the_arm(rig, released):
+    local, bus, events, out = rig
+    spec = TrialSpec(duration=2.0, label="estop-release")
+    th, box = _run_in_thread(lambda: run_trial(spec, bus, out_dir=out))
+    assert wait_for(lambda: _running(box, bus, "estop-release", 0.5), 60.0, 0.02)
+    assert bus.request("sim", "estop", {})["estop"] is True
+    assert wait_for(lambda: _running(box, bus, "estop-release", 1.0), 60.0, 0.02)
+    assert bus.request("sim", "estop", {"release": True})["estop"] is False
+    th.join(120)
+    assert "error" not in box, box.get("error")
+    result = box["result"]
+    msgs, _ = read_recording(result.path, local.namespace)
+    codes = [(e.get("code"), e.get("t")) for e in msgs[wire.EVENTS]]
+    resumed = [e for e in msgs[wire.EVENTS] if e.get("code") == "watchdog_resume"]
+    assert resumed, codes
+    t_r = resumed[0]["t"]
+    tail = [s for s in msgs[wire.JOINT_STATES] if s["t"] > t_r + 0.002]
+    assert tail and all(s["mode"] == TORQUE and not s["holding"] for s in tail)
+    assert any("emergency stop" in p for p in result.problems)
