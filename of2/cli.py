@@ -275,6 +275,8 @@ from .commands import recording as _recording  # noqa: E402  (replay, rerun, rec
 _recording.register(app)
 from .commands import safety as _safety  # noqa: E402  (estop)
 _safety.register(app)
+from .commands import paper as _paper  # noqa: E402  (teach, trial pick-place/disturbance, compare, gains, paper)
+_paper.register(app)
 
 
 def main() -> None:

@@ -1,0 +1,175 @@
+"""Compare recordings: metrics per file, grouped by condition and controller, mean ± sd.
+
+:func:`compare_files` is what ``of2 compare`` prints and what ``of2 paper`` builds its
+report from, so every number in a report can be regenerated from the files it lists.
+Standard deviations are sample standard deviations (ddof = 1) over the files of a group;
+a group of one file has sd 0. A metric that is undefined (None) in any file of a group
+has mean None there: e.g. a push the joint never returned from within the record.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from . import analyze
+
+# Metrics shown per kind, in order, with their column headings (units).
+COLUMNS: dict[str, tuple[tuple[str, str], ...]] = {
+    "tracking": (("error_norm", "Eq33 rad"), ("torque_controller", "Eq34 ctrl N·m"), ("torque_total", "Eq34 total N·m")),
+    "pick_place": (("error_norm", "Eq33 rad"), ("torque_controller", "Eq34 ctrl N·m"),
+                   ("torque_total", "Eq34 total N·m"), ("contact_table_peak", "table peak N"),
+                   ("contact_table_impulse", "table N·s"), ("contact_object_peak", "cube peak N"),
+                   ("contact_object_impulse", "cube N·s"), ("placed", "placed")),
+    "disturbance": (("error_at_push", "|e| at push rad"), ("peak_deviation", "peak dev rad"),
+                    ("time_to_return", "return s"), ("push_impulse", "push N·s"),
+                    ("s0_torque_peak_controller", "s0 peak ctrl N·m"), ("s0_torque_peak_total", "s0 peak total N·m"),
+                    ("torque_controller", "Eq34 ctrl N·m"), ("torque_total", "Eq34 total N·m")),
+    "teach": (("duration_s", "length s"), ("grasp_time", "grasp s"), ("release_time", "release s"),
+              ("place_error_m", "place err m"), ("contact_table_peak", "table peak N"),
+              ("contact_object_peak", "cube peak N"), ("operator_force_peak", "operator peak N")),
+}
+CONTROLLER_ORDER = ("OF²", "PID r=0.3", "PID r=1", "PID raw")
+
+
+@dataclass
+class FileResult:
+    path: Path
+    kind: str
+    condition: str
+    controller: str
+    params: dict
+    trial_id: str
+    metrics: dict[str, float | None]
+
+    def as_dict(self) -> dict:
+        return {"path": str(self.path), "kind": self.kind, "condition": self.condition,
+                "controller": self.controller, "params": self.params, "trial_id": self.trial_id,
+                "metrics": self.metrics}
+
+
+def aggregate(values: list[float | None]) -> dict[str, Any]:
+    """``{"mean", "sd", "n"}`` of a metric over a group (None if any value is None)."""
+    n = len(values)
+    if n == 0 or any(v is None for v in values):
+        return {"mean": None, "sd": None, "n": n}
+    a = np.array(values, dtype=float)
+    return {"mean": float(a.mean()), "sd": float(a.std(ddof=1)) if n > 1 else 0.0, "n": n}
+
+
+def analyse_file(path: str | Path, keep: bool = False) -> tuple[FileResult, analyze.Recording | None]:
+    """Read one recording and compute its metrics; return the recording too when ``keep``.
+
+    A plain function of a path, so it can run in a worker process while trials go on.
+    """
+    rec = analyze.load(path)
+    desc = analyze.describe(rec)
+    fr = FileResult(rec.path, desc["kind"], desc["condition"], desc["controller"], desc["params"],
+                    str(rec.data.trial.get("trial_id", "")), analyze.file_metrics(rec))
+    return fr, (rec if keep else None)
+
+
+class Prefetch:
+    """Analyses recordings in a worker process as soon as they are written.
+
+    ``of2 paper`` hands each new file to :meth:`submit` while the next trial runs (the
+    lockstep loop leaves most of a core idle on a 2-core machine), so the report does not
+    read 50 files at the end. The results are exactly :func:`analyse_file`'s.
+    """
+
+    def __init__(self, workers: int = 1):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawn, not fork: the parent holds a Zenoh session and its threads
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        self.futures: dict[str, Any] = {}
+
+    def submit(self, path: str | Path, keep: bool = False) -> None:
+        self.futures[str(path)] = self._pool.submit(analyse_file, str(path), keep)
+
+    def get(self, path: str | Path) -> tuple[FileResult, analyze.Recording | None] | None:
+        fut = self.futures.get(str(path))
+        return None if fut is None else fut.result()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> "Prefetch":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def compare_files(paths: Iterable[str | Path],
+                  on_loaded: Callable[[analyze.Recording | None, FileResult], None] | None = None, *,
+                  keep: Iterable[str | Path] = (), prefetch: Prefetch | None = None) -> dict[str, Any]:
+    """Metrics of every file and their groups.
+
+    Args:
+        paths: MCAP recordings of this project.
+        on_loaded: called with each file's result in order, with its recording when the
+            path is in ``keep`` (else None): the report keeps the arrays it plots, so no
+            file is read twice.
+        keep: paths whose recordings ``on_loaded`` receives.
+        prefetch: results already computed (or under way) in a worker process.
+
+    Returns:
+        ``{"files": [FileResult.as_dict()...], "groups": [{"kind", "condition", "controller",
+        "n", "files", "metrics": {name: {"mean", "sd", "n"}}}...]}``, groups ordered by kind,
+        condition, then controller.
+
+    Raises:
+        RecordingError: a file is not a readable recording of this project.
+    """
+    keep = {str(k) for k in keep}
+    files: list[FileResult] = []
+    for p in paths:
+        got = prefetch.get(p) if prefetch is not None else None
+        if got is None or (got[1] is None and str(p) in keep):
+            got = analyse_file(p, str(p) in keep)
+        fr, rec = got
+        files.append(fr)
+        if on_loaded is not None:
+            on_loaded(rec, fr)
+    groups: dict[tuple[str, str, str], list[FileResult]] = {}
+    for fr in files:
+        groups.setdefault((fr.kind, fr.condition, fr.controller), []).append(fr)
+
+    def order(key: tuple[str, str, str]) -> tuple:
+        kind, cond, ctl = key
+        rank = CONTROLLER_ORDER.index(ctl) if ctl in CONTROLLER_ORDER else len(CONTROLLER_ORDER)
+        return analyze.KINDS.index(kind), cond, rank, ctl
+
+    out_groups = []
+    for key in sorted(groups, key=order):
+        members = groups[key]
+        names = sorted({m for fr in members for m in fr.metrics})
+        out_groups.append({"kind": key[0], "condition": key[1], "controller": key[2], "n": len(members),
+                           "files": [str(fr.path) for fr in members], "params": members[0].params,
+                           "metrics": {m: aggregate([fr.metrics.get(m) for fr in members]) for m in names}})
+    return {"files": [fr.as_dict() for fr in files], "groups": out_groups}
+
+
+def fmt(agg: dict[str, Any] | None, digits: int = 2) -> str:
+    """One aggregated metric as text: ``12.34`` for a single file, ``12.34 ± 0.56`` for more,
+    ``—`` when undefined. The report and ``of2 compare`` print numbers only through this."""
+    if agg is None or agg.get("mean") is None:
+        return "—"
+    m = agg["mean"]
+    if not math.isfinite(m):
+        return "—"
+    text = f"{m:.{digits}f}"
+    if agg.get("n", 1) > 1:
+        text += f" ± {agg['sd']:.{digits}f}"
+    return text
+
+
+def group_index(result: dict[str, Any]) -> dict[tuple[str, str], dict]:
+    """(condition, controller) → group, for looking values up."""
+    return {(g["condition"], g["controller"]): g for g in result["groups"]}

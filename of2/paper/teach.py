@@ -1,0 +1,260 @@
+"""Experiment 3's demonstration: record it, and turn it into replayable trials.
+
+``run_teach`` puts the sim in zero-G teaching mode (torque mode with no controller torque:
+the firmware's gravity compensation only) with the pick object on the table, and lets the
+simulated operator of :mod:`services.sim.operator` guide the hand through a pick and place.
+No controller takes part: the sim publishes its states as usual without waiting for
+commands, and the recorder records them (with the contact stream and the grasp/release
+events) to one MCAP file — the demonstration.
+
+``load_demo`` reads such a file back and ``pick_place_specs`` makes the replay trials: the
+demonstrated joint positions (1 kHz, downsampled to :data:`of2.paper.setup.DEMO_RATE_HZ`)
+become a :class:`services.controller.trajectories.SampledTrajectory`, the demonstration's
+grasp and release times become the sim's grasp schedule, and each replay gets its own
+encoder-noise seed, so replays are distinct and each is reproducible.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from of2 import analysis, robot, wire
+from of2.bus import Bus
+from of2.errors import RecordingError, ServiceUnavailable, TrialFailed
+from of2.trial import TrialSpec, _follow, find_problems, software_versions
+from services.sim.scenario import GraspEvent, ScenarioSpec
+
+from . import setup
+
+TEACH_KIND = "teach"
+
+
+@dataclass(frozen=True)
+class TeachSpec:
+    """One demonstration.
+
+    Attributes:
+        duration: the longest it may last (s); it ends when the operator lets go.
+        q0: rest pose the operator starts from (rad, (7,)).
+        actuator: ``sea`` or ``rigid``.
+        seed: the sim's seed (encoder noise is off in teaching).
+        scenario: the teaching scenario (ScenarioSpec as a map; default: setup.teach_scenario()).
+        label: file-name prefix.
+    """
+
+    duration: float = setup.FULL.teach_max_duration
+    q0: tuple[float, ...] = setup.TEACH_REST_POSE
+    actuator: str = "sea"
+    seed: int = 0
+    scenario: dict = field(default_factory=lambda: setup.teach_scenario().to_dict())
+    label: str = "teach-demo"
+
+    def __post_init__(self) -> None:
+        if not 0.01 <= self.duration <= 600.0:
+            raise ValueError(f"teach duration must be in [0.01, 600] s, got {self.duration!r}")
+        if self.actuator not in ("sea", "rigid"):
+            raise ValueError(f"actuator must be sea or rigid, not {self.actuator!r}")
+        sc = ScenarioSpec.from_dict(self.scenario)  # validates
+        if not sc.teach or sc.operator is None:
+            raise ValueError("a demonstration needs a teaching scenario with an operator")
+        q0 = np.asarray(self.q0, dtype=float)
+        if q0.shape != (7,) or np.any(q0 < robot.POSITION_LOWER) or np.any(q0 > robot.POSITION_UPPER):
+            raise ValueError(f"q0 {self.q0} must be 7 angles within the joint limits")
+
+    def to_dict(self) -> dict:
+        return {"kind": TEACH_KIND, "controller": "none", **dataclasses.asdict(self), "q0": list(self.q0)}
+
+
+@dataclass
+class TeachResult:
+    spec: TeachSpec
+    trial_id: str
+    path: Path
+    sim_summary: dict[str, Any]
+    recorder: dict[str, Any]
+    wall_s: float
+    problems: list[str]
+
+    def as_dict(self) -> dict:
+        return {"trial_id": self.trial_id, "path": str(self.path), "spec": self.spec.to_dict(),
+                "sim": self.sim_summary, "wall_s": self.wall_s, "problems": self.problems}
+
+
+def run_teach(spec: TeachSpec, bus: Bus, *, record_name: str | None = None, out_dir: Path | None = None,
+              progress: Callable[[float, float], None] | None = None,
+              service_check: Callable[[], None] | None = None, overwrite: bool = False) -> TeachResult:
+    """Record one demonstration on the services reachable through ``bus``.
+
+    The same sequence as :func:`of2.trial.run_trial` without the controller: open the
+    recording, reset the sim with the pick object, start it in teaching mode, follow it,
+    close the recording once every published state and contact message has reached it.
+
+    Raises:
+        ServiceUnavailable: the sim or the recorder is not running.
+        TrialFailed: the recording is not visible from here.
+    """
+    missing = bus.wait_alive(("sim", "recorder"), timeout=5.0)
+    if missing:
+        raise ServiceUnavailable(f"service(s) not running on namespace {bus.namespace!r}: "
+                                 f"{', '.join(sorted(missing))}")
+    stamp = time.strftime("%Y%m%dT%H%M%S") + f"-{time.time_ns() % 1_000_000:06d}"
+    trial_id = f"{spec.label}-{stamp}"
+    name = record_name or f"{trial_id}.mcap"
+    t0_ns = time.time_ns()
+    meta = {"spec": spec.to_dict(), "trial_id": trial_id, "software": software_versions(), "t0_ns": t0_ns,
+            "scenario": spec.scenario,
+            "readings": {"teaching": "zero-G teaching: torque mode, no controller torque, the robot's gravity "
+                                     "compensation only; a simulated operator pushes the hand"}}
+    wall0 = time.monotonic()
+    opened = False
+    try:
+        bus.request("recorder", "open", {"name": name, "t0_ns": t0_ns, "trial_id": trial_id, "metadata": meta,
+                                         "overwrite": overwrite})
+        opened = True
+        sim_cfg = {"actuator": spec.actuator, "payload_kg": 0.0, "seed": int(spec.seed), "pick_object": True}
+        meta_sim = bus.request("sim", "reset", {"q0": list(spec.q0), "config": sim_cfg})
+        bus.request("sim", "start", {"trial_id": trial_id, "duration": spec.duration, "timing": "lockstep",
+                                     "scenario": spec.scenario})
+        summary = _follow(bus, TrialSpec(kind=TEACH_KIND, duration=spec.duration), progress, service_check)
+        expected = {wire.JOINT_STATES: summary["published"],
+                    wire.CONTACTS: summary.get("scenario", {}).get("contacts_published", 0)}
+        closed = bus.request("recorder", "close", {"expected": expected, "wait_s": 15.0,
+                                                   "extra": {"sim": summary, "sim_config": meta_sim.get("config", {})}},
+                             timeout=30.0)
+        opened = False
+    finally:
+        if opened:
+            try:
+                bus.request("sim", "stop", {}, timeout=5.0)
+            except Exception:
+                pass
+            try:
+                bus.request("recorder", "close", {"expected": {}, "wait_s": 1.0, "extra": {"aborted": True}},
+                            timeout=10.0)
+            except Exception:
+                pass
+    path = Path(closed["path"])
+    if not path.exists() and out_dir is not None and (Path(out_dir) / path.name).exists():
+        path = Path(out_dir) / path.name
+    if not path.exists():
+        raise TrialFailed(f"the recorder wrote {closed['path']}, which is not visible here")
+    problems = find_problems(summary, closed, expected)
+    if not summary.get("scenario", {}).get("operator_done"):
+        problems.append(f"the operator did not finish the demonstration within {spec.duration:g} s")
+    return TeachResult(spec, trial_id, path, summary, closed, time.monotonic() - wall0, problems)
+
+
+@dataclass(frozen=True)
+class Demo:
+    """A demonstration read back from its recording.
+
+    Attributes:
+        path: the MCAP file.
+        trial_id: its trial id.
+        t: state times (s, (N,)), from 0 at the first state.
+        q: recorded joint positions (rad, (N, 7)).
+        grasp_t, release_t: sim times of the operator's grasp and release (s), None if absent.
+        place_target: the place spot (m, (x, y)), None if not recorded.
+        actuator: the actuator model it was recorded with.
+    """
+
+    path: Path
+    trial_id: str
+    t: np.ndarray
+    q: np.ndarray
+    grasp_t: float | None
+    release_t: float | None
+    place_target: tuple[float, float] | None
+    actuator: str
+
+    @property
+    def duration(self) -> float:
+        """Length of the demonstration (s): last state time plus one step."""
+        dt = float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.001
+        return float(self.t[-1] - self.t[0]) + dt
+
+    def trajectory_spec(self, rate_hz: float = setup.DEMO_RATE_HZ) -> dict:
+        """The demonstrated joint path downsampled to ``rate_hz`` (plus the last sample),
+        as a ``sampled`` trajectory spec (monotone cubic Hermite between the samples).
+
+        Before decimation the 1 kHz positions pass a centred moving average one output
+        period long (anti-aliasing; it also averages the encoder quantisation out of the
+        knots, which would otherwise put steps of ≈1 rad/s² into q̈_d). The first and last
+        samples are kept exact, so a replay starts and ends where the demonstration did.
+        """
+        if not 0.1 <= rate_hz <= 1000.0:
+            raise ValueError(f"rate_hz must be in [0.1, 1000], got {rate_hz!r}")
+        dt = float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.001
+        stride = max(1, int(round(1.0 / (rate_hz * dt))))
+        idx = np.arange(0, len(self.t), stride)
+        if idx[-1] != len(self.t) - 1:
+            idx = np.append(idx, len(self.t) - 1)
+        if len(idx) < 2:
+            raise RecordingError(f"{self.path}: the demonstration is too short to replay ({len(self.t)} states)")
+        q = smooth(self.q, stride)[idx]
+        q[0], q[-1] = self.q[0], self.q[-1]
+        q = np.clip(q, robot.POSITION_LOWER, robot.POSITION_UPPER)
+        return {"kind": "sampled", "times": (self.t[idx] - self.t[0]).tolist(), "positions": q.tolist()}
+
+
+def smooth(q: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average of (N, 7) samples over ``window`` samples, edges held."""
+    if window <= 1:
+        return np.array(q, dtype=float)
+    pad = np.pad(np.asarray(q, dtype=float), ((window // 2, window - 1 - window // 2), (0, 0)), mode="edge")
+    c = np.cumsum(np.vstack([np.zeros((1, pad.shape[1])), pad]), axis=0)
+    return (c[window:] - c[:-window]) / window
+
+
+def load_demo(path: str | Path) -> Demo:
+    """Read a demonstration written by :func:`run_teach`.
+
+    Raises:
+        RecordingError: not an of2 recording, or not a demonstration.
+    """
+    data = analysis.read_trial(path)
+    spec = data.trial.get("spec", {})
+    if not isinstance(spec, dict) or spec.get("kind") != TEACH_KIND:
+        raise RecordingError(f"{path}: not a teaching demonstration (kind {spec.get('kind') if isinstance(spec, dict) else None!r}); "
+                             "record one with `of2 teach --out FILE`")
+    grasp_t = release_t = None
+    for ev in data.events:
+        if ev.get("code") == "grasp" and grasp_t is None:
+            grasp_t = float(ev["t"])
+        elif ev.get("code") == "release" and grasp_t is not None and release_t is None:
+            release_t = float(ev["t"])
+    scenario = ScenarioSpec.from_dict(spec.get("scenario") or data.trial.get("scenario") or {})
+    return Demo(path=Path(path), trial_id=str(data.trial.get("trial_id", "")), t=data.t - data.t[0], q=data.q,
+                grasp_t=grasp_t, release_t=release_t, place_target=scenario.place_target,
+                actuator=str(spec.get("actuator", "sea")))
+
+
+def pick_place_specs(demo: Demo, controller: str, replays: int, *, tail: float = setup.FULL.replay_tail,
+                     rate_hz: float = setup.DEMO_RATE_HZ, noise: float = setup.REPLAY_ENCODER_NOISE,
+                     seed_base: int = setup.REPLAY_SEED_BASE, actuator: str | None = None) -> list[TrialSpec]:
+    """The replay trials of one demonstration for one controller.
+
+    Replay i (0-based) has encoder-noise seed ``seed_base + i``: the same i gives the same
+    recording, different i give distinct ones. The sim grasps and releases at the
+    demonstration's times; the trial lasts the demonstration plus ``tail`` seconds.
+    """
+    if not 1 <= replays <= 1000:
+        raise ValueError(f"replays must be in [1, 1000], got {replays!r}")
+    grasps = []
+    if demo.grasp_t is not None:
+        grasps.append(GraspEvent(demo.grasp_t, "grasp"))
+    if demo.release_t is not None:
+        grasps.append(GraspEvent(demo.release_t, "release"))
+    scenario = ScenarioSpec(contacts=True, grasps=tuple(grasps), place_target=demo.place_target).to_dict()
+    traj = demo.trajectory_spec(rate_hz)
+    q0 = tuple(float(v) for v in traj["positions"][0])
+    return [TrialSpec(kind="pick_place", controller=controller, duration=round(demo.duration + tail, 6),
+                      actuator=actuator or demo.actuator, seed=seed_base + i, encoder_noise_std=noise, q0=q0,
+                      trajectory=traj, pick_object=True, scenario=scenario, label=f"pickplace-{controller}-r{i:02d}")
+            for i in range(replays)]

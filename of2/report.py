@@ -1,0 +1,691 @@
+"""``report.md`` and the figures of ``of2 paper``, computed from the recordings alone.
+
+:func:`write_report` reads every recording once (:func:`of2.paper.compare.compare_files`,
+the same function ``of2 compare`` prints), evaluates the gain condition from the stored
+trajectories (:func:`of2.paper.gains.check_recording`, as ``of2 gains check FILES``), draws
+the paper's Figures 2–6 with matplotlib (Agg) and writes the report. Numbers are printed
+only through :func:`of2.paper.compare.fmt`; the paper's values are labelled *paper*.
+Statements such as "OF² error < PID error at ω = 2" are computed, never typed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .paper import compare, gains, setup
+from .paper.analyze import Recording
+from .paper.compare import fmt
+from .paper.run import PaperRun
+
+FIG_JOINTS = (1, 3, 5)  # s1, e1, w1: the joints the paper plots
+JOINT_LABELS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
+FIGURES = {
+    "fig2": "Figure 2 — tracking of s1, e1, w1, no payload, ω = 1 rad/s",
+    "fig3": "Figure 3 — torques of s1, e1, w1, no payload, ω = 1 rad/s",
+    "fig4": "Figure 4 — tracking of s1, e1, w1, 1 kg payload, ω = 2 rad/s",
+    "fig5": "Figure 5 — torques of s1, e1, w1, 1 kg payload, ω = 2 rad/s",
+    "fig6": "Figure 6 — s0 against an external push (experiment 4)",
+    "fig7": "Pick and place — contact forces of one replay per controller (no figure in the paper)",
+}
+
+
+def _yes(b: bool | None) -> str:
+    return "—" if b is None else ("yes" if b else "no")
+
+
+def _cell(g: dict | None, metric: str) -> str:
+    """A group's mean ± sd of one metric as table text (``—`` when there is no such group)."""
+    return fmt(None if g is None else g["metrics"].get(metric))
+
+
+def _mean(g: dict | None, metric: str) -> float | None:
+    if g is None:
+        return None
+    agg = g["metrics"].get(metric)
+    return None if agg is None else agg["mean"]
+
+
+# --- the Table I pattern ---------------------------------------------------------------------
+def table_values(groups: dict, actuator: str, duration: float, pid_label: str) -> dict:
+    """(ω, m) → {"of2"|"pid": {metric: mean}} for one robot-model setting."""
+    out = {}
+    for (w, m) in setup.TABLE_I_CONDITIONS:
+        cond = f"tracking ω={w:g} rad/s, {m:g} kg, {actuator}, {duration:g} s"
+        row = {}
+        for key, label in (("of2", "OF²"), ("pid", pid_label)):
+            g = groups.get((cond, label))
+            row[key] = {metric: _mean(g, metric) for metric in ("error_norm", "torque_controller", "torque_total")}
+            row[key + "_group"] = g
+        out[(w, m)] = row
+    return out
+
+
+def _lt(a: float | None, b: float | None) -> bool | None:
+    return None if a is None or b is None else a < b
+
+
+def pattern(values: dict, torque: str | None = "torque_controller") -> list[tuple[str, bool | None]]:
+    """The paper's Table I pattern as computed statements about ``values`` ((ω, m) → of2/pid → metric).
+
+    ``torque`` names the torque metric compared in the torque statement.
+    """
+    def v(w, m, c, metric="error_norm"):
+        return values.get((w, m), {}).get(c, {}).get(metric)
+
+    def all_of(items):
+        items = list(items)
+        return None if any(x is None for x in items) else all(items)
+
+    out = [
+        ("OF² error < PID error at ω = 2 rad/s without payload", _lt(v(2.0, 0.0, "of2"), v(2.0, 0.0, "pid"))),
+        ("OF² error < PID error at ω = 2 rad/s with 1 kg", _lt(v(2.0, 1.0, "of2"), v(2.0, 1.0, "pid"))),
+        ("OF² error < PID error at ω = 1 rad/s without payload", _lt(v(1.0, 0.0, "of2"), v(1.0, 0.0, "pid"))),
+        ("OF² error < PID error at ω = 1 rad/s with 1 kg", _lt(v(1.0, 1.0, "of2"), v(1.0, 1.0, "pid"))),
+        ("PID error grows more than OF²'s from ω = 1 to ω = 2 (both payloads)",
+         all_of(None if None in (v(2.0, m, "pid"), v(1.0, m, "pid"), v(2.0, m, "of2"), v(1.0, m, "of2"))
+                else (v(2.0, m, "pid") - v(1.0, m, "pid")) > (v(2.0, m, "of2") - v(1.0, m, "of2"))
+                for m in (0.0, 1.0))),
+    ]
+    if torque is not None:
+        view = {"torque_controller": "controller torque", "torque_total": "total torque"}[torque]
+        out.append((f"OF² torque < PID torque in all four conditions ({view}; *paper*: its one torque)",
+                    all_of(_lt(v(w, m, "of2", torque), v(w, m, "pid", torque)) for (w, m) in setup.TABLE_I_CONDITIONS)))
+    return out
+
+
+def paper_values() -> dict:
+    """The paper's Table I in the shape :func:`pattern` reads (torque under both names)."""
+    out = {}
+    for key, row in setup.PAPER_TABLE_I.items():
+        out[key] = {c: {"error_norm": row["error_norm"][c], "torque_controller": row["torque"][c],
+                        "torque_total": row["torque"][c]} for c in ("of2", "pid")}
+    return out
+
+
+# --- figures ------------------------------------------------------------------------------------
+def _fig_joints(path: Path, recs: dict[str, Recording], title: str, torque: bool) -> None:
+    """Figures 2–5: s1, e1, w1 of each controller (columns) over time; positions or torques."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, len(recs), figsize=(5.5 * len(recs), 7), sharex=True, squeeze=False)
+    for col, (label, rec) in enumerate(recs.items()):
+        d = rec.data
+        s = slice(None, None, 5)
+        for row, j in enumerate(FIG_JOINTS):
+            ax = axes[row][col]
+            if torque:
+                ax.plot(d.t[s], d.effort[s, j], lw=1.0, label="total joint torque (with gravity comp.)")
+                ax.plot(d.t[s], d.commanded_effort[s, j], lw=1.0, label="controller torque")
+                ax.set_ylabel(f"{JOINT_LABELS[j]} (N·m)")
+            else:
+                ax.plot(d.t[s], d.q_d[s, j], "k--", lw=1.0, label="desired q_d")
+                ax.plot(d.t[s], d.q[s, j], lw=1.2, label="measured q")
+                ax.set_ylabel(f"{JOINT_LABELS[j]} (rad)")
+            if row == 0:
+                ax.set_title(f"({'ab'[col]}) {label}")
+            if row == 2:
+                ax.set_xlabel("t (s)")
+        axes[0][col].legend(loc="upper right", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_disturbance(path: Path, recs: dict[str, tuple[Recording, dict]]) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for label, (rec, m) in recs.items():
+        d = rec.data
+        axes[0].plot(d.t, d.q[:, 0], lw=1.2, label=f"{label}: q_s0")
+        axes[1].plot(d.t, d.commanded_effort[:, 0], lw=1.0, label=f"{label}: controller τ_s0")
+    any_rec, m0 = next(iter(recs.values()))
+    d = any_rec.data
+    axes[0].plot(d.t, d.q_d[:, 0], "k--", lw=1.0, label="desired q_d,s0")
+    tol = setup.RETURN_TOLERANCE
+    axes[0].fill_between(d.t, d.q_d[:, 0] - tol, d.q_d[:, 0] + tol, color="0.85", label=f"±{tol:g} rad")
+    push = (any_rec.spec.get("scenario") or {}).get("pushes", [{}])[0]
+    t0 = m0.get("push_time")
+    if t0 is not None:
+        for ax in axes:
+            ax.axvspan(t0, t0 + float(push.get("duration", 0.0)), color="tab:red", alpha=0.15, label="push")
+    axes[0].set_ylabel("s0 (rad)")
+    axes[1].set_ylabel("τ_s0 (N·m)")
+    axes[1].set_xlabel("t (s)")
+    for ax in axes:
+        ax.legend(fontsize=8, loc="best")
+    fig.suptitle(FIGURES["fig6"])
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_contacts(path: Path, recs: dict[str, Recording]) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(recs), 1, figsize=(8, 3 * len(recs)), sharex=True, squeeze=False)
+    for row, (label, rec) in enumerate(recs.items()):
+        c = rec.contacts
+        ax = axes[row][0]
+        held = c["grasping"]
+        ax.plot(c["t"], c["arm_table"] + np.where(held, c["object_table"], 0.0), lw=1.0, label="table (arm, held object)")
+        ax.plot(c["t"], np.where(held, 0.0, c["arm_object"]), lw=1.0, label="object (arm, not held)")
+        ax.fill_between(c["t"], 0, 1, where=held, transform=ax.get_xaxis_transform(), color="0.9", label="holding")
+        ax.set_ylabel("normal force (N)")
+        ax.set_title(label)
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1][0].set_xlabel("t (s)")
+    fig.suptitle(FIGURES["fig7"])
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# --- the report ------------------------------------------------------------------------------------
+class _Keep:
+    """Collects, while compare_files reads, the recordings the figures and gain table need."""
+
+    def __init__(self, run: PaperRun):
+        p = run.plan
+        self.run = run
+        self.recs: dict[str, Recording] = {}
+        self.metrics: dict[str, dict] = {}
+        self.trials: dict[str, dict] = {}
+        self.want = {str(f) for f in run.files["table_i"] + run.files["disturbance"] + run.files["teach"]}
+        self.want |= {str(f) for f in run.files["pick_place"][:1] + run.files["pick_place"][p.replays:p.replays + 1]}
+        rigid = [f for f, name in run.sensitivity.items() if name.startswith("rigid")]
+        self.want |= set(rigid[:1])  # for the rigid actuators' PID gains
+
+    def __call__(self, rec: Recording | None, fr: compare.FileResult) -> None:
+        key = str(fr.path)
+        self.metrics[key] = fr.metrics
+        if rec is not None:
+            self.recs[key] = rec
+            self.trials[key] = rec.data.trial
+
+    def table_rec(self, controller: str, w: float, m: float) -> Recording | None:
+        for f in self.run.files["table_i"]:
+            r = self.recs.get(str(f))
+            if r and r.spec.get("controller") == controller and r.spec["omega"] == w and r.spec["payload_kg"] == m:
+                return r
+        return None
+
+
+def write_report(out: Path, run: PaperRun, *, command: str = "of2 paper",
+                 prefetch: compare.Prefetch | None = None) -> Path:
+    """Compute everything from ``run``'s recordings and write ``out/report.md`` and ``out/figures/``.
+
+    ``prefetch`` holds the recordings already analysed while the trials ran.
+    """
+    out = Path(out)
+    figdir = out / "figures"
+    figdir.mkdir(parents=True, exist_ok=True)
+    files = run.all_files()
+    keep = _Keep(run)
+    own = None
+    if prefetch is None and len(files) > 4:  # read in worker processes: one per core, up to two
+        own = prefetch = compare.Prefetch(workers=max(1, min(2, os.cpu_count() or 1)))
+        for f in files:
+            prefetch.submit(f, str(f) in keep.want)
+    try:
+        result = compare.compare_files(files, on_loaded=keep, keep=keep.want, prefetch=prefetch)
+    finally:
+        if own is not None:
+            own.close()
+    groups = compare.group_index(result)
+    plan = run.plan
+
+    def rel(p: Path | str) -> str:
+        try:
+            return str(Path(p).resolve().relative_to(out.resolve()))
+        except ValueError:
+            return str(p)
+
+    L: list[str] = []
+    w = L.append
+    w("# OF² against the factory PID on a simulated Baxter: the paper's experiments")
+    w("")
+    w(f"Generated by `{command}` on {time.strftime('%Y-%m-%d %H:%M')} with the **{plan.name}** plan: "
+      f"{len(files)} recordings" + (f", made in {run.wall_s['total']:.0f} s of wall time (services started once)"
+                                    if run.wall_s.get("total") else "") + ".")
+    w("")
+    w("Every number below that is not marked *paper* was computed from the MCAP recordings listed at the "
+      "end, from the files alone: `of2 compare FILES --json` prints each of them again (the gain table: "
+      "`of2 gains check FILES --json`). The paper's values are typed in from its Section III and labelled.")
+    w("")
+    any_trial = next(iter(keep.trials.values()), {})
+    sw = any_trial.get("software", {})
+    w(f"Machine: {platform.platform()}, {os.cpu_count()} CPUs, Python {platform.python_version()}; "
+      f"software (from the recordings): {', '.join(f'{k} {v}' for k, v in sw.items())}.")
+    w("")
+    _durations(w, run)
+    _readings(w, keep)
+    tv = table_values(groups, "sea", plan.table_duration, "PID r=0.3")
+    _table_i(w, tv, plan)
+    _which_torque(w, tv)
+    _differences(w, tv, plan)
+    _pick_place(w, run, groups, keep, rel)
+    _disturbance(w, run, groups, keep)
+    _sensitivity(w, groups, plan)
+    gain_rows = _gain_table(w, keep, run, rel)
+    _figures(w, figdir, keep, run, rel)
+    _problems(w, run, rel)
+    w("## Files")
+    w("")
+    w("Recordings (paths relative to this report):")
+    w("")
+    for section in ("teach", "table_i", "pick_place", "disturbance", "sensitivity"):
+        fs = run.files[section]
+        if fs:
+            w(f"* {section.replace('_', ' ')}: " + ", ".join(f"`{rel(f)}`" for f in dict.fromkeys(fs)))
+    w("")
+    w("Regenerate the numbers:")
+    w("")
+    w("```sh")
+    w(f"of2 compare {' '.join(rel(f) for f in files)} --json")
+    w(f"of2 gains check {' '.join(rel(f) for f in gain_rows)} --json")
+    w("```")
+    w("")
+    path = out / "report.md"
+    path.write_text("\n".join(L) + "\n", encoding="utf-8")
+    return path
+
+
+def _durations(w, run: PaperRun) -> None:
+    p = run.plan
+    n_sens = len(run.files["sensitivity"])
+    w("## What was run")
+    w("")
+    w("| part | recordings | simulated length of each | wall time |")
+    w("|---|---|---|---|")
+    w(f"| teaching demonstration (exp. 3) | {len(run.files['teach'])} | until the operator lets go (≤ {p.teach_max_duration:g} s) | {run.wall_s.get('teach', 0):.0f} s |")
+    w(f"| Table I (exp. 1–2) | {len(run.files['table_i'])} | {p.table_duration:g} s | {run.wall_s.get('table_i', 0):.0f} s |")
+    w(f"| pick-and-place replays (exp. 3) | {len(run.files['pick_place'])} ({p.replays} per controller) | the demonstration + {p.replay_tail:g} s | {run.wall_s.get('pick_place', 0):.0f} s |")
+    w(f"| disturbance (exp. 4) | {len(run.files['disturbance'])} | {p.disturbance_duration:g} s | {run.wall_s.get('disturbance', 0):.0f} s |")
+    w(f"| sensitivity to the robot model | {n_sens} | {p.sensitivity_duration:g} s | {run.wall_s.get('sensitivity', 0):.0f} s |")
+    w("")
+    if p.table_duration != 20.0:
+        w(f"**Shortened run.** Table I trials last {p.table_duration:g} s instead of the paper's 20 s. Eq. (33) "
+          "sums errors over samples without normalising (it grows like √N), so its values are not comparable "
+          "with the paper's; the OF²-against-PID comparison within a row still is.")
+        w("")
+    if p.sensitivity_duration != p.table_duration:
+        w(f"The sensitivity trials last {p.sensitivity_duration:g} s (to fit the time budget); every setting, the "
+          "default one included, was run at that length, so OF² and PID are compared at equal length in each.")
+        w("")
+
+
+def _readings(w, keep: _Keep) -> None:
+    pid = {}
+    for rec in keep.recs.values():
+        cfg = ((rec.data.summary.get("extra") or {}).get("sim_config") or {})
+        if cfg.get("pid") and cfg.get("actuator") not in pid:
+            pid[cfg["actuator"]] = cfg["pid"]
+    w("## Our readings of the paper")
+    w("")
+    w("* Start pose: the paper's `[0, 0, 3.14, 0.872, 0, 0]` has six entries and e0 = 3.14 lies past e0's "
+      "limit (±3.054 rad); we use q0 = [0, 0, 3.05, 0.872, 0, 0, 0].")
+    w("* \"Speed\" 1 and 2 rad/s is the angular frequency ω of q_d,e1(t) = 0.872 + (π/6) sin(ωt); the other "
+      "joints hold q0.")
+    w("* Eq. (33) Σᵢ‖eᵢ‖₂ is taken over the 1 kHz samples without normalisation; Eq. (34) Σᵢ|avg τᵢ| is "
+      "reported two ways: the controller's own torque (what OF² commands; the PID's output) and the total "
+      "joint torque, which includes the robot's gravity compensation. The paper gives one torque per "
+      "controller without saying which; see \"Which torque\" below.")
+    w("* The 1 kg payload sits at the gripper, outside the robot's gravity model.")
+    w("* The PID baseline is the sim firmware's position controller with Baxter's speed-ratio limiter "
+      "(0.3 by default), with the firmware's gains as documented in services/sim/firmware.py: "
+      + "; ".join(f"{a}: P {v.get('p')}, I {v.get('i')}, D {v.get('d')}" for a, v in sorted(pid.items()))
+      + ". OF² uses the paper's gains k₂ = 30, K_d = 1, K₁ = diag(0.9, 1, 1, 0.5, 0.5, 0.5, 0.2).")
+    w("* Teach by demonstration: zero-G teaching mode is torque mode with no controller torque (the robot's "
+      "gravity compensation only). A simulated person (services/sim/operator.py) pulls the gripper along "
+      "waypoints with a force-limited spring-damper (≤ 30 N) and keeps it pointing down (≤ 3 N·m), slows "
+      "down for the last 3 cm, grasps when the gripper has arrived and settled, carries the 0.2 kg cube "
+      f"25 cm and releases it. The demonstrated joint path is replayed downsampled to {setup.DEMO_RATE_HZ:g} Hz, "
+      "with the sim grasping and releasing at the demonstration's times; a grasp succeeds only if the "
+      "gripper is within 4.5 cm of the cube's centre. Each replay has its own encoder-noise seed "
+      f"(σ = {setup.REPLAY_ENCODER_NOISE:g} rad).")
+    w("* Robustness: s0 moves to −π/6 from q0 (quintic step), then a horizontal push along the tangent of "
+      "s0's rotation at the forearm's centre of mass.")
+    w("")
+
+
+def _table_i(w, tv: dict, plan: setup.Plan) -> None:
+    w("## Table I — experiments 1 and 2 (series-elastic actuators, PID speed ratio 0.3)")
+    w("")
+    w(f"Ours: {plan.table_duration:g} s trials. *Paper*: Table I of the paper (20 s, real Baxter).")
+    w("")
+    w("| ω rad/s | payload kg | Σ‖eᵢ‖₂ PID | Σ‖eᵢ‖₂ OF² | *paper* PID | *paper* OF² | Σ\\|avg τᵢ\\| ctrl PID | ctrl OF² "
+      "| total PID | total OF² | *paper* τ PID | *paper* τ OF² |")
+    w("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for (om, m), row in tv.items():
+        pp = setup.PAPER_TABLE_I[(om, m)]
+        gp, go = row["pid_group"], row["of2_group"]
+
+
+        w(f"| {om:g} | {m:g} | {_cell(gp, 'error_norm')} | {_cell(go, 'error_norm')} | {pp['error_norm']['pid']} | "
+          f"{pp['error_norm']['of2']} | {_cell(gp, 'torque_controller')} | {_cell(go, 'torque_controller')} | "
+          f"{_cell(gp, 'torque_total')} | {_cell(go, 'torque_total')} | {pp['torque']['pid']} | {pp['torque']['of2']} |")
+    w("")
+    ours_c = dict(pattern(tv, "torque_controller"))
+    ours_t = dict(pattern(tv, "torque_total"))
+    paper = dict(pattern(paper_values(), "torque_controller"))
+    w("The paper's pattern, checked on our numbers (computed):")
+    w("")
+    w("| statement | ours | *paper* |")
+    w("|---|---|---|")
+    for s, v in ours_c.items():
+        w(f"| {s} | {_yes(v)} | {_yes(paper[s])} |")
+    total, paper_torque = list(ours_t)[-1], list(paper)[-1]  # the torque statement comes last
+    w(f"| {total} | {_yes(ours_t[total])} | {_yes(paper[paper_torque])} |")
+    w("")
+
+
+def _which_torque(w, tv: dict) -> None:
+    w("## Which torque do the paper's numbers count?")
+    w("")
+    w("For each controller and condition, the ratio of the paper's Eq. (34) value to ours in each view "
+      "(1 = equal); the view nearer 1 on a log scale is the one the paper's number resembles.")
+    w("")
+    w("| ω | kg | controller | *paper* | ours ctrl | ours total | paper/ctrl | paper/total | nearer |")
+    w("|---|---|---|---|---|---|---|---|---|")
+    count = {"of2": {"controller": 0, "total": 0}, "pid": {"controller": 0, "total": 0}}
+    for (om, m), row in tv.items():
+        for c, name in (("pid", "PID"), ("of2", "OF²")):
+            p = setup.PAPER_TABLE_I[(om, m)]["torque"][c]
+            g = row[c + "_group"]
+            tc, tt = _mean(g, "torque_controller"), _mean(g, "torque_total")
+            if not tc or not tt:
+                w(f"| {om:g} | {m:g} | {name} | {p} | — | — | — | — | — |")
+                continue
+            rc, rt = p / tc, p / tt
+            near = "controller" if abs(math.log(rc)) < abs(math.log(rt)) else "total"
+            count[c][near] += 1
+            w(f"| {om:g} | {m:g} | {name} | {p} | {fmt(g['metrics']['torque_controller'])} | "
+              f"{fmt(g['metrics']['torque_total'])} | {rc:.2f} | {rt:.2f} | {near} |")
+    w("")
+    po = [r["torque"]["of2"] for r in setup.PAPER_TABLE_I.values()]
+    pp = [r["torque"]["pid"] for r in setup.PAPER_TABLE_I.values()]
+    w(f"Our data: the paper's OF² torques are nearer our OF² controller torque in "
+      f"{count['of2']['controller']} of 4 conditions and nearer the total in {count['of2']['total']}; the "
+      f"paper's PID torques are nearer our PID controller torque in {count['pid']['controller']} and nearer "
+      f"the total in {count['pid']['total']}. (The paper's OF² values, {min(po):g}–{max(po):g} N·m, look like "
+      f"controller torque without gravity compensation, and its PID values, {min(pp):g}–{max(pp):g} N·m, like "
+      "total torque: this table says whether our data agrees.)")
+    w("")
+
+
+def _differences(w, tv: dict, plan: setup.Plan) -> None:
+    """Where and why our Table I differs from the paper's: ratios of the numbers above,
+    and the robot constants that explain them."""
+    from . import robot
+
+    w("## Differences from the paper, and why")
+    w("")
+    e1 = robot.JOINTS.index("e1")
+    cap = robot.DEFAULT_SPEED_RATIO * float(robot.VELOCITY_LIMIT[e1])
+    peaks = {om: math.pi / 6 * om for om in (1.0, 2.0)}
+    w(f"* **The PID's speed limit.** In position mode Baxter moves the PID's setpoint at most speed ratio × the "
+      f"joint's velocity limit: {robot.DEFAULT_SPEED_RATIO:g} × {robot.VELOCITY_LIMIT[e1]:g} = {cap:.2f} rad/s for e1, "
+      f"while the elbow sine needs up to {peaks[1.0]:.2f} rad/s at ω = 1 and {peaks[2.0]:.2f} rad/s at ω = 2: the "
+      "setpoint falls behind q_d, more at ω = 2. The sensitivity study measures what this limiter does to the PID's "
+      "error (PID r=1.0 and raw settings; \"What decides the comparison\").")
+    if plan.table_duration == 20.0:
+        parts = []
+        for (om, m), row in tv.items():
+            pp = setup.PAPER_TABLE_I[(om, m)]["error_norm"]
+            o, p = row["of2"]["error_norm"], row["pid"]["error_norm"]
+            if o and p:
+                parts.append(f"ω = {om:g}, {m:g} kg: PID {p / pp['pid']:.2f}, OF² {o / pp['of2']:.2f}")
+        w("* **Error magnitudes** (ours ÷ *paper*, 20 s trials both): " + "; ".join(parts) + ".")
+    ratios = []
+    for c, name in (("pid", "PID"), ("of2", "OF²")):
+        for om in (1.0, 2.0):
+            a, b = tv[(om, 1.0)][c]["error_norm"], tv[(om, 0.0)][c]["error_norm"]
+            pa, pb = setup.PAPER_TABLE_I[(om, 1.0)]["error_norm"][c], setup.PAPER_TABLE_I[(om, 0.0)]["error_norm"][c]
+            if a and b:
+                ratios.append(f"{name} at ω = {om:g}: ours ×{a / b:.2f}, *paper* ×{pa / pb:.2f}")
+    w("* **The payload** (error with 1 kg ÷ error without): " + "; ".join(ratios) + ". The payload's weight is "
+      "outside the robot's gravity model; the PID's integral term and stiff gains absorb it, OF² has only its "
+      "K₁ sgn term and the slowly adapting τ̂_d (K_d = 1), and the gain table below shows K₁ is far below what "
+      "Eq. (20) asks for with a payload.")
+    o = [tv[k]["of2"]["torque_total"] for k in tv]
+    p = [tv[k]["pid"]["torque_total"] for k in tv]
+    if all(o) and all(p):
+        worst = max(abs(a - b) / b for a, b in zip(o, p))
+        pr = [r["torque"]["pid"] / r["torque"]["of2"] for r in setup.PAPER_TABLE_I.values()]
+        lo, hi = min(pr), max(pr)
+        w(f"* **Total torque.** Our total Eq. (34) torques of the two controllers differ by at most "
+          f"{worst * 100:.0f} % in any condition"
+          + (": both carry the arm's weight through the robot's gravity compensation, which Eq. (34)'s |average| "
+             "keeps, while the controllers' own oscillating torques largely average out. A difference of the "
+             f"paper's size (*paper*: PID ÷ OF² = ×{lo:.1f}–{hi:.1f}) does not appear between like views in our data; it appears between "
+             "OF²'s controller torque and the PID's total torque (see the table above)." if worst < 0.5 else "."))
+    w("")
+
+
+def _pick_place(w, run: PaperRun, groups: dict, keep: _Keep, rel) -> None:
+    w("## Experiment 3 — teach by demonstration, pick and place")
+    w("")
+    for f in run.files["teach"]:
+        m = keep.metrics.get(str(f), {})
+        w(f"Demonstration `{rel(f)}`: {_num(m.get('duration_s'))} s long; grasp at {_num(m.get('grasp_time'))} s, "
+          f"release at {_num(m.get('release_time'))} s; the cube ended {_num(m.get('place_error_m'), 3)} m from "
+          f"the place spot; the operator's largest force {_num(m.get('operator_force_peak'))} N; contact with "
+          f"the table peaked at {_num(m.get('contact_table_peak'))} N and with the cube (not held) at "
+          f"{_num(m.get('contact_object_peak'))} N.")
+    w("")
+    w("Replays (mean ± sd over the replays; contact with the table counts the arm and the held cube, "
+      "contact with the cube counts the arm while it is not held; *paper*: Eq. (34) averaged over ten replays):")
+    w("")
+    w("| controller | replays | Σ‖eᵢ‖₂ rad | Σ\\|avg τᵢ\\| ctrl N·m | Σ\\|avg τᵢ\\| total N·m | *paper* Σ\\|avg τᵢ\\| | "
+      "table peak N | table impulse N·s | cube peak N | cube impulse N·s | placed (fraction) |")
+    w("|---|---|---|---|---|---|---|---|---|---|---|")
+    for (cond, ctl), g in groups.items():
+        if g["kind"] != "pick_place":
+            continue
+        key = "of2" if ctl == "OF²" else "pid"
+        mm = g["metrics"]
+        w(f"| {ctl} | {g['n']} | {fmt(mm['error_norm'])} | {fmt(mm['torque_controller'])} | "
+          f"{fmt(mm['torque_total'])} | {setup.PAPER_PICK_PLACE_TORQUE[key]} | {fmt(mm['contact_table_peak'])} | "
+          f"{fmt(mm['contact_table_impulse'])} | {fmt(mm['contact_object_peak'])} | "
+          f"{fmt(mm['contact_object_impulse'])} | {fmt(mm['placed'])} |")
+    w("")
+    pp = {g["controller"]: g for g in groups.values() if g["kind"] == "pick_place"}
+    o, p = pp.get("OF²"), pp.get("PID r=0.3")
+    if o and p:
+        w("Computed: OF² needs less controller torque than the PID: "
+          f"{_yes(_lt(_mean(o, 'torque_controller'), _mean(p, 'torque_controller')))}; less total torque: "
+          f"{_yes(_lt(_mean(o, 'torque_total'), _mean(p, 'torque_total')))}; a smaller peak contact force with the "
+          f"table: {_yes(_lt(_mean(o, 'contact_table_peak'), _mean(p, 'contact_table_peak')))}; with the cube: "
+          f"{_yes(_lt(_mean(o, 'contact_object_peak'), _mean(p, 'contact_object_peak')))}; tracks the demonstration "
+          f"more closely (Eq. 33): {_yes(_lt(_mean(o, 'error_norm'), _mean(p, 'error_norm')))}.")
+        w("")
+
+
+def _num(v: float | None, digits: int = 2) -> str:
+    return "—" if v is None else f"{v:.{digits}f}"
+
+
+def _disturbance(w, run: PaperRun, groups: dict, keep: _Keep) -> None:
+    w("## Experiment 4 — robustness to a push")
+    w("")
+    for (cond, ctl), g in groups.items():
+        if g["kind"] == "disturbance":
+            w(f"Condition: {cond}.")
+            break
+    w("")
+    w("| controller | \\|e_s0\\| at the push rad | peak deviation rad | time to return within 0.01 rad s | push impulse N·s "
+      "| s0 peak τ ctrl N·m | s0 peak τ total N·m | s0 mean \\|τ\\| ctrl, 1 s N·m | Σ\\|avg τᵢ\\| ctrl N·m | Σ\\|avg τᵢ\\| total N·m |")
+    w("|---|---|---|---|---|---|---|---|---|---|")
+    for (cond, ctl), g in groups.items():
+        if g["kind"] != "disturbance":
+            continue
+        mm = g["metrics"]
+        w(f"| {ctl} | {fmt(mm['error_at_push'], 4)} | {fmt(mm['peak_deviation'], 4)} | {fmt(mm['time_to_return'], 3)} | "
+          f"{fmt(mm['push_impulse'])} | {fmt(mm['s0_torque_peak_controller'])} | {fmt(mm['s0_torque_peak_total'])} | "
+          f"{fmt(mm['s0_torque_mean_controller'])} | {fmt(mm['torque_controller'])} | {fmt(mm['torque_total'])} |")
+    w("")
+    w("\"—\" for the time to return means the joint was not back within 0.01 rad of q_d at the end of the record "
+      "(or never was before the push: see the first column).")
+    w("")
+
+
+def _sensitivity(w, groups: dict, plan: setup.Plan) -> None:
+    w("## Sensitivity to the robot model")
+    w("")
+    w(f"Table I again ({plan.sensitivity_duration:g} s trials) under each setting. OF² does not use the PID's "
+      "position-mode settings, so the last two settings compare the PID variant against the series-elastic OF² "
+      "trials of the default setting.")
+    w("")
+    verdicts = []
+    for name, (actuator, mode, ratio, _with_of2) in setup.SENSITIVITY_SETTINGS.items():
+        pid_label = "PID raw" if mode == "raw" else f"PID r={ratio:g}"
+        tv = table_values(groups, actuator, plan.sensitivity_duration, pid_label)
+        w(f"### {name}")
+        w("")
+        w("| ω rad/s | payload kg | Σ‖eᵢ‖₂ PID | Σ‖eᵢ‖₂ OF² | ctrl τ PID | ctrl τ OF² | total τ PID | total τ OF² | OF² error < PID error |")
+        w("|---|---|---|---|---|---|---|---|---|")
+        for (om, m), row in tv.items():
+            gp, go = row["pid_group"], row["of2_group"]
+
+            w(f"| {om:g} | {m:g} | {_cell(gp, 'error_norm')} | {_cell(go, 'error_norm')} | {_cell(gp, 'torque_controller')} | "
+              f"{_cell(go, 'torque_controller')} | {_cell(gp, 'torque_total')} | {_cell(go, 'torque_total')} | "
+              f"{_yes(_lt(row['of2']['error_norm'], row['pid']['error_norm']))} |")
+        w("")
+        stm = pattern(tv, None)
+        paper = dict(pattern(paper_values(), None))
+        agree = all(v == paper[s] for s, v in stm)
+        undefined = any(v is None for _s, v in stm)
+        free = [(s, v) for s, v in stm if "without payload" in s]
+        agree_free = None if any(v is None for _s, v in free) else all(v == paper[s] for s, v in free)
+        verdicts.append((name, None if undefined else agree, agree_free))
+        for s, v in stm:
+            w(f"* {s}: **{_yes(v)}** (*paper*: {_yes(paper[s])})")
+        w("")
+    w("Which settings reproduce the paper's tracking pattern (every statement above answered as in the paper):")
+    w("")
+    for name, ok, ok_free in verdicts:
+        w(f"* {name}: **{_yes(ok)}**; the statements without payload alone: **{_yes(ok_free)}**")
+    w("")
+    _decides(w, groups, plan)
+
+
+def _ratio_range(pairs: list[tuple[float | None, float | None]]) -> str:
+    r = [a / b for a, b in pairs if a is not None and b]
+    if not r:
+        return "—"
+    lo, hi = min(r), max(r)
+    return f"×{lo:.2f}" if abs(hi - lo) < 0.005 else f"×{lo:.2f} to ×{hi:.2f}"
+
+
+def _decides(w, groups: dict, plan: setup.Plan) -> None:
+    """Which robot properties decide the comparison: ratios of the sensitivity means above."""
+    d = plan.sensitivity_duration
+    sea = table_values(groups, "sea", d, "PID r=0.3")
+    rigid = table_values(groups, "rigid", d, "PID r=0.3")
+    fast = table_values(groups, "sea", d, "PID r=1")
+    raw = table_values(groups, "sea", d, "PID raw")
+    free = [(1.0, 0.0), (2.0, 0.0)]
+
+    def e(tv, key, c):
+        return tv[key][c]["error_norm"]
+
+    w("What decides the comparison (ratios of the Σ‖eᵢ‖₂ means above, per condition):")
+    w("")
+    w(f"* Series elasticity (SEA ÷ rigid, no payload): OF² {_ratio_range([(e(sea, k, 'of2'), e(rigid, k, 'of2')) for k in free])}, "
+      f"PID {_ratio_range([(e(sea, k, 'pid'), e(rigid, k, 'pid')) for k in free])}.")
+    w(f"* The PID's speed-ratio limiter (r = 0.3 ÷ r = 1.0, SEA): "
+      f"{_ratio_range([(e(sea, k, 'pid'), e(fast, k, 'pid')) for k in setup.TABLE_I_CONDITIONS])}; "
+      f"(r = 0.3 ÷ raw): {_ratio_range([(e(sea, k, 'pid'), e(raw, k, 'pid')) for k in setup.TABLE_I_CONDITIONS])}.")
+    w(f"* The 1 kg payload (with ÷ without, SEA): OF² "
+      f"{_ratio_range([(e(sea, (om, 1.0), 'of2'), e(sea, (om, 0.0), 'of2')) for om in (1.0, 2.0)])}, PID "
+      f"{_ratio_range([(e(sea, (om, 1.0), 'pid'), e(sea, (om, 0.0), 'pid')) for om in (1.0, 2.0)])}.")
+    w("")
+
+
+def _gain_table(w, keep: _Keep, run: PaperRun, rel) -> list[Path]:
+    """Eq. (20) along the desired trajectory of one recording per experiment; returns those files."""
+    picks: list[tuple[str, Path]] = []
+    for f in run.files["table_i"]:
+        t = keep.trials.get(str(f), {})
+        s = t.get("spec", {})
+        if s.get("controller") == "of2":
+            picks.append((f"Table I ω={s['omega']:g}, {s['payload_kg']:g} kg", f))
+    for f in run.files["disturbance"][:1]:
+        picks.append(("disturbance (s0 → −π/6)", f))
+    for f in run.files["pick_place"][:1]:
+        picks.append(("pick-place demonstration (sampled)", f))
+    w("## Gain condition Eq. (20)")
+    w("")
+    w("K₁ᵢ > ‖Y_dᵢ‖∞ + ‖Ẏ_dᵢ‖∞ with Y_d from inverse dynamics of the rigid nominal model along (q_d, q̇_d, q̈_d) "
+      "minus the gravity compensation the robot adds (so with payload, the payload's weight remains). Margin "
+      "K₁ᵢ − (‖Y_dᵢ‖∞ + ‖Ẏ_dᵢ‖∞) per joint, N·m; negative = Eq. (20) fails. Ẏ_d is differenced at 1 ms, except "
+      "for the sampled demonstration, whose q̈_d steps at every interpolation knot: there it is differenced at the "
+      "knot spacing (20 ms).")
+    w("")
+    w("| trajectory | " + " | ".join(JOINT_LABELS) + " | Eq. (20) holds for every joint |")
+    w("|---|" + "---|" * 8)
+    used = []
+    for name, f in picks:
+        t = keep.trials.get(str(f))
+        if not t:
+            continue
+        g = gains.check_recording(name, t)
+        used.append(f)
+        w(f"| {name} (`{rel(f)}`) | " + " | ".join(f"{v:.2f}" for v in g.margin) + f" | {_yes(bool(g.holds.all()))} |")
+    w("")
+    return used
+
+
+def _figures(w, figdir: Path, keep: _Keep, run: PaperRun, rel) -> None:
+    w("## Figures")
+    w("")
+    made = []
+    for fig, (wv, mv), kind in (("fig2", (1.0, 0.0), "q"), ("fig3", (1.0, 0.0), "tau"),
+                                ("fig4", (2.0, 1.0), "q"), ("fig5", (2.0, 1.0), "tau")):
+        recs = {lab: r for lab, c in (("OF²", "of2"), ("PID", "pid")) if (r := keep.table_rec(c, wv, mv))}
+        if not recs:
+            continue
+        path = figdir / f"{fig}_{'tracking' if kind == 'q' else 'torque'}_w{wv:g}_m{mv:g}.png"
+        _fig_joints(path, recs, FIGURES[fig], torque=kind == "tau")
+        made.append((fig, path))
+    dist = {}
+    for f in run.files["disturbance"]:
+        r = keep.recs.get(str(f))
+        if r is not None:
+            dist["OF²" if r.spec.get("controller") == "of2" else "PID"] = (r, keep.metrics[str(f)])
+    if dist:
+        path = figdir / "fig6_disturbance.png"
+        _fig_disturbance(path, dist)
+        made.append(("fig6", path))
+    pp = {}
+    for f in run.files["pick_place"]:
+        r = keep.recs.get(str(f))
+        if r is not None and r.contacts is not None:
+            pp["OF²" if r.spec.get("controller") == "of2" else "PID"] = r
+    if pp:
+        path = figdir / "fig7_pick_place_contacts.png"
+        _fig_contacts(path, pp)
+        made.append(("fig7", path))
+    for fig, path in made:
+        w(f"**{FIGURES[fig]}** (from the recordings of the same condition)")
+        w("")
+        w(f"![{FIGURES[fig]}]({rel(path)})")
+        w("")
+
+
+def _problems(w, run: PaperRun, rel) -> None:
+    w("## Problems seen while recording")
+    w("")
+    if not run.problems:
+        w("None: every recording is complete (no sequence gaps, shortfalls, rejected messages or missed commands).")
+    for f, probs in run.problems.items():
+        w(f"* `{rel(f)}`: " + "; ".join(probs))
+    w("")

@@ -1,0 +1,106 @@
+"""``of2 compare`` on small recordings made here with the real services: every metric from
+the files alone, grouped by condition and controller with mean ± sd."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from of2 import analysis
+from of2.cli import app
+from of2.paper import compare, setup
+from of2.paper.compare import aggregate, fmt
+from of2.paper.teach import Demo, pick_place_specs
+from of2.trial import TrialSpec, run_trial
+
+pytestmark = pytest.mark.integration
+
+
+def test_aggregate_and_fmt():
+    assert aggregate([1.0, 3.0]) == {"mean": 2.0, "sd": pytest.approx(np.sqrt(2.0)), "n": 2}
+    assert aggregate([4.0]) == {"mean": 4.0, "sd": 0.0, "n": 1}
+    assert aggregate([1.0, None]) == {"mean": None, "sd": None, "n": 2}
+    assert fmt({"mean": 2.0, "sd": 1.41421, "n": 2}) == "2.00 ± 1.41"
+    assert fmt({"mean": 4.0, "sd": 0.0, "n": 1}) == "4.00"
+    assert fmt({"mean": None, "sd": None, "n": 2}) == "—"
+
+
+@pytest.fixture(scope="module")
+def recordings(services):
+    """Two PID replicas (noise seeds 1, 2), one OF² trial, one push, one pick-and-place replay."""
+    local, bus, out = services
+    n = 400
+    t = np.arange(n) * 0.001
+    q = np.tile(np.array(setup.TEACH_REST_POSE), (n, 1))
+    q[:, 3] += 0.05 * np.sin(4 * t)
+    demo = Demo(Path("demo.mcap"), "demo", t, q, grasp_t=0.1, release_t=0.3, place_target=setup.PLACE_SPOT,
+                actuator="sea")
+    plan = setup.Plan("test", disturbance_duration=0.6, move_start=0.0, move_duration=0.2, push_time=0.3,
+                      push_duration=0.1)
+    specs = [TrialSpec(controller="pid", duration=0.4, seed=s, encoder_noise_std=1e-3) for s in (1, 2)]
+    specs += [TrialSpec(controller="of2", duration=0.4), setup.disturbance_spec("of2", plan)]
+    specs += pick_place_specs(demo, "pid", 1, tail=0.1)
+    results = [run_trial(s, bus, out_dir=out, service_check=lambda: None) for s in specs]
+    for r in results:
+        assert r.problems == [], r.problems
+    return [r.path for r in results]
+
+
+def test_groups_by_condition_and_controller_with_mean_and_sd(recordings):
+    result = compare.compare_files(recordings)
+    files = {f["path"]: f for f in result["files"]}
+    assert len(files) == 5
+    groups = compare.group_index(result)
+    cond = "tracking ω=1 rad/s, 0 kg, sea, 0.4 s"
+    pid, of2 = groups[(cond, "PID r=0.3")], groups[(cond, "OF²")]
+    assert pid["n"] == 2 and of2["n"] == 1
+    per_file = [files[p]["metrics"]["error_norm"] for p in pid["files"]]
+    assert per_file[0] != per_file[1]  # distinct noise seeds, distinct trials
+    assert pid["metrics"]["error_norm"]["mean"] == pytest.approx(np.mean(per_file))
+    assert pid["metrics"]["error_norm"]["sd"] == pytest.approx(np.std(per_file, ddof=1))
+    # Eq. (33)/(34) are the ones of2.analysis computes from the same file
+    for p in recordings[:3]:
+        tm = analysis.tracking_metrics(analysis.read_trial(p))
+        for k in ("error_norm", "torque_controller", "torque_total"):
+            assert files[str(p)]["metrics"][k] == tm[k]
+    kinds = [g["kind"] for g in result["groups"]]
+    assert kinds == sorted(kinds, key=["tracking", "pick_place", "disturbance", "teach"].index)
+
+
+def test_push_and_pick_place_metrics_come_from_the_recording(recordings):
+    result = compare.compare_files(recordings[3:])
+    dist, pp = result["files"]
+    assert dist["kind"] == "disturbance" and pp["kind"] == "pick_place"
+    m = dist["metrics"]
+    assert m["push_time"] == pytest.approx(0.3, abs=1.5e-3)
+    assert m["push_impulse"] == pytest.approx(30.0 * 0.1, rel=0.02)  # 30 N for 0.1 s, from the contact stream
+    assert m["peak_deviation"] > 0 and m["s0_torque_peak_controller"] > 0
+    p = pp["metrics"]
+    for k in ("contact_table_peak", "contact_table_impulse", "contact_object_peak", "contact_object_impulse"):
+        assert p[k] >= 0.0
+    assert p["grasped"] == 0.0  # the synthetic demo never brings the gripper to the cube: the grasp misses
+    assert p["placed"] == 0.0 and p["place_error_m"] == pytest.approx(np.hypot(0.65 - 0.62, -0.35 + 0.10), abs=0.01)
+
+
+def test_of2_compare_cli_prints_the_same_numbers_as_json(recordings):
+    res = CliRunner().invoke(app, ["compare", *map(str, recordings), "--json"])
+    assert res.exit_code == 0, res.output
+    printed = json.loads(res.stdout)
+    assert printed == json.loads(json.dumps(compare.compare_files(recordings)))
+    res = CliRunner().invoke(app, ["compare", *map(str, recordings)])
+    assert res.exit_code == 0, res.output
+    assert "PID r=0.3" in res.output and "OF²" in res.output
+
+
+def test_of2_compare_refuses_a_file_that_is_not_a_recording(tmp_path):
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    res = CliRunner().invoke(app, ["compare", str(bad)])
+    assert res.exit_code == 1
+    assert "x.mcap" in res.output
+    res = CliRunner().invoke(app, ["compare", str(tmp_path / "missing.mcap")])
+    assert res.exit_code == 2
