@@ -194,12 +194,14 @@ def _progress() -> Progress:
 
 def metrics_table(results: list) -> Table:
     t = Table(title="Trial metrics (computed from the MCAP files)")
-    for col in ("trial", "ω rad/s", "payload kg", "Σ‖eᵢ‖₂ rad (33)", "Σ|avg τᵢ| ctrl N·m (34)",
+    for col in ("controller", "actuator", "ω rad/s", "payload kg", "Σ‖eᵢ‖₂ rad (33)", "Σ|avg τᵢ| ctrl N·m (34)",
                 "Σ|avg τᵢ| total N·m (34)", "RT factor"):
-        t.add_column(col, justify="right" if col != "trial" else "left")
+        t.add_column(col, justify="left" if col in ("controller", "actuator") else "right")
     for r in results:
-        m = r.metrics
-        t.add_row(r.spec.name(), f"{r.spec.omega:g}", f"{r.spec.payload_kg:g}", f"{m['error_norm']:.2f}",
+        m, sp = r.metrics, r.spec
+        ctrl = sp.controller if sp.controller == "of2" else (
+            "pid raw" if sp.pid_mode == "raw" else f"pid r={sp.speed_ratio:g}")
+        t.add_row(ctrl, sp.actuator, f"{sp.omega:g}", f"{sp.payload_kg:g}", f"{m['error_norm']:.2f}",
                   f"{m['torque_controller']:.2f}", f"{m['torque_total']:.2f}",
                   f"{r.spec.duration / r.wall_s:.1f}×" if r.wall_s else "-")
     return t
