@@ -23,7 +23,8 @@ from rich.table import Table
 from . import wire
 from .bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from .errors import OF2Error, ServiceUnavailable
-from .options import DEFAULT_NS, Connect, Json, Listen, Mode, Namespace, ZConfig, bus_config, console, fail, print_json
+from .options import (DEFAULT_NS, Actuator, Connect, Controller, Json, Listen, Mode, Namespace, Spawn, Timing, ZConfig,
+                      bus_config, console, fail, print_json)
 
 app = typer.Typer(
     name="of2",
@@ -39,27 +40,6 @@ class ServiceName(str, Enum):
     sim = "sim"
     controller = "controller"
     recorder = "recorder"
-
-
-class Controller(str, Enum):
-    of2 = "of2"
-    pid = "pid"
-
-
-class Actuator(str, Enum):
-    sea = "sea"
-    rigid = "rigid"
-
-
-class Timing(str, Enum):
-    lockstep = "lockstep"
-    realtime = "realtime"
-
-
-class Spawn(str, Enum):
-    auto = "auto"
-    always = "always"
-    never = "never"
 
 
 LogLevel = Annotated[str, typer.Option("--log-level", envvar="OF2_LOG_LEVEL", help="debug, info, warning or error.")]

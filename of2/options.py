@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sys
+from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
@@ -75,6 +76,32 @@ def fail(message: str, code: int = 1) -> "typer.Exit":
     """Print an error that says what to do, and return the Exit to raise."""
     console.print(f"[bold red]error:[/] {message}")
     return typer.Exit(code)
+
+
+
+class Controller(str, Enum):
+    """Which controller drives the arm."""
+    of2 = "of2"
+    pid = "pid"
+
+
+class Actuator(str, Enum):
+    """The sim's actuator model."""
+    sea = "sea"
+    rigid = "rigid"
+
+
+class Timing(str, Enum):
+    """How the sim paces a trial."""
+    lockstep = "lockstep"
+    realtime = "realtime"
+
+
+class Spawn(str, Enum):
+    """Whether a command starts its own services."""
+    auto = "auto"
+    always = "always"
+    never = "never"
 
 
 DEFAULT_NS = wire.DEFAULT_NAMESPACE

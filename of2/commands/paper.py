@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import logging
 import time
-from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -18,26 +17,11 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from ..errors import OF2Error
-from ..options import DEFAULT_NS, Connect, Json, Mode, Namespace, ZConfig, bus_config, console, fail, print_json
+from ..options import (DEFAULT_NS, Actuator, Connect, Controller, Json, Mode, Namespace, Spawn, ZConfig, bus_config,
+                       console, fail, print_json)
 
 Recordings = Annotated[list[Path], typer.Argument(exists=True, dir_okay=False, readable=True,
                                                    help="MCAP recordings written by of2.")]
-
-
-class Controller(str, Enum):
-    of2 = "of2"
-    pid = "pid"
-
-
-class Actuator(str, Enum):
-    sea = "sea"
-    rigid = "rigid"
-
-
-class Spawn(str, Enum):
-    auto = "auto"
-    always = "always"
-    never = "never"
 
 
 SpawnOpt = Annotated[Spawn, typer.Option(help="auto: use running services if found, else start our own; always; never.")]

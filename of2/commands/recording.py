@@ -14,7 +14,6 @@ from __future__ import annotations
 import logging
 import signal
 import threading
-from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -24,7 +23,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from .. import wire
 from ..bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from ..errors import OF2Error
-from ..options import Connect, Json, Listen, Mode, ZConfig, bus_config, console, fail, print_json
+from ..options import Connect, Json, Listen, Spawn, Mode, ZConfig, bus_config, console, fail, print_json
 
 Recording = Annotated[Path, typer.Argument(exists=True, dir_okay=False, readable=True,
                                            help="An MCAP recording written by of2.")]
@@ -42,12 +41,6 @@ def _client_config(mode: str, connect: list[str] | None, listen: list[str] | Non
     if connect and mode == "peer":
         mode = "client"
     return bus_config(mode, connect, listen, config, namespace)
-
-
-class Spawn(str, Enum):
-    auto = "auto"
-    always = "always"
-    never = "never"
 
 
 def _sim_progress() -> Progress:
