@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import queue
 import socket
 import threading
@@ -162,29 +163,31 @@ class _Waker(threading.Thread):
 
     zenoh-python's channel handlers have a blocking ``recv()`` (GIL released, woken by
     Zenoh's own thread: the fastest way for a Python thread to get a sample) but no
-    timeout. This thread gives them one: ``arm(gen, deadline)`` is two attribute writes
-    (no lock, no notify, on the hot path); the thread polls every ``poll`` s while
-    armed or recently armed and, once the deadline has passed, puts an empty sample
-    with attachment ``of2/wake/<gen>`` on the channel's key, session-local
-    (``Locality.SESSION_LOCAL``: it never leaves the process). A deadline is met to
-    within ``poll`` s; shorter waits are polled by the Channel itself.
+    timeout. This thread gives them one. It sleeps until the armed deadline (or, when
+    nothing is armed, until armed) and, once a deadline has passed with the same wait
+    still armed, puts an empty sample with the channel's wake attachment on the
+    channel's key, session-local (``Locality.SESSION_LOCAL``: it never leaves the
+    process), which ends that ``recv()``.
+
+    On the hot path ``arm(gen, deadline)`` is an attribute write and a comparison: a
+    loop that re-arms with the same timeout every step moves the deadline later, so the
+    sleeping thread is not disturbed (it wakes at the old deadline, sees the new one and
+    sleeps on); only an earlier deadline, or arming an idle waker, notifies it. A lockstep
+    loop with a 1 s timeout thus costs this thread about one wake-up a second.
     """
 
-    def __init__(self, fire: Callable[[int], None], poll: float = 0.002, linger: float = 2.0):
+    def __init__(self, fire: Callable[[int], None]):
         super().__init__(name="bus-channel-waker", daemon=True)
         self._fire = fire
-        self._poll = poll
-        self._linger = linger
         self._armed: tuple[int, float] | None = None
-        self._idle = True
+        self._wake_at = math.inf  # when the thread will next look (inf: not until notified)
         self._closed = False
         self._cond = threading.Condition()
 
     def arm(self, gen: int, deadline: float) -> None:
-        self._armed = (gen, deadline)
-        if self._idle:
+        self._armed = (gen, deadline)  # written before _wake_at is read: see run()
+        if deadline < self._wake_at:
             with self._cond:
-                self._idle = False
                 self._cond.notify()
 
     def disarm(self) -> None:
@@ -197,30 +200,23 @@ class _Waker(threading.Thread):
 
     def run(self) -> None:
         fired = -1
-        last_active = time.perf_counter()
-        while not self._closed:
-            armed = self._armed
-            now = time.perf_counter()
-            if armed is None or armed[0] == fired:
-                if now - last_active > self._linger:
-                    with self._cond:
-                        self._idle = True
-                        while (self._armed is None or self._armed[0] == fired) and not self._closed:
-                            self._cond.wait()
-                    last_active = time.perf_counter()
+        with self._cond:
+            while not self._closed:
+                armed = self._armed
+                now = time.perf_counter()
+                live = armed is not None and armed[0] != fired
+                if live and now >= armed[1]:
+                    fired = armed[0]
+                    self._wake_at = math.inf
+                    try:
+                        self._fire(fired)
+                    except Exception:  # the session is closing: the recv() ends with it
+                        return
                     continue
-                time.sleep(self._poll)
-                continue
-            last_active = now
-            gen, deadline = armed
-            if now >= deadline:
-                fired = gen
-                try:
-                    self._fire(gen)
-                except Exception:  # the session is closing: the recv() ends with it
-                    return
-            else:
-                time.sleep(min(self._poll, deadline - now))
+                self._wake_at = armed[1] if live else math.inf
+                if self._armed is not armed:
+                    continue  # re-armed meanwhile: arm() may have read the old _wake_at
+                self._cond.wait(None if not live else armed[1] - now)
 
 
 class Channel:
@@ -361,13 +357,22 @@ class Bus:
         return wire.key(self.namespace, suffix)
 
     # --- pub/sub --------------------------------------------------------
-    def publisher(self, suffix: str, *, express: bool = True, realtime: bool = False) -> Publisher:
+    def publisher(self, suffix: str, *, express: bool = True, realtime: bool = False,
+                  drop_when_congested: bool = False) -> Publisher:
         """Declare a reliable publisher. ``express`` sends without batching
-        (latency over throughput); ``realtime`` gives it Zenoh's top priority."""
+        (latency over throughput); ``realtime`` gives it Zenoh's top priority.
+
+        ``drop_when_congested``: CongestionControl.DROP instead of BLOCK. With BLOCK a
+        subscriber that stops reading (a full receive channel, a stalled process) makes
+        ``put`` wait, for seconds if need be; with DROP the message is dropped *for that
+        subscriber's link only* once its queue stays full (``wait_before_drop``), and
+        every other subscriber still gets it. The loop's streams use DROP so that no
+        observer can stall the robot; they carry sequence numbers, so a receiver counts
+        what it missed (the recorder's gaps)."""
         pub = self.session.declare_publisher(
             self.key(suffix),
             express=express,
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=zenoh.CongestionControl.DROP if drop_when_congested else zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.REAL_TIME if realtime else zenoh.Priority.DATA,
             reliability=zenoh.Reliability.RELIABLE,
         )

@@ -259,6 +259,8 @@ from .commands import safety as _safety  # noqa: E402  (estop)
 _safety.register(app)
 from .commands import paper as _paper  # noqa: E402  (teach, trial pick-place/disturbance, compare, gains, paper)
 _paper.register(app)
+from .commands import bench as _bench  # noqa: E402  (bench)
+_bench.register(app)
 
 
 def main() -> None:

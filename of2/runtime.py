@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
 from pathlib import Path
@@ -41,8 +42,44 @@ def _on_signals(stop) -> None:
             signal.signal(sig, lambda *_: stop())
 
 
+RT_PRIORITY_ENV = "OF2_RT_PRIORITY"
+RT_SERVICES = ("sim", "controller")  # the two ends of the 1 kHz loop
+
+
+def realtime_priority(name: str) -> int | None:
+    """Opt-in: run the loop's services under Linux SCHED_FIFO.
+
+    With ``OF2_RT_PRIORITY=<1..98>`` in the environment, the sim and controller
+    processes switch to SCHED_FIFO at that priority *before* they open their Zenoh
+    session, so every thread they start (Zenoh's network threads included) inherits
+    it and other work on a shared machine no longer delays the 1 kHz loop. Needs
+    CAP_SYS_NICE (root, or a container with that capability); without it the service
+    logs a warning and runs as usual. Linux's RT throttling still leaves 5 % of each
+    CPU to ordinary processes. Returns the priority applied, or None.
+    """
+    raw = os.environ.get(RT_PRIORITY_ENV, "").strip()
+    if not raw or name not in RT_SERVICES:
+        return None
+    try:
+        prio = int(raw)
+        if not 1 <= prio <= 98:
+            raise ValueError
+    except ValueError:
+        log.warning("%s=%r is not a priority in 1..98; running without real-time scheduling", RT_PRIORITY_ENV, raw)
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except (AttributeError, OSError) as exc:
+        log.warning("could not switch %s to SCHED_FIFO %d (%s); running without real-time scheduling",
+                    name, prio, exc)
+        return None
+    log.info("%s runs under SCHED_FIFO priority %d", name, prio)
+    return prio
+
+
 def serve(name: str, config: BusConfig, out_dir: Path | None = None) -> None:
     """Run one service until SIGINT/SIGTERM; always leaves the bus cleanly."""
+    realtime_priority(name)
     bus = Bus(config, source=name)
     svc = None
     try:

@@ -48,6 +48,7 @@ class ControllerService(Service):
         self.kind: str | None = None
         self.law: OF2Law | None = None
         self.trajectory = None
+        self._next_ref = None  # (t, TrajectorySample) prepared for the next state
         self.trial_id = ""
         self.pid_mode = wire.POSITION_MODE
         self.armed = False
@@ -57,8 +58,8 @@ class ControllerService(Service):
         self._answer_s = np.zeros(ANSWER_TIMES)
         self._t_cmd = 0.0
         self._cmd_pub = bus.publisher(wire.JOINT_COMMAND, express=True, realtime=True)
-        self._ref_pub = bus.publisher(wire.REFERENCE, express=False)
-        self._tel_pub = bus.publisher(wire.TELEMETRY, express=False)
+        self._ref_pub = bus.publisher(wire.REFERENCE, express=False, drop_when_congested=True)
+        self._tel_pub = bus.publisher(wire.TELEMETRY, express=False, drop_when_congested=True)
         # JointStates are pulled by a thread of our own straight from Zenoh's channel (no
         # callback thread, no Python queue): the state → command path is the loop's latency.
         self._state_sub = bus.channel(wire.JOINT_STATES, capacity=STATE_CHANNEL_CAPACITY)
@@ -93,6 +94,7 @@ class ControllerService(Service):
             self.armed = False
             self.kind = kind
             self.trajectory = traj
+            self._next_ref = None
             self.law = law
             self.pid_mode = PID_MODES[pid_mode]
             self.trial_id = str(params.get("trial_id", ""))[:128]
@@ -147,7 +149,10 @@ class ControllerService(Service):
     def _answer(self, st: dict) -> None:
         k, t = st["seq"], st["t"]
         q = np.asarray(st["position"], dtype=float)  # positions only: observer-free
-        ref = self.trajectory.sample(t)  # one evaluation for q_d and q̇_d
+        nxt = self._next_ref
+        # The reference for this t was computed after the previous answer, off the critical
+        # path, if t is exactly the time predicted then; otherwise compute it now.
+        ref = nxt[1] if nxt is not None and nxt[0] == t else self.trajectory.sample(t)
         q_d, qd_d = ref.q, ref.qd
         base = {"seq": k, "t": t, "trial_id": self.trial_id}
         if self.kind == "of2":
@@ -178,3 +183,17 @@ class ControllerService(Service):
                                "command": target.tolist()})
         self.published += 1
         self._ref_pub.put({**base, "q_d": q_d.tolist(), "qd_d": None if qd_d is None else qd_d.tolist()})
+        self._prefetch(t)
+
+    def _prefetch(self, t: float) -> None:
+        """Evaluate the reference for the next state's time while the sim steps.
+
+        The sim's clock advances by ``t + dt`` in float64 (MuJoCo: ``time += timestep``),
+        so the prediction is exact; :meth:`_answer` uses it only when the state's t is
+        equal to it, bit for bit, so the result never differs from evaluating afresh.
+        """
+        t_next = t + self.law.dt
+        try:
+            self._next_ref = (t_next, self.trajectory.sample(t_next))
+        except ValueError:  # outside what the trajectory can say: leave it to the next answer
+            self._next_ref = None

@@ -1,0 +1,630 @@
+"""``of2 bench``: how fast the 1 kHz loop runs on this machine, measured in one go.
+
+Every figure comes from the real code on the real transport:
+
+- ``zenoh_rtt_us_p50/p99`` — the floor: bare Zenoh ping-pong between two processes
+  with a JointState-sized payload, through the same :class:`of2.bus.Bus` set-up the
+  services use (peer sessions on loopback, one listening; express, real-time priority,
+  reliable, CongestionControl.BLOCK publishers; a FIFO channel pulled with a blocking
+  ``recv``), answered at once with the same bytes.
+- ``loop_rtt_us_p50/p99`` — the sim's own measure, in a lockstep trial with the three
+  services as separate processes: from the moment state k is handed to Zenoh to the
+  moment the command answering k is in the sim loop's hands (the controller's decode,
+  validation, trajectory, OF² step, encode and both hops in between).
+- ``lockstep_realtime_factor`` — simulated s per wall s of that trial's loop (a 20 s
+  OF² trial; ``--quick``: 5 s), recorder on; the trial must record every message.
+- ``inprocess_realtime_factor`` — the same trial with BaxterSim, OF2Law and the
+  trajectory in one loop in this process, no bus and no recorder: the ceiling.
+- ``realtime_deadline_miss_ratio`` and ``realtime_jitter_us_p50/p99/max`` — a 60 s
+  (``--quick``: 10 s) trial in realtime timing at 1 kHz with the recorder on: the share
+  of steps whose command missed its deadline (0.9 ms after the state), and how late
+  each tick started against the 1 kHz wall-clock grid.
+- ``of2_step_us`` / ``pid_step_us`` — one OF² law step (services/controller/of2_law.py)
+  and one step of the sim firmware's factory position PID (services/sim/firmware.py,
+  ``Firmware._pid``), median over batches.
+- ``recorder_msgs_per_s`` / ``recorder_lost`` — a recorder process sustaining a blast of
+  JointStates from another process over Zenoh, timed from the first publication to the
+  last message written; lost = published minus distinct sequence numbers in the MCAP.
+
+:func:`run_bench` returns one flat map with exactly :data:`KEYS`; a part that was not
+run (see :class:`BenchConfig` ``parts``) has None. ``python -m of2.bench ping|pong|blast``
+are the helper processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from . import codec, robot, wire
+from .bus import Bus, BusConfig, free_tcp_port
+
+KEYS = (
+    "zenoh_rtt_us_p50", "zenoh_rtt_us_p99",
+    "loop_rtt_us_p50", "loop_rtt_us_p99",
+    "lockstep_realtime_factor", "inprocess_realtime_factor",
+    "realtime_deadline_miss_ratio",
+    "realtime_jitter_us_p50", "realtime_jitter_us_p99", "realtime_jitter_us_max",
+    "of2_step_us", "pid_step_us",
+    "recorder_msgs_per_s", "recorder_lost",
+    "cpu_count", "cpu_model", "machine",
+)
+
+PARTS = ("steps", "inprocess", "zenoh", "lockstep", "realtime", "recorder")
+
+# The targets of issue #6 on a 2-core machine: (key, comparison, bound, what it means).
+TARGETS = (
+    ("loop_rtt_us_p50", "<=x", 1.3, "≤ 1.3× bare Zenoh"),
+    ("lockstep_realtime_factor", ">=", 5.0, "≥ 5× (recording)"),
+    ("inprocess_realtime_factor", ">=", 30.0, "≥ 30×"),
+    ("realtime_deadline_miss_ratio", "<=", 0.001, "≤ 0.1 %"),
+    ("realtime_jitter_us_p99", "<=", 200.0, "≤ 200 µs"),
+    ("of2_step_us", "<=", 10.0, "≤ 10 µs"),
+    ("recorder_msgs_per_s", ">=", 20000.0, "≥ 20,000 msg/s"),
+    ("recorder_lost", "<=", 0, "0"),
+)
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What to measure and for how long.
+
+    Attributes:
+        lockstep_s: simulated length of the lockstep and in-process trials (s).
+        realtime_s: length of the realtime trial (s of wall and sim time).
+        rtt_samples: ping-pong round trips timed (after a warm-up).
+        recorder_messages: JointStates blasted at the recorder.
+        step_samples: law steps per timing batch (5 batches; the median is reported).
+        parts: which of :data:`PARTS` to run; the others report None.
+        out_dir: where trial recordings and service logs go (default: a temporary folder).
+        rt_priority: run the loop's processes (sim, controller and the ping-pong pair)
+            under SCHED_FIFO at this priority (``OF2_RT_PRIORITY``, see
+            :func:`of2.runtime.realtime_priority`); None: ordinary scheduling.
+    """
+
+    lockstep_s: float = 20.0
+    realtime_s: float = 60.0
+    rtt_samples: int = 5000
+    recorder_messages: int = 100_000
+    step_samples: int = 20_000
+    parts: tuple[str, ...] = PARTS
+    out_dir: Path | None = None
+    rt_priority: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.rt_priority is not None and not (isinstance(self.rt_priority, int) and 1 <= self.rt_priority <= 98):
+            raise ValueError(f"rt_priority must be an integer in 1..98, not {self.rt_priority!r}")
+        unknown = set(self.parts) - set(PARTS)
+        if unknown:
+            raise ValueError(f"unknown bench part(s) {sorted(unknown)}; known: {', '.join(PARTS)}")
+        for name in ("lockstep_s", "realtime_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0.01 <= v <= 3600):
+                raise ValueError(f"{name} must be a duration in [0.01, 3600] s, not {v!r}")
+        for name in ("rtt_samples", "recorder_messages", "step_samples"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 10):
+                raise ValueError(f"{name} must be an integer ≥ 10, not {v!r}")
+
+    @classmethod
+    def quick(cls, **changes: Any) -> "BenchConfig":
+        """Shorter runs for a smoke test (CI): 5 s lockstep, 10 s realtime."""
+        return replace(cls(lockstep_s=5.0, realtime_s=10.0, rtt_samples=2000, recorder_messages=20_000,
+                           step_samples=5000), **changes)
+
+
+Progress = Callable[[str, float], None]  # (stage description, fraction done 0..1)
+
+
+def _quiet(_stage: str, _fraction: float) -> None:
+    pass
+
+
+# --------------------------------------------------------------------------- machine
+
+
+def machine_info() -> dict[str, Any]:
+    """cpu_count, cpu_model and a one-line description of this machine."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        load = "load average %.2f %.2f %.2f at start" % os.getloadavg()
+    except OSError:
+        load = "load average unknown"
+    from importlib.metadata import PackageNotFoundError, version
+
+    def ver(dist: str) -> str:
+        try:
+            return version(dist)
+        except PackageNotFoundError:
+            return "?"
+
+    desc = (f"{platform.system()} {platform.release()} {platform.machine()}, {os.cpu_count()} CPU(s) {model}, "
+            f"Python {platform.python_version()}, eclipse-zenoh {ver('eclipse-zenoh')}, "
+            f"mujoco {ver('mujoco')}, {load}")
+    return {"cpu_count": os.cpu_count(), "cpu_model": model, "machine": desc}
+
+
+# --------------------------------------------------------------------------- step costs
+
+
+def _median_batch_us(fn: Callable[[], Any], n: int, batches: int = 5) -> float:
+    """Median over ``batches`` of the mean cost of ``fn()`` in µs (each batch ``n`` calls)."""
+    fn()  # warm caches
+    per = []
+    for _ in range(batches):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        per.append((time.perf_counter() - t0) / n * 1e6)
+    return float(np.median(per))
+
+
+def step_costs(n: int = 20_000) -> dict[str, float]:
+    """Cost of one control-law step, µs: ``of2_step_us`` (OF2Law.step on a moving
+    reference) and ``pid_step_us`` (the sim firmware's factory PID, ``Firmware._pid``),
+    plus ``firmware_position_step_us`` (the whole position-mode firmware tick:
+    rate limiter, PID and gravity model) for context."""
+    from services.controller.of2_law import OF2Law
+    from services.sim.firmware import Firmware, tuned_pid_gains
+
+    law = OF2Law()
+    rng = np.random.default_rng(0)
+    q = robot.PAPER_Q0 + rng.normal(0, 0.01, robot.N_JOINTS)
+    qs = [q + 0.001 * i for i in range(16)]
+    q_d = robot.PAPER_Q0.copy()
+    i = [0]
+
+    def of2_step() -> None:
+        i[0] = (i[0] + 1) & 15
+        law.step(qs[i[0]], q_d)
+
+    fw = Firmware(tuned_pid_gains("sea"))
+    fw.reset(robot.PAPER_Q0)
+    e = rng.normal(0, 0.01, robot.N_JOINTS)
+    e_dot = rng.normal(0, 0.1, robot.N_JOINTS)
+    qd = np.zeros(robot.N_JOINTS)
+    target = robot.PAPER_Q0 + 0.01
+    out = {"of2_step_us": _median_batch_us(of2_step, n),
+           "pid_step_us": _median_batch_us(lambda: fw._pid(e, e_dot), n)}
+    fw.reset(robot.PAPER_Q0)
+    out["firmware_position_step_us"] = _median_batch_us(
+        lambda: fw.step(wire.POSITION_MODE, target, robot.PAPER_Q0, qd), max(10, n // 4))
+    return out
+
+
+# --------------------------------------------------------------------------- in-process ceiling
+
+
+def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, float]:
+    """The lockstep trial's work with no bus: BaxterSim + OF2Law + trajectory, one loop.
+
+    Per step exactly what sim and controller do between them: the sim's state, the
+    reference at its time, one OF² step on the measured positions, the clip, one
+    firmware + physics step. Returns ``realtime_factor`` (sim s / wall s), ``step_us``
+    (wall µs per step) and the share of time in physics (``physics_share``).
+    """
+    from services.controller.of2_law import OF2Law
+    from services.controller.trajectories import from_spec
+    from services.sim.physics import BaxterSim, SimConfig
+
+    from .trial import TrialSpec, sim_config
+
+    spec = TrialSpec(controller="of2", duration=duration)
+    sim = BaxterSim(SimConfig(**sim_config(spec)))
+    sim.reset(np.asarray(spec.q0))
+    traj = from_spec(spec.trajectory_spec())
+    law = OF2Law(dt=sim.config.timestep)
+    steps = int(round(duration / sim.config.timestep))
+    lim = robot.EFFORT_LIMIT
+    physics = 0.0
+    every = max(1, steps // 50)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        st = sim.state()
+        q_d = traj.sample(st.t).q
+        tau = np.clip(law.step(st.position, q_d), -lim, lim)
+        p0 = time.perf_counter()
+        sim.step(wire.TORQUE_MODE, tau)
+        physics += time.perf_counter() - p0
+        if k % every == 0:
+            progress("in-process loop", k / steps)
+    wall = time.perf_counter() - t0
+    return {"realtime_factor": duration / wall, "step_us": wall / steps * 1e6, "physics_share": physics / wall}
+
+
+# --------------------------------------------------------------------------- bare Zenoh
+
+
+PING, PONG = "bench/ping", "bench/pong"
+# Offered load of the recorder test (msg/s): above the 20,000 msg/s target, evenly paced.
+BLAST_RATE = 30_000.0
+
+
+def sample_state(seq: int = 0, t: float = 0.0, trial_id: str | None = None) -> dict:
+    """A JointState like the sim's (realistic values and trial id length)."""
+    rng = np.random.default_rng(seq)
+    vec = lambda: (robot.PAPER_Q0 + rng.normal(0, 0.1, robot.N_JOINTS)).tolist()  # noqa: E731
+    return {"seq": seq, "t": t, "trial_id": trial_id or "tracking-of2-w1-m0-sea-20260101T000000-000000",
+            "names": list(robot.JOINT_NAMES), "position": vec(), "velocity": vec(), "effort": vec(),
+            "commanded_effort": vec(), "gravity_model_effort": vec(), "mode": wire.TORQUE_MODE, "holding": False}
+
+
+def _helper(role: str, *args: str, log: Path | None = None) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "of2.bench", role, *args]
+    out = open(log, "ab") if log else subprocess.DEVNULL
+    try:
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=out, stdin=subprocess.DEVNULL,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    finally:
+        if log:
+            out.close()
+
+
+def zenoh_rtt(n: int = 5000, progress: Progress = _quiet, log: Path | None = None) -> dict[str, float]:
+    """Bare Zenoh round trip (µs) between two helper processes.
+
+    ``ping`` plays the sim (it listens; express, real-time priority publisher; FIFO
+    channel with blocking recv), ``pong`` the controller (it connects, and answers every
+    ping with the same bytes at once). Both take the services' scheduling
+    (``OF2_RT_PRIORITY``, see :func:`of2.runtime.realtime_priority`).
+    """
+    ns = f"bench-rtt-{os.getpid()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ping = _helper("ping", endpoint, ns, str(n), log=log)
+    pong = _helper("pong", endpoint, ns, log=log)
+    try:
+        deadline = time.monotonic() + 120.0 + n * 0.01
+        result = None
+        while result is None:
+            line = ping.stdout.readline()
+            if not line:
+                raise RuntimeError(f"the ping helper ended without a result (exit code {ping.wait()})")
+            msg = json.loads(line)
+            if "progress" in msg:
+                progress("Zenoh ping-pong", msg["progress"])
+            else:
+                result = msg
+            if time.monotonic() > deadline:
+                raise RuntimeError("the ping-pong did not finish in time")
+    finally:
+        for p in (ping, pong):
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    return result
+
+
+def _ping(endpoint: str, ns: str, n: int) -> None:
+    from .runtime import realtime_priority
+
+    realtime_priority("sim")
+    payload = codec.encode(sample_state())
+    with Bus(BusConfig(mode="peer", listen=(endpoint,), namespace=ns), source="bench-ping") as bus:
+        pub = bus.publisher(PING, express=True, realtime=True)
+        ch = bus.channel(PONG, capacity=64)
+        deadline = time.monotonic() + 60.0
+        while ch.recv(0.05) is None:  # until the helper answers: both ways are declared
+            if time.monotonic() > deadline:
+                raise SystemExit("the pong helper did not answer within 60 s")
+            pub.put_bytes(payload)
+        while ch.recv(0.1) is not None:  # drain the warm-up answers
+            pass
+        warm = 200
+        rtt = np.empty(n)
+        for i in range(n + warm):
+            t0 = time.perf_counter()
+            pub.put_bytes(payload)
+            if ch.recv(5.0) is None:
+                raise SystemExit("a ping went unanswered for 5 s")
+            if i >= warm:
+                rtt[i - warm] = time.perf_counter() - t0
+            if i % 500 == 0:
+                print(json.dumps({"progress": i / (n + warm)}), flush=True)
+        pub.put_bytes(b"\x00")  # msgpack 0: "stop"
+        time.sleep(0.2)
+    us = rtt * 1e6
+    print(json.dumps({"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
+                      "payload_bytes": len(payload)}), flush=True)
+
+
+def _pong(endpoint: str, ns: str) -> None:
+    from .runtime import realtime_priority
+
+    realtime_priority("controller")
+    with Bus(BusConfig(mode="peer", connect=(endpoint,), namespace=ns), source="bench-pong") as bus:
+        pub = bus.publisher(PONG, express=True, realtime=True)
+        ch = bus.channel(PING, capacity=64)
+        while True:
+            item = ch.recv(60.0)
+            if item is None or item[1] == b"\x00":
+                return
+            pub.put_bytes(item[1])
+
+
+# --------------------------------------------------------------------------- trials
+
+
+def _recorded_extra(path: Path) -> dict[str, Any]:
+    """The ``extra`` the trial stored in the recording's summary metadata (sim and
+    controller stop reports), or {}."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            for m in make_reader(f).iter_metadata():
+                if m.name == "of2.summary" and "extra" in m.metadata:
+                    return json.loads(m.metadata["extra"])
+    except Exception:  # a detail for the table only
+        pass
+    return {}
+
+
+def _cpu_s(pid: int) -> float | None:
+    """CPU time (user + system, s) a process has used so far, from /proc (Linux)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _cpu_per_step(procs: dict, before: dict, steps: int) -> dict[str, float]:
+    """CPU µs each service process spent per simulated step since ``before``."""
+    out = {}
+    for name, proc in procs.items():
+        now = _cpu_s(proc.pid)
+        if now is not None and before.get(name) is not None and steps:
+            out[name] = (now - before[name]) / steps * 1e6
+    return out
+
+
+def _trials(cfg: BenchConfig, out: Path, progress: Progress) -> dict[str, Any]:
+    """The lockstep and the realtime trial on one set of service processes."""
+    from .trial import Session, TrialSpec
+
+    res: dict[str, Any] = {}
+    bus_cfg = BusConfig(namespace=f"bench-{os.getpid()}")
+    with Session(bus_cfg, out, spawn="always") as session:
+        procs = session.local.procs if session.local is not None else {}
+        if "lockstep" in cfg.parts:
+            spec = TrialSpec(controller="of2", duration=cfg.lockstep_s, label="bench-lockstep")
+            cpu0 = {n: _cpu_s(p.pid) for n, p in procs.items()}
+            r = session.run(spec, progress=lambda t, d: progress("lockstep trial (3 processes)", t / d))
+            s = r.sim_summary
+            res["lockstep"] = {"realtime_factor": spec.duration / s["wall_s"], "loop_rtt_us": s["loop_rtt_us"],
+                               "publish_us": s.get("publish_us"), "physics_us": s.get("physics_us"),
+                               "answer_us": _recorded_extra(r.path).get("controller", {}).get("answer_us"),
+                               "cpu_us_per_step": _cpu_per_step(procs, cpu0, s["step"]),
+                               "end_to_end_factor": spec.duration / r.wall_s, "problems": r.problems,
+                               "path": str(r.path)}
+        if "realtime" in cfg.parts:
+            spec = TrialSpec(controller="of2", duration=cfg.realtime_s, timing="realtime", label="bench-realtime")
+            cpu0 = {n: _cpu_s(p.pid) for n, p in procs.items()}
+            r = session.run(spec, progress=lambda t, d: progress("realtime trial (1 kHz)", t / d))
+            s = r.sim_summary
+            res["realtime"] = {"deadline_miss_ratio": s["deadline_miss_ratio"], "jitter_us": s["jitter_us"],
+                               "loop_rtt_us": s.get("loop_rtt_us"), "missed": s["missed"], "steps": s["step"],
+                               "cpu_us_per_step": _cpu_per_step(procs, cpu0, s["step"]),
+                               "problems": r.problems, "path": str(r.path)}
+    return res
+
+
+# --------------------------------------------------------------------------- recorder throughput
+
+
+def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Progress = _quiet,
+                        rate: float = BLAST_RATE) -> dict[str, Any]:
+    """Sustained recording rate (msg/s) and loss for ``n`` JointStates sent to a recorder
+    process by another process over Zenoh, with the sim's publisher settings (express,
+    real-time priority, reliable, BLOCK) at an even offered load of ``rate`` msg/s
+    (0: as fast as it can put them).
+
+    The rate is the messages recorded over the time from the first publication to the
+    last message written; lost = sent minus distinct sequence numbers in the MCAP (the
+    recorder's own gap count is reported beside it)."""
+    from mcap.reader import make_reader
+
+    from .local import LocalServices
+
+    out = Path(out or tempfile.mkdtemp(prefix="of2-bench-"))
+    ns = f"bench-rec-{os.getpid()}"
+    trial_id = f"bench-recorder-{os.getpid()}"
+    name = f"{trial_id}.mcap"
+    with LocalServices(namespace=ns, out_dir=out, services=("recorder",)) as local:
+        # The recorder connects to this endpoint: this process listens, as the sim would.
+        with Bus(BusConfig(mode="peer", listen=(local.endpoint,), namespace=ns), source="bench") as bus:
+            if bus.wait_alive(["recorder"], timeout=60.0):
+                raise RuntimeError(f"the recorder did not come up:\n{local.log_tail('recorder')}")
+            bus.request("recorder", "open", {"name": name, "t0_ns": time.time_ns(), "trial_id": trial_id,
+                                             "metadata": {"bench": "recorder throughput", "messages": n}})
+            blaster = _helper("blast", local.endpoint, ns, str(n), trial_id, str(rate),
+                              log=out / "logs" / "blast.log")
+            t_done = None
+            last, last_change = -1, time.monotonic()
+            while True:
+                st = bus.request("recorder", "status", {}, timeout=10.0)
+                count = st["channels"].get(wire.JOINT_STATES, {}).get("count", 0)
+                now = time.monotonic()
+                if count >= n:
+                    t_done = time.time()
+                    break
+                if count != last:
+                    last, last_change = count, now
+                elif now - last_change > 15.0 and blaster.poll() is not None:
+                    break  # nothing more is coming
+                progress("recorder blast", count / n)
+                time.sleep(0.02)
+            report, _ = blaster.communicate(timeout=60)
+            closed = bus.request("recorder", "close", {"expected": {wire.JOINT_STATES: n}, "wait_s": 5.0},
+                                 timeout=60.0)
+    sent = json.loads(report.decode().strip().splitlines()[-1])
+    seqs = set()
+    with open(closed["path"], "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(topics=[wire.key(ns, wire.JOINT_STATES)]):
+            seqs.add(json.loads(message.data)["seq"])
+    end = t_done if t_done is not None else time.time()
+    recorded = len(seqs)
+    return {"msgs_per_s": recorded / (end - sent["t_first"]), "lost": sent["sent"] - recorded,
+            "publish_msgs_per_s": sent["sent"] / (sent["t_last"] - sent["t_first"]),
+            "gaps": closed["channels"][wire.JOINT_STATES]["gaps"], "path": closed["path"]}
+
+
+def _blast(endpoint: str, ns: str, n: int, trial_id: str, rate: float) -> None:
+    with Bus(BusConfig(mode="peer", connect=(endpoint,), namespace=ns), source="bench-blast") as bus:
+        # The sim's publisher settings exactly: express, real-time priority, reliable, BLOCK
+        # when congested (a recorder that falls behind more than its FIFO holds slows the
+        # publisher down: the rate measured is then the recorder's).
+        pub = bus.publisher(wire.JOINT_STATES, express=True, realtime=True)
+        deadline = time.monotonic() + 30.0
+        while not pub.matched():
+            if time.monotonic() > deadline:
+                raise SystemExit("no recorder subscribed within 30 s")
+            time.sleep(0.01)
+        time.sleep(0.2)  # let the recorder's subscription settle on every path
+        base = sample_state(trial_id=trial_id)
+        period = 1.0 / rate if rate else 0.0
+        t_first = time.time()
+        t0 = time.perf_counter()
+        for k in range(n):
+            base["seq"] = k
+            base["t"] = k * 0.001
+            payload = codec.encode(base)
+            if period:
+                while time.perf_counter() < t0 + k * period:  # an even offered load, no bursts
+                    pass
+            pub.put_bytes(payload)
+        t_last = time.time()
+        time.sleep(0.5)  # let Zenoh flush before the session closes
+    print(json.dumps({"sent": n, "t_first": t_first, "t_last": t_last}), flush=True)
+
+
+# --------------------------------------------------------------------------- all of it
+
+
+def run_bench(cfg: BenchConfig | None = None, progress: Progress = _quiet) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Measure the parts in ``cfg.parts``.
+
+    Returns:
+        ``(figures, details)``: figures has exactly :data:`KEYS` (None for parts not
+        run); details holds the raw results behind them (paths, extra percentiles,
+        problems found by the trials).
+    """
+    from .runtime import RT_PRIORITY_ENV
+
+    cfg = cfg or BenchConfig()
+    out = Path(cfg.out_dir or tempfile.mkdtemp(prefix="of2-bench-"))
+    out.mkdir(parents=True, exist_ok=True)
+    fig: dict[str, Any] = {k: None for k in KEYS}
+    fig.update(machine_info())
+    fig["machine"] += (f", loop processes under SCHED_FIFO {cfg.rt_priority}" if cfg.rt_priority
+                       else ", ordinary scheduling")
+    saved_env = os.environ.get(RT_PRIORITY_ENV)
+    if cfg.rt_priority:
+        os.environ[RT_PRIORITY_ENV] = str(cfg.rt_priority)  # inherited by the service and helper processes
+    else:
+        os.environ.pop(RT_PRIORITY_ENV, None)
+    try:
+        return _run_parts(cfg, out, fig, progress)
+    finally:
+        if saved_env is None:
+            os.environ.pop(RT_PRIORITY_ENV, None)
+        else:
+            os.environ[RT_PRIORITY_ENV] = saved_env
+
+
+def _run_parts(cfg: BenchConfig, out: Path, fig: dict[str, Any], progress: Progress) -> tuple[dict, dict]:
+    det: dict[str, Any] = {"config": {k: (str(v) if isinstance(v, Path) else v)
+                                      for k, v in cfg.__dict__.items()}, "out_dir": str(out)}
+    if "steps" in cfg.parts:
+        progress("control-law step cost", 0.0)
+        det["steps"] = s = step_costs(cfg.step_samples)
+        fig["of2_step_us"], fig["pid_step_us"] = s["of2_step_us"], s["pid_step_us"]
+    if "inprocess" in cfg.parts:
+        det["inprocess"] = r = inprocess_trial(cfg.lockstep_s, progress)
+        fig["inprocess_realtime_factor"] = r["realtime_factor"]
+    if "zenoh" in cfg.parts:
+        det["zenoh"] = z = zenoh_rtt(cfg.rtt_samples, progress, log=out / "bench-helpers.log")
+        fig["zenoh_rtt_us_p50"], fig["zenoh_rtt_us_p99"] = z["p50"], z["p99"]
+    if "lockstep" in cfg.parts or "realtime" in cfg.parts:
+        det.update(_trials(cfg, out, progress))
+        if "lockstep" in det:
+            ls = det["lockstep"]
+            fig["lockstep_realtime_factor"] = ls["realtime_factor"]
+            fig["loop_rtt_us_p50"], fig["loop_rtt_us_p99"] = ls["loop_rtt_us"]["p50"], ls["loop_rtt_us"]["p99"]
+        if "realtime" in det:
+            rt = det["realtime"]
+            fig["realtime_deadline_miss_ratio"] = rt["deadline_miss_ratio"]
+            for p in ("p50", "p99", "max"):
+                fig[f"realtime_jitter_us_{p}"] = rt["jitter_us"][p]
+    if "recorder" in cfg.parts:
+        det["recorder"] = rec = recorder_throughput(cfg.recorder_messages, out, progress)
+        fig["recorder_msgs_per_s"], fig["recorder_lost"] = rec["msgs_per_s"], rec["lost"]
+    return fig, det
+
+
+def check_targets(fig: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
+    """``(key, target text, met)`` per target of :data:`TARGETS`; met is None when not measured."""
+    rows = []
+    for key, op, bound, text in TARGETS:
+        v = fig.get(key)
+        if op == "<=x":
+            base = fig.get("zenoh_rtt_us_p50")
+            met = None if v is None or base is None else v <= bound * base
+        elif v is None:
+            met = None
+        else:
+            met = v <= bound if op == "<=" else v >= bound
+        rows.append((key, text, met))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Helper processes of the bench: ``ping ENDPOINT NS N``, ``pong ENDPOINT NS`` and
+    ``blast ENDPOINT NS N TRIAL_ID``."""
+    ap = argparse.ArgumentParser(prog="python -m of2.bench")
+    sub = ap.add_subparsers(dest="role", required=True)
+    p = sub.add_parser("pong")
+    p.add_argument("endpoint")
+    p.add_argument("namespace")
+    q = sub.add_parser("ping")
+    q.add_argument("endpoint")
+    q.add_argument("namespace")
+    q.add_argument("n", type=int)
+    b = sub.add_parser("blast")
+    b.add_argument("endpoint")
+    b.add_argument("namespace")
+    b.add_argument("n", type=int)
+    b.add_argument("trial_id")
+    b.add_argument("rate", type=float)
+    a = ap.parse_args(argv)
+    if a.role == "pong":
+        _pong(a.endpoint, a.namespace)
+    elif a.role == "ping":
+        _ping(a.endpoint, a.namespace, a.n)
+    else:
+        _blast(a.endpoint, a.namespace, a.n, a.trial_id, a.rate)
+
+
+if __name__ == "__main__":
+    main()
