@@ -48,7 +48,8 @@ class TrialData:
 _DECODED = (wire.JOINT_STATES, wire.REFERENCE, wire.JOINT_COMMAND, wire.EVENTS)
 
 
-def _decode_meta(rec) -> dict:
+def decode_metadata(rec) -> dict:
+    """An MCAP metadata record's map with each JSON value decoded (others kept as text)."""
     out = {}
     for k, v in rec.metadata.items():
         try:
@@ -82,9 +83,9 @@ def read_trial(path: str | Path) -> TrialData:
                 raise RecordingError(f"{path}: written by {header.library!r}, not by of2")
             for rec in reader.iter_metadata():
                 if rec.name == "of2.trial":
-                    trial = _decode_meta(rec)
+                    trial = decode_metadata(rec)
                 elif rec.name == "of2.summary":
-                    summary = _decode_meta(rec)
+                    summary = decode_metadata(rec)
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
                 topic = channel.topic
                 suffix = None

@@ -40,6 +40,7 @@ from mcap.records import Channel, DataEnd, Footer, Header, Message, Metadata, Sc
 from mcap.stream_reader import StreamReader
 
 from of2 import codec, robot, wire
+from of2.analysis import decode_metadata
 from of2.errors import InvalidMessage, OF2Error, RecordingError
 
 from . import foxglove as fx
@@ -77,15 +78,6 @@ class RecordingInfo:
     def bus_messages(self) -> int:
         return sum(n for s, n in self.counts.items() if s in wire.MESSAGE_TYPE)
 
-
-def _decode_meta(rec: Metadata) -> dict[str, Any]:
-    out = {}
-    for k, v in rec.metadata.items():
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-    return out
 
 
 @functools.lru_cache(maxsize=None)
@@ -213,9 +205,9 @@ def inspect(path: str | Path) -> RecordingInfo:
                 n += 1
             elif isinstance(rec, Metadata):
                 if rec.name == METADATA_TRIAL:
-                    trial = _decode_meta(rec)
+                    trial = decode_metadata(rec)
                 elif rec.name == METADATA_SUMMARY:
-                    summary = _decode_meta(rec)
+                    summary = decode_metadata(rec)
     except OSError as exc:
         raise RecordingError(f"{path}: cannot be read ({exc})") from None
     if header is None:
