@@ -21,6 +21,19 @@ from of2.robot import N_JOINTS
 #   J_m δ̈ + (b_m + b_s + K_d) δ̇ + (1 + K_p) k_s δ = (1 + K_p) τ_des ,  δ = θ − q.
 
 
+def joint_tuple(owner: str, name: str, value) -> tuple[float, ...]:
+    """``value`` as a tuple of N_JOINTS finite floats, or a ValueError naming ``owner.name``."""
+    try:
+        arr = tuple(float(v) for v in value)
+    except TypeError as exc:
+        raise ValueError(f"{owner}.{name} must be a sequence of {N_JOINTS} numbers") from exc
+    if len(arr) != N_JOINTS:
+        raise ValueError(f"{owner}.{name} needs {N_JOINTS} values, got {len(arr)}")
+    if not all(math.isfinite(v) for v in arr):
+        raise ValueError(f"{owner}.{name} must be finite, got {arr}")
+    return arr
+
+
 @dataclass(frozen=True)
 class SeaParams:
     """Series-elastic actuator parameters, per joint [s0, s1, e0, e1, w0, w1, w2].
@@ -67,15 +80,7 @@ class SeaParams:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            try:
-                arr = tuple(float(v) for v in value)
-            except TypeError as exc:
-                raise ValueError(f"SeaParams.{f.name} must be a sequence of {N_JOINTS} numbers") from exc
-            if len(arr) != N_JOINTS:
-                raise ValueError(f"SeaParams.{f.name} needs {N_JOINTS} values, got {len(arr)}")
-            if not all(math.isfinite(v) for v in arr):
-                raise ValueError(f"SeaParams.{f.name} must be finite, got {arr}")
+            arr = joint_tuple("SeaParams", f.name, getattr(self, f.name))
             positive = f.name in ("spring_stiffness", "motor_inertia")
             if positive and min(arr) <= 0.0:
                 raise ValueError(f"SeaParams.{f.name} must be > 0, got {arr}")

@@ -42,6 +42,7 @@ from of2.robot import (
 )
 from of2.wire import ACCEPTED_MODES, MODE_NAMES, POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
 
+from .actuator import joint_tuple
 from .model import ARM_LINKS, GRAVITY, rpy_to_quat
 
 VELOCITY_GUARDS = ("monitor", "damp")
@@ -74,14 +75,8 @@ class PidGains:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            try:
-                arr = tuple(float(v) for v in value)
-            except TypeError as exc:
-                raise ValueError(f"PidGains.{f.name} must be a sequence of {N_JOINTS} numbers") from exc
-            if len(arr) != N_JOINTS:
-                raise ValueError(f"PidGains.{f.name} needs {N_JOINTS} values, got {len(arr)}")
-            if not all(math.isfinite(v) and v >= 0.0 for v in arr):
+            arr = joint_tuple("PidGains", f.name, getattr(self, f.name))
+            if min(arr) < 0.0:
                 raise ValueError(f"PidGains.{f.name} must be finite and >= 0, got {arr}")
             object.__setattr__(self, f.name, arr)
 

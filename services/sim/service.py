@@ -93,27 +93,27 @@ class _CommandInbox:
         self._ch = channel
         self._decode = decode
 
+    def _take(self, item) -> dict | None:
+        """The valid command in a received ``(key, payload)``, stamped ``_rx``; None if rejected."""
+        if item is None:
+            raise queue.Empty
+        rx = time.perf_counter()
+        msg = self._decode(item[1])
+        if msg is not None:
+            msg["_rx"] = rx
+        return msg
+
     def get(self, timeout: float) -> dict:
         deadline = time.perf_counter() + timeout
         while True:
-            item = self._ch.recv(deadline - time.perf_counter())
-            if item is None:
-                raise queue.Empty
-            rx = time.perf_counter()
-            msg = self._decode(item[1])
+            msg = self._take(self._ch.recv(deadline - time.perf_counter()))
             if msg is not None:
-                msg["_rx"] = rx
                 return msg
 
     def get_nowait(self) -> dict:
         while True:
-            item = self._ch.try_recv()
-            if item is None:
-                raise queue.Empty
-            rx = time.perf_counter()
-            msg = self._decode(item[1])
+            msg = self._take(self._ch.try_recv())
             if msg is not None:
-                msg["_rx"] = rx
                 return msg
 
 
