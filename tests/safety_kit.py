@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 
 from of2 import codec, robot, wire
 from of2.bus import Bus, BusConfig, free_tcp_port
-from of2.local import service_command
+from of2.local import LocalServices, service_command
 
 ROOT = Path(__file__).resolve().parents[1]
 NAMES = list(robot.JOINT_NAMES)
@@ -219,3 +219,15 @@ class RouterProcess:
                 self.proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 self.kill()
+
+
+def service_rig(tmp_path_factory, prefix: str):
+    """Generator for a module fixture: the three services as processes on a fresh
+    namespace, a client Bus and an EventLog; yields ``(local, bus, events, out)``."""
+    out = tmp_path_factory.mktemp(prefix)
+    with LocalServices(namespace=unique_ns(prefix), out_dir=out) as local, Bus(local.bus) as bus:
+        missing = bus.wait_alive(wire.SERVICES, timeout=60.0)
+        assert not missing, {m: local.log_tail(m) for m in missing}
+        events = EventLog(bus)
+        yield local, bus, events, out
+        events.close()

@@ -26,11 +26,10 @@ from of2 import codec, wire
 from of2.bus import Bus
 from of2.cli import app
 from of2.errors import InvalidMessage
-from of2.local import LocalServices
 from of2.trial import TrialSpec, find_problems, run_trial
 
 from .messages import EXAMPLES, NAMES, joint_command, joint_state
-from .safety_kit import EventLog, FakeController, read_recording, start_sim_trial, unique_ns, wait_for, wait_sim_done
+from .safety_kit import EventLog, FakeController, read_recording, service_rig, start_sim_trial, unique_ns, wait_for, wait_sim_done
 
 pytestmark = pytest.mark.integration
 
@@ -52,14 +51,7 @@ TOTALS: dict[tuple[str, str], int] = {}  # (service, key) -> payloads sent that 
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    out = tmp_path_factory.mktemp("badinput")
-    ns = unique_ns("bad")
-    with LocalServices(namespace=ns, out_dir=out) as local, Bus(local.bus) as bus:
-        missing = bus.wait_alive(wire.SERVICES, timeout=60.0)
-        assert not missing, {m: local.log_tail(m) for m in missing}
-        events = EventLog(bus)
-        yield local, bus, events, out
-        events.close()
+    yield from service_rig(tmp_path_factory, "badinput")
 
 
 # ----------------------------------------------------------------------------- payloads

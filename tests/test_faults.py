@@ -130,7 +130,9 @@ def test_controller_killed_mid_trial_the_arm_holds_and_the_trial_says_so(local):
 
 def test_controller_restarted_mid_trial_control_resumes(local):
     services, bus, out = local
-    result, _ = _kill_controller_mid_trial(local, "restart", duration=6.0, restart=True)
+    # 10 s: the held remainder runs at about real-time pace, and a restarted process may take
+    # several seconds to come up on a loaded machine before > 500 controlled steps remain
+    result, _ = _kill_controller_mid_trial(local, "restart", duration=10.0, restart=True)
     assert any("configured and started again" in p for p in result.problems), result.problems
     msgs, _ = read_recording(result.path, services.namespace)
     k_trip, k_resume, held, dev = _hold_after_kill(msgs)

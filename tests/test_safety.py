@@ -15,13 +15,11 @@ import pytest
 from typer.testing import CliRunner
 
 from of2 import robot, wire
-from of2.bus import Bus
 from of2.cli import app
 from of2.errors import ControlError
-from of2.local import LocalServices
 from of2.trial import TrialSpec, run_trial
 
-from .safety_kit import EventLog, FakeController, read_recording, start_sim_trial, unique_ns, wait_for, wait_sim_done
+from .safety_kit import EventLog, FakeController, read_recording, service_rig, start_sim_trial, wait_for, wait_sim_done
 
 pytestmark = pytest.mark.integration
 
@@ -31,14 +29,7 @@ ZERO = [0.0] * 7
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    out = tmp_path_factory.mktemp("safety")
-    ns = unique_ns("safety")
-    with LocalServices(namespace=ns, out_dir=out) as local, Bus(local.bus) as bus:
-        missing = bus.wait_alive(wire.SERVICES, timeout=60.0)
-        assert not missing, {m: local.log_tail(m) for m in missing}
-        events = EventLog(bus)
-        yield local, bus, events, out
-        events.close()
+    yield from service_rig(tmp_path_factory, "safety")
 
 
 def _events_of_trial(events: EventLog, code: str, trial_id: str) -> list[dict]:
