@@ -8,6 +8,7 @@ options, turned into a :class:`BusConfig` by one helper.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -343,6 +344,49 @@ def zenoh_message(exc: BaseException) -> str:
     return text.rstrip(".") or type(exc).__name__
 
 
+def cut_to(text: str, limit: int) -> str:
+    """``text`` if it has at most ``limit`` characters, else its start with a note of
+    the cut, ``limit`` characters in all (a note too long for ``limit``: a plain cut).
+
+    For the free-text fields of the schemas (``maxLength``): the sender shortens what it
+    writes, so a long exception text still reaches the receiver, which refuses (rightly)
+    anything longer than the schema allows."""
+    if len(text) <= limit:
+        return text
+    note = f" … [cut to {limit} of {len(text)} characters]"
+    if len(note) >= limit:
+        return text[:limit]
+    return text[:limit - len(note)] + note
+
+
+def control_reply(service: str, op: str, *, data: dict | None = None, error: str | None = None) -> dict:
+    """The ControlReply of ``service`` to ``op``: ``ok`` with ``data``, or, when ``error``
+    is given, refused with that reason (cut to the schema's ``maxLength`` of ``error``).
+
+    The reply is checked against its own schema here, at the sender: one that would not
+    pass (a handler's data with a NaN, a service or op name past its bound) becomes a
+    refusal that says so, so the requester gets a reason instead of an InvalidMessage."""
+    bounds = _reply_bounds()
+    if error is None:
+        reply = {"ok": True, "op": op[:bounds["op"]], "service": service[:bounds["service"]], "data": data or {}}
+    else:
+        reply = {"ok": False, "op": op[:bounds["op"]], "service": service[:bounds["service"]],
+                 "error": cut_to(error, bounds["error"])}
+    try:
+        return codec.validate(wire.CONTROL_REPLY, reply)
+    except InvalidMessage as exc:
+        if error is not None:  # cannot happen: every string is cut to its bound above
+            raise
+        return control_reply(service, op, error=f"internal error: the reply does not match its schema ({exc})")
+
+
+@functools.lru_cache(maxsize=None)
+def _reply_bounds() -> dict[str, int]:
+    """maxLength of ControlReply's strings, from its schema (the one place they are set)."""
+    props = codec.schema(wire.CONTROL_REPLY)["properties"]
+    return {name: int(props[name]["maxLength"]) for name in ("op", "service", "error")}
+
+
 class Bus:
     """One Zenoh session, scoped to a namespace.
 
@@ -466,21 +510,20 @@ class Bus:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 req = codec.decode(wire.CONTROL_REQUEST, payload)
                 op = req["op"]
-                data = handler(op, req.get("params", {}))
-                reply = {"ok": True, "op": op, "service": service, "data": data or {}}
+                reply = control_reply(service, op, data=handler(op, req.get("params", {})) or {})
             except InvalidMessage as exc:
                 if on_reject is not None:
                     on_reject(op, exc)
                 else:
                     self.event("warning", f"rejected control request: {exc}", code="rejected_message")
-                reply = {"ok": False, "op": op, "service": service, "error": str(exc)}
+                reply = control_reply(service, op, error=str(exc))
             except (ValueError, KeyError, TypeError, ControlError) as exc:
                 if on_reject is not None:
                     on_reject(op, exc)
-                reply = {"ok": False, "op": op, "service": service, "error": f"{type(exc).__name__}: {exc}"}
+                reply = control_reply(service, op, error=f"{type(exc).__name__}: {exc}")
             except Exception as exc:
                 log.exception("control handler %s/%s crashed", service, op)
-                reply = {"ok": False, "op": op, "service": service, "error": f"internal error: {exc!r}"}
+                reply = control_reply(service, op, error=f"internal error: {exc!r}")
             try:
                 query.reply(query.key_expr, codec.encode(reply))
             except zenoh.ZError:

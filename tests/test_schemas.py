@@ -106,26 +106,22 @@ def _string_fields(schema: dict, path: tuple = ()) -> list[tuple[tuple, dict]]:
     return out
 
 
-# Strings with neither maxLength nor enum. Only ControlReply has them: our own services
-# write those replies (op, service name, an exception's text), they are not input a
-# service acts on; the payload size limit of codec.decode bounds them.
-UNBOUNDED = {("ControlReply", ("op",)), ("ControlReply", ("service",)), ("ControlReply", ("error",))}
-
 LENGTH_CASES = [(t, path, sub["maxLength"]) for t in wire.ALL_MESSAGE_TYPES
                 for path, sub in _string_fields(codec.schema(t)) if "maxLength" in sub]
 
 
-def test_every_string_field_is_bounded_or_listed():
-    seen = set()
-    for t in wire.ALL_MESSAGE_TYPES:
-        for path, sub in _string_fields(codec.schema(t)):
-            if "maxLength" not in sub and "enum" not in sub:
-                seen.add((t, path))
-    assert seen == UNBOUNDED
-    # every trial_id (7 types), Event source, text, code, ControllerTelemetry controller (11 today)
+def test_every_string_field_is_bounded():
+    """No string field without maxLength or enum: ControlReply's op, service and error
+    included (the sender cuts an error text to its bound, of2.bus.control_reply)."""
+    unbounded = [(t, path) for t in wire.ALL_MESSAGE_TYPES for path, sub in _string_fields(codec.schema(t))
+                 if "maxLength" not in sub and "enum" not in sub]
+    assert unbounded == []
+    # every trial_id (7 types), Event source, text, code, ControllerTelemetry controller,
+    # ControlReply op, service, error (14 today)
     assert {(t, p) for t, p, _ in LENGTH_CASES} >= {(t, ("trial_id",)) for t in wire.ALL_MESSAGE_TYPES
                                                     if "trial_id" in codec.schema(t)["properties"]}
-    assert len(LENGTH_CASES) >= 11
+    assert {("ControlReply", (f,)) for f in ("op", "service", "error")} <= {(t, p) for t, p, _ in LENGTH_CASES}
+    assert len(LENGTH_CASES) >= 14
 
 
 @pytest.mark.parametrize("msg_type, path, max_len", LENGTH_CASES, ids=lambda v: str(v))
