@@ -35,3 +35,17 @@ def stack(request, tmp_path_factory):
     kw.setdefault("prefix", request.module.__name__.rsplit(".", 1)[-1].removeprefix("test_")[:16] or "stack")
     with service_stack(tmp_path_factory.mktemp(kw["prefix"]), **kw) as rig:
         yield rig
+
+
+@pytest.fixture(autouse=True)
+def _fresh_fast_checkers():
+    """Under mutation testing only (mutmut sets MUTANT_UNDER_TEST): compile of2.fastcheck's
+    checkers afresh for every test. of2.codec caches them, so without this the checker
+    built by the first test would serve all others: mutmut would credit only that test
+    with reaching the compiling code, run only it against a mutant of of2/fastcheck.py,
+    and report hundreds of survivors that other tests kill (docs/testing.md)."""
+    if os.environ.get("MUTANT_UNDER_TEST"):
+        from of2 import codec
+
+        codec._fast_checker.cache_clear()
+    yield
