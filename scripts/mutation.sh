@@ -16,10 +16,10 @@ case "${1:-}" in
   analysis)  mod=of2tools/analysis.py; tests="tests/test_known_answers.py tests/test_metrics.py" ;;
   firmware)  mod=services/sim/firmware.py; tests="tests/test_limiter.py tests/test_sim_physics.py tests/test_sim_fidelity.py" ;;
   actuator)  mod=services/sim/actuator.py; tests="tests/test_sim_physics.py" ;;
-  codec)     mod=of2/codec.py;       tests="tests/test_codec.py tests/test_schemas.py tests/test_fastcheck.py" ;;
+  codec)     mod=of2/codec.py;       tests="tests/test_codec.py tests/test_schemas.py tests/test_fastcheck.py tests/test_fastcheck_reasons.py" ;;
   # (of2.codec caches the compiled checkers: tests/conftest.py clears that cache before each
   # test under mutmut, or only the first test would be credited with reaching fastcheck's code.)
-  fastcheck) mod=of2/fastcheck.py;   tests="tests/test_fastcheck.py tests/test_schemas.py tests/test_codec.py" ;;
+  fastcheck) mod=of2/fastcheck.py;   tests="tests/test_fastcheck.py tests/test_fastcheck_reasons.py tests/test_schemas.py tests/test_codec.py" ;;
   *) echo "usage: $0 law|metrics|analysis|firmware|actuator|codec|fastcheck [max-children]" >&2; exit 2 ;;
 esac
 py=${PYTHON:-.venv/bin/python}

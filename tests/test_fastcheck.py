@@ -12,6 +12,7 @@ arbitrary msgpack values.
 from __future__ import annotations
 
 import math
+import os
 
 import jsonschema
 import msgpack
@@ -24,6 +25,11 @@ from of2.errors import InvalidMessage
 from .messages import EXAMPLES
 
 TYPES = codec.FAST_TYPES
+
+# Under mutation testing only (mutmut sets MUTANT_UNDER_TEST) the agreement tests below draw
+# a tenth of their examples: every surviving mutant runs all of them, which at full size took
+# minutes a mutant on the shared machine (docs/testing.md, "Mutation testing").
+_SCALE = 10 if os.environ.get("MUTANT_UNDER_TEST") else 1
 
 _scalars = (st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1)
             | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=6) | st.binary(max_size=4)
@@ -139,7 +145,7 @@ def test_every_fast_type_compiles(msg_type):
 
 
 @pytest.mark.parametrize("msg_type", TYPES)
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200 // _SCALE, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_valid_messages_agree(msg_type, data):
     value = _wire(data.draw(_from_schema(codec.schema(msg_type))))
@@ -148,7 +154,7 @@ def test_valid_messages_agree(msg_type, data):
 
 
 @pytest.mark.parametrize("msg_type", TYPES)
-@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=600 // _SCALE, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_mutated_messages_agree(msg_type, data):
     value = _wire(data.draw(_mutations(msg_type)))
@@ -156,7 +162,7 @@ def test_mutated_messages_agree(msg_type, data):
 
 
 @pytest.mark.parametrize("msg_type", TYPES)
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=400 // _SCALE, deadline=None)
 @given(value=_any)
 def test_arbitrary_values_agree(msg_type, value):
     value = _wire(value)
