@@ -356,3 +356,86 @@ def test_closed_loop_rejects_a_constant_disturbance_below_k1():
     last = np.max(np.abs(e[10000:]), axis=0)
     assert np.all(np.delete(last, 3) < 5e-3)
     assert last[3] < 0.03 * np.pi / 6
+
+
+# --------------------------------------------------------------------------- (f) state and bookkeeping
+# (from the mutation run of docs/testing.md: what the filter tests above do not look at)
+
+
+def test_telemetry_is_zero_before_the_first_step_and_after_a_reset():
+    """"Zeros before any" step, and again after reset(): nothing of the last trial shows."""
+    law = OF2Law()
+    assert all(np.all(v == 0.0) for v in law.telemetry())
+    for k in range(20):
+        law.step(PAPER_Q0, PAPER_Q0 + 0.05 * (k + 1))
+    assert any(np.any(v != 0.0) for v in law.telemetry())
+    law.reset()
+    assert all(np.all(v == 0.0) for v in law.telemetry())
+    np.testing.assert_array_equal(law.state.z, 0.0)
+    assert law.state.n_steps == 0
+
+
+def test_state_rows_hold_the_error_samples_and_count_the_steps():
+    law = OF2Law()
+    errors = [np.full(7, 0.01 * (k + 1)) * np.arange(1, 8) for k in range(5)]
+    for k, e in enumerate(errors):
+        law.step(PAPER_Q0, PAPER_Q0 + e)
+        assert law.state.n_steps == k + 1
+    np.testing.assert_allclose(law.state.e0, errors[0], atol=1e-15)
+    np.testing.assert_allclose(law.state.e, errors[-1], atol=1e-15)
+    np.testing.assert_allclose(law.state.e_prev, errors[-2], atol=1e-15)
+    # the row attributes are views of z, in the documented order [e_f, p, I, e_prev, e, e0]
+    for row, name in enumerate(("e_f", "p", "integral", "e_prev", "e", "e0")):
+        assert np.shares_memory(getattr(law.state, name), law.state.z[row])
+        np.testing.assert_array_equal(getattr(law.state, name), law.state.z[row])
+
+
+def test_the_law_keeps_its_gains_and_period_and_defaults_to_1khz():
+    gains = OF2Gains(k2=12.0, kd=0.5)
+    law = OF2Law(gains, dt=0.002)
+    assert law.gains is gains and law.dt == 0.002
+    default = OF2Law()
+    assert default.dt == 0.001 and default.gains == OF2Gains()
+    e = np.linspace(-0.1, 0.1, 7)
+    explicit = OF2Law(OF2Gains(), dt=1e-3)
+    for k in range(50):
+        np.testing.assert_array_equal(default.step(PAPER_Q0, PAPER_Q0 + e * k), explicit.step(PAPER_Q0, PAPER_Q0 + e * k))
+
+
+def test_gains_are_stored_as_plain_floats_for_the_trial_metadata():
+    import json
+
+    g = OF2Gains(k2=np.int64(30), kd=np.float32(0.5), k1=[1, 1, 1, 1, 1, 1, 1])
+    assert type(g.k2) is float and type(g.kd) is float and g.k2 == 30.0 and g.kd == 0.5
+    assert json.loads(json.dumps(g.to_dict())) == {"k2": 30.0, "kd": 0.5, "k1": [1.0] * 7}
+
+
+def test_gains_equality_compares_every_gain():
+    base = OF2Gains()
+    assert base == OF2Gains()
+    assert base != OF2Gains(k2=31.0)
+    assert base != OF2Gains(kd=2.0)
+    assert base != OF2Gains(k1=np.r_[PAPER_K1[:6], 0.3])
+    assert base != OF2Gains(k2=31.0, kd=2.0) and OF2Gains(k2=31.0) != OF2Gains(kd=2.0)
+    assert base.__eq__("k2=30") is NotImplemented
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"k2": "30"}, r"^OF2Gains\.k2 must be a real number, got str '30'$"),
+    ({"kd": None}, r"^OF2Gains\.kd must be a real number, got NoneType None$"),
+    ({"k2": -1.0}, r"^OF2Gains\.k2 must be positive and finite, got -1\.0$"),
+    ({"kd": float("inf")}, r"^OF2Gains\.kd must be positive and finite, got inf$"),
+])
+def test_gain_errors_name_the_gain_and_what_was_given(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        OF2Gains(**kwargs)
+
+
+def test_step_errors_say_what_is_wrong():
+    law = OF2Law()
+    with pytest.raises(ValueError, match=r"shape \(7,\), got \(6,\) and \(7,\)"):
+        law.step(PAPER_Q0[:6], PAPER_Q0)
+    with pytest.raises(ValueError, match="q and q_d must be finite"):
+        law.step(np.full(7, np.nan), PAPER_Q0)
+    with pytest.raises(ValueError, match="gains must be an OF2Gains, got dict"):
+        OF2Law({"k2": 30.0})  # type: ignore[arg-type]
