@@ -15,7 +15,7 @@ case "${1:-}" in
   metrics)   mod=of2/metrics.py;     tests="tests/test_metrics.py tests/test_known_answers.py" ;;
   analysis)  mod=of2tools/analysis.py; tests="tests/test_known_answers.py tests/test_metrics.py" ;;
   firmware)  mod=services/sim/firmware.py; tests="tests/test_limiter.py tests/test_sim_physics.py tests/test_sim_fidelity.py" ;;
-  actuator)  mod=services/sim/actuator.py; tests="tests/test_sim_physics.py" ;;
+  actuator)  mod=services/sim/actuator.py; tests="tests/test_actuator.py tests/test_sim_physics.py" ;;
   codec)     mod=of2/codec.py;       tests="tests/test_codec.py tests/test_schemas.py tests/test_fastcheck.py tests/test_fastcheck_reasons.py" ;;
   # (of2.codec caches the compiled checkers: tests/conftest.py clears that cache before each
   # test under mutmut, or only the first test would be credited with reaching fastcheck's code.)
