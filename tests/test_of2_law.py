@@ -439,3 +439,16 @@ def test_step_errors_say_what_is_wrong():
         law.step(np.full(7, np.nan), PAPER_Q0)
     with pytest.raises(ValueError, match="gains must be an OF2Gains, got dict"):
         OF2Law({"k2": 30.0})  # type: ignore[arg-type]
+
+
+def test_expm_known_answers_and_refusals():
+    np.testing.assert_array_equal(expm(np.zeros((3, 3))), np.eye(3))  # exp(0) = I, no scaling
+    assert expm(np.zeros((0, 0))).shape == (0, 0)
+    np.testing.assert_allclose(expm(np.diag([1.0, -2.0, 0.25])), np.diag(np.exp([1.0, -2.0, 0.25])), rtol=1e-14)
+    # a nilpotent matrix: exp = I + N exactly
+    np.testing.assert_allclose(expm(np.array([[0.0, 3.0], [0.0, 0.0]])), [[1.0, 3.0], [0.0, 1.0]], rtol=1e-15)
+    for bad in (np.ones((2, 3)), np.ones(4), np.ones((3, 2))):
+        with pytest.raises(ValueError, match=r"expm needs a square matrix, got shape"):
+            expm(bad)
+    with pytest.raises(ValueError, match="expm needs a finite matrix"):
+        expm(np.array([[0.0, np.inf], [0.0, 0.0]]))
