@@ -100,3 +100,12 @@ def test_joint_tuple_refusals_name_the_field():
         joint_tuple("X", "y", [math.nan] + [1.0] * 6)
     with pytest.raises(ValueError, match="finite"):
         joint_tuple("X", "y", [1.0] * 6 + [math.inf])
+
+
+def test_seaparams_refusals_name_the_field():
+    with pytest.raises(ValueError, match=r"^SeaParams\.spring_stiffness needs 7 values, got 6$"):
+        SeaParams(spring_stiffness=(843.0,) * 6)
+    with pytest.raises(ValueError, match=r"^SeaParams\.torque_kd must be finite, got \(nan,"):
+        SeaParams(torque_kd=(math.nan,) + (1.0,) * 6)
+    with pytest.raises(ValueError, match=r"^SeaParams\.motor_inertia must be a sequence of 7 numbers$"):
+        SeaParams(motor_inertia=0.1)
