@@ -235,6 +235,12 @@ HUNG_AFTER_S = 2.0
 # nothing but the hold. Realtime trials go on (the sim holds the arm) and re-arm the
 # controller when it answers again.
 LOCKSTEP_GIVE_UP_S = 5.0
+# Before a trial starts, every publisher the recorder records must be heard by it (a route
+# probe, of2/wire.py ROUTE_PROBE): right after services start, Zenoh may not have routed
+# one peer's messages to another yet. Re-probe this often, give up after the timeout.
+ROUTE_TIMEOUT_S = 15.0
+ROUTE_REPROBE_S = 0.5
+RECORDED_PUBLISHERS = ("sim", "controller")
 
 
 def new_trial_id(label: str) -> str:
@@ -342,6 +348,40 @@ class TrialLifecycle:
         self.recording = opened.get("path", p.record_name)
         return self
 
+    def _await_routes(self) -> None:
+        """Wait until the recorder hears each publisher of the plan (sim, controller).
+
+        Each is asked for a route probe (``status {"probe": token}``: an ``events`` entry,
+        recorded like any other); the recorder's status lists the probes it received since
+        ``open``. Liveliness alone does not prove it: a token can reach this process while
+        the publisher's messages do not yet reach the recorder.
+
+        Raises:
+            ServiceUnavailable: a publisher's probe did not reach the recorder in ROUTE_TIMEOUT_S.
+        """
+        pending = [s for s in self.plan.services if s in RECORDED_PUBLISHERS]
+        token = f"{self.plan.trial_id[:40]}-{time.monotonic_ns() % 10**9}"
+        deadline = time.monotonic() + ROUTE_TIMEOUT_S
+        probed = -math.inf
+        while pending:
+            now = time.monotonic()
+            if now - probed >= ROUTE_REPROBE_S:  # again: a probe sent before the route was up is lost
+                for name in pending:
+                    self.bus.request(name, "status", {"probe": token})
+                probed = now
+            heard = self.bus.request("recorder", "status", {}).get("probes")
+            if heard is None:  # a recorder from before route probes: nothing to check against
+                return
+            pending = [s for s in pending if token not in heard.get(s, ())]
+            if not pending:
+                return
+            if now > deadline:
+                raise ServiceUnavailable(
+                    f"the recorder does not receive the messages of {', '.join(pending)} "
+                    f"(no route probe arrived in {ROUTE_TIMEOUT_S:g} s on namespace {self.bus.namespace!r}); "
+                    "check that every service reaches the others (`of2 status`), e.g. that they share a router")
+            time.sleep(0.005)
+
     def run(self) -> TrialOutcome:
         """Configure, reset, start, follow, stop and close; the outcome."""
         bus, p = self.bus, self.plan
@@ -350,6 +390,7 @@ class TrialLifecycle:
             ctl = bus.request("controller", "configure", p.controller)
         # A robot (the Baxter bridge) moves to q0 at its speed ratio before it answers.
         meta_sim = bus.request("sim", "reset", p.sim_reset, timeout=30.0)
+        self._await_routes()
         if p.controller is not None:
             bus.request("controller", "start", {})
         bus.request("sim", "start", {"trial_id": p.trial_id, **p.sim_start})

@@ -11,7 +11,9 @@ from typer.testing import CliRunner
 
 from of2 import robot, wire
 from of2tools.cli import app
-from of2tools.trial import TrialSpec, run_trial
+from of2.errors import ControlError, ServiceUnavailable
+from of2tools import trial as trial_mod
+from of2tools.trial import TrialLifecycle, TrialPlan, TrialSpec, run_trial
 
 from .independent import raw_messages
 from .kit import read_recording, unique_ns
@@ -81,10 +83,6 @@ def test_recorder_close_when_expected_counts_never_arrive(stack):
     assert meta["of2.summary"]["channels"][wire.JOINT_STATES]["count"] == len(msgs.get(wire.JOINT_STATES, []))
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "found by this test (issue 17): right after --spawn auto starts the services, the trial can begin before "
-    "the recorder's subscriptions reach the sim, and the first steps go unrecorded (179 of 200 at load 50); "
-    "run_trial waits for liveliness, not for matched subscribers"))
 def test_spawn_auto_starts_its_own_services(tmp_path):
     """The README's main command: no services on the namespace, so `of2 trial` starts them,
     runs the trial, records it and stops them."""
@@ -96,6 +94,39 @@ def test_spawn_auto_starts_its_own_services(tmp_path):
     assert len(files) == 1
     states = raw_messages(files[0], wire.JOINT_STATES)
     assert len(states) == 200 and states[0]["position"] == pytest.approx(robot.PAPER_Q0.tolist(), abs=1e-3)
+    # Found by this test under load 50: right after spawning, the sim's first states could miss
+    # the recorder (179 of 200 recorded). The lifecycle now waits for route probes of sim and
+    # controller to reach the recorder before the trial starts; both are in the recording.
+    probes = [e for e in raw_messages(files[0], wire.EVENTS) if e.get("code") == wire.ROUTE_PROBE]
+    assert {e["source"] for e in probes} >= {"sim", "controller"}
+
+
+def test_route_probes_reach_the_recorder_before_the_trial_starts(stack):
+    """Every trial's recording holds a route probe of the sim and of the controller, with the
+    same token, and the recorder lists them in its status while the file is open."""
+    _local, bus, _events, out = stack
+    res = run_trial(TrialSpec(controller="pid", duration=0.05), bus, out_dir=out, service_check=lambda: None)
+    probes = [e for e in raw_messages(res.path, wire.EVENTS) if e.get("code") == wire.ROUTE_PROBE]
+    tokens = {e["source"]: e["data"]["probe"] for e in probes}
+    assert set(tokens) == {"sim", "controller"} and len(set(tokens.values())) == 1
+    assert next(iter(tokens.values())).startswith(res.trial_id[:40])
+
+
+def test_route_probe_refusals_and_the_timeout(stack, monkeypatch):
+    """A probe token must be a short string; when the recorder does not hear a publisher (here:
+    no recording open, so it notes no probe) the lifecycle gives up with a clear error."""
+    _local, bus, events, _out = stack
+    for bad in ("", "x" * (wire.MAX_PROBE_CHARS + 1), 7):
+        with pytest.raises(ControlError, match="probe must be a string"):
+            bus.request("sim", "status", {"probe": bad})
+    bus.request("controller", "status", {"probe": "hello-probe"})
+    assert any(e["data"]["probe"] == "hello-probe" for e in events.wait_code(wire.ROUTE_PROBE, 5.0, "controller"))
+    assert bus.request("recorder", "status", {})["probes"] == {}
+    monkeypatch.setattr(trial_mod, "ROUTE_TIMEOUT_S", 0.3)
+    plan = TrialPlan(trial_id="no-recording-open", record_name="unused.mcap", t0_ns=0, metadata={},
+                     model_mjcf=None, sim_reset={}, sim_start={"duration": 0.01}, controller=None)
+    with pytest.raises(ServiceUnavailable, match="recorder does not receive the messages of sim"):
+        TrialLifecycle(bus, plan)._await_routes()
 
 
 @pytest.mark.slow

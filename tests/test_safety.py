@@ -197,16 +197,21 @@ def _running(box, bus, label, t):
     return _sim_t(bus, label) >= t
 
 
-@pytest.mark.flaky(reruns=2)  # a wall-clock race under load (docs/testing.md, "Reruns")
 def test_estop_holds_at_once_blocks_new_trials_and_is_reported(rig, released):
     local, bus, events, out = rig
-    spec = TrialSpec(duration=2.5, command_timeout=0.15, label="estop")
+    # No race with the trial's end: the e-stop goes out through the CLI (a new session) while the
+    # lockstep sim runs faster than real time, so under load it landed anywhere from t = 0.8 s to
+    # after the end of a short trial. A long trial, stopped once 1.2 s were held.
+    spec = TrialSpec(duration=20.0, command_timeout=0.15, label="estop")
     th, box = _run_in_thread(lambda: run_trial(spec, bus, out_dir=out))
     assert wait_for(lambda: _running(box, bus, "estop", 0.8), 60.0, 0.02)
     runner = CliRunner()
     res = runner.invoke(app, ["estop", "--connect", local.endpoint, "--namespace", local.namespace])
     assert res.exit_code == 0, res.output
     assert "E-STOP engaged" in res.output
+    t_engaged = _sim_t(bus, "estop")
+    assert wait_for(lambda: _running(box, bus, "estop", t_engaged + 1.2), 60.0, 0.02)
+    bus.request("sim", "stop", {})
     th.join(120)
     assert "error" not in box, box.get("error")
     result = box["result"]

@@ -56,6 +56,7 @@ class RecorderService(Service):
         self.path: Path | None = None
         self.trial_id = ""
         self.write_failed: dict | None = None  # why the open file could not be written (None: fine)
+        self.probes: dict[str, list[str]] = {}  # route probes recorded since open: source → tokens
         self._wlock = threading.Lock()
         self._thread = threading.Thread(target=self._drain, name="recorder-writer", daemon=True)
         self._thread.start()
@@ -130,6 +131,8 @@ class RecorderService(Service):
                 if self.write_failed is not None:  # the file cannot take more: count what is lost
                     self.counters["lost_after_write_failure"] += 1
                     continue
+                if suffix == wire.EVENTS and msg.get("code") == wire.ROUTE_PROBE:
+                    self._note_probe(msg)
                 try:
                     self._writer.write(suffix, msg, json_bytes=data)
                 except OSError as exc:  # the disk is full, gone or read-only: data is being lost
@@ -139,6 +142,14 @@ class RecorderService(Service):
                     log.exception("could not record a message on %s", suffix)
                     self.bus.event("error", f"recorder could not write a message on {suffix}: {exc}",
                                    code="write_error")
+
+    def _note_probe(self, msg: dict) -> None:
+        """Remember a route probe (called with ``_wlock`` held): its source's messages reach us."""
+        token = (msg.get("data") or {}).get("probe")
+        if isinstance(token, str):
+            tokens = self.probes.setdefault(str(msg.get("source", "")), [])
+            if len(tokens) < 16:  # a handful per trial; never an unbounded list
+                tokens.append(token)
 
     def _writing_failed(self, exc: OSError) -> None:
         """The open file cannot be written (called with ``_wlock`` held): stop writing it,
@@ -183,6 +194,7 @@ class RecorderService(Service):
             self.path = path
             self.trial_id = str(params.get("trial_id", ""))
             self.write_failed = None
+            self.probes = {}
             self._rejected_mark = self.rejected.copy()  # the file's metadata counts this recording's only
         self.bus.event("info", f"recording {path}", code="recording_open", trial_id=self.trial_id)
         return {"path": str(path.resolve())}
@@ -226,6 +238,7 @@ class RecorderService(Service):
                     pass  # what is still buffered cannot be written; the disk has what it has
             path = self.path
             self._writer = self._file = self.path = None
+            self.probes = {}
         if failed is not None:
             self.bus.event("error", f"recording left unfinished: {path} ({failed['error']})",
                            code="recording_closed", trial_id=self.trial_id)
@@ -239,6 +252,7 @@ class RecorderService(Service):
             base.update({"open": self._writer is not None, "path": str(self.path) if self.path else None,
                          "trial_id": self.trial_id if self._writer is not None else "",
                          "write_failed": self.write_failed,
+                         "probes": {src: list(t) for src, t in self.probes.items()},
                          "channels": self._writer.summary() if self._writer else {}})
         return base
 
