@@ -131,13 +131,11 @@ def running_past(bus, t: float):
 
 
 def wait_for(pred, timeout: float, what: str):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.05)
-    pytest.fail(f"timed out waiting for {what}")
+    """tests/kit.py's one polling helper, failing the test with ``what`` when it gives up."""
+    v = kit.wait_for(pred, timeout, 0.05)
+    if not v:
+        pytest.fail(f"timed out waiting for {what}")
+    return v
 
 
 # --- the messages ----------------------------------------------------------------------------
@@ -359,12 +357,16 @@ def test_losing_roscore_mid_trial_holds_the_arm_and_fails_the_trial(stack):
     assert res.sim_summary["t"] < 4.0  # it ended at the loss, not at its duration
     wait_for(lambda: (lambda r: r if r["holding"] and not r["master_ok"] else None)(status(bus)["robot"]),
              10, "the bridge to hold")
-    # The robot's state still arrives over the TCPROS link that outlived the master, and it holds still.
-    time.sleep(0.5)
-    q1 = np.array(status(bus)["robot"]["position"])
-    time.sleep(0.5)
-    q2 = np.array(status(bus)["robot"]["position"])
+    # The robot's state still arrives over the TCPROS link that outlived the master, and it comes
+    # to rest on the hold: two readings 0.5 s apart within 5 mrad. Not at once: OF²'s wrists
+    # oscillate at several rad/s, and under load w2 still moved 0.13 rad in the first second.
+    def still() -> bool:
+        q1 = np.array(status(bus)["robot"]["position"])
+        time.sleep(0.5)
+        q2 = np.array(status(bus)["robot"]["position"])
+        return bool(np.max(np.abs(q2 - q1)) < 0.005)
+
+    wait_for(still, 10, "the held arm to come to rest")
     assert status(bus)["robot"]["state_age_s"] < 0.1
-    assert np.max(np.abs(q2 - q1)) < 0.005
     with pytest.raises(ControlError, match="does not answer"):
         reset(bus)
