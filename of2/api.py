@@ -7,8 +7,9 @@
     >>> of2.load("runs/").table()                                     # one row per trial: parameters and metrics
 
 Everything comes from the file, through the recording format's one reader
-(:func:`of2.recording.read_trial`); the metrics are :func:`of2.analysis.tracking_metrics`,
-the numbers ``of2 trial`` and ``of2 compare`` print. The controller's telemetry (the OF²
+(:func:`of2.recording.read_trial`); the metrics are :func:`of2.analysis.trial_metrics`,
+the numbers ``of2 compare`` prints for every kind of trial (tracking, pick and place, push,
+teaching). The controller's telemetry (the OF²
 signals e_f, r_f, p, τ̂_d, the sign term) is the largest stream and is decoded only when
 :attr:`Trial.telemetry` is first asked for.
 
@@ -311,10 +312,31 @@ class Trial:
         return _pd().concat([_pd().DataFrame({k: [v] * len(df) for k, v in front.items()}, index=df.index), df], axis=1)
 
     # --- metrics -----------------------------------------------------------------------------
-    def metrics(self) -> dict[str, Any]:
-        """Eq. (33) and Eq. (34) over the steps that have a reference (within the window), with
-        per-joint values, as ``of2 trial`` and ``of2 compare`` print them
-        (:func:`of2.analysis.tracking_metrics`).
+    @property
+    def kind(self) -> str:
+        """The kind of trial: ``tracking``, ``pick_place``, ``disturbance`` or ``teach``
+        (:func:`of2.analysis.trial_kind`)."""
+        return analysis.trial_kind(self.data)
+
+    def metrics(self) -> dict[str, float | None]:
+        """Every metric ``of2 compare`` prints for this file (in ``--json``: the file's
+        ``metrics``), by the kind of trial (:func:`of2.analysis.trial_metrics`, the function
+        ``of2 compare`` calls): Eq. (33)/(34) and the per-joint diagnostics of a controlled
+        trial; contact peaks and impulses, grasped/placed and the place error of a pick and
+        place; deviation, time to return and the torque used of a push; grasp/release times
+        and the operator's force of a demonstration. Flat floats, None where undefined;
+        names and units in docs/python-api.md. Within the window, if one is set.
+
+        Raises:
+            RecordingError: a controlled trial without a reference; a pick and place, push or
+                demonstration without the stream or event its metrics need.
+        """
+        return analysis.trial_metrics(self.data)
+
+    def tracking_metrics(self) -> dict[str, Any]:
+        """Eq. (33) and Eq. (34) with per-joint lists and the nested diagnostics
+        (:func:`of2.analysis.tracking_metrics`, what ``of2 trial`` prints) over the steps that
+        have a reference.
 
         Raises:
             RecordingError: no step has a reference (a teaching demonstration).
@@ -324,7 +346,7 @@ class Trial:
     def metrics_per_joint(self) -> pd.DataFrame:
         """Per-joint metrics, one row per joint: ``error_norm`` (‖eᵢ‖₂, rad), ``torque_controller``
         and ``torque_total`` (|avg τᵢ|, N·m); per-joint diagnostics too where the metrics hold them."""
-        m = self.metrics()
+        m = self.tracking_metrics()
         cols = {name[: -len("_per_joint")]: m[name] for name in m if name.endswith("_per_joint")}
         diag = m.get("diagnostics")
         if isinstance(diag, dict):
@@ -333,16 +355,17 @@ class Trial:
         return _pd().DataFrame(cols, index=_pd().Index(JOINTS, name="joint"))
 
     def row(self) -> dict[str, Any]:
-        """This trial as one row of a table: ``file``, ``trial_id``, the parameters, then the
-        scalar metrics (NaN where undefined, e.g. a demonstration has no Eq. 33)."""
-        out: dict[str, Any] = {"file": str(self.path), "trial_id": self.trial_id, **self.params}
+        """This trial as one row of a table: ``file``, ``trial_id``, ``kind``, the parameters,
+        then every metric of :meth:`metrics` (NaN where undefined or where the file lacks what
+        a metric needs; a damaged file raises)."""
+        out: dict[str, Any] = {"file": str(self.path), "trial_id": self.trial_id,  # reads the file: damaged raises
+                               "kind": self.spec.get("kind", "tracking"), **self.params}
         try:
             m = self.metrics()
-        except RecordingError:
+        except RecordingError:  # e.g. a controlled trial without a reference
             m = {}
-        for k in ("samples", "duration_s", "error_norm", "torque_controller", "torque_total", "max_abs_error",
-                  "holding_steps"):
-            out[k] = m.get(k, np.nan)
+        for k, v in m.items():
+            out[k] = np.nan if v is None else v
         return out
 
 
@@ -366,8 +389,9 @@ class Trials(Sequence):
         return f"Trials({len(self)} recordings)"
 
     def table(self) -> pd.DataFrame:
-        """One row per trial (:meth:`Trial.row`): parameters and Eq. (33)/(34) side by side,
-        ready for ``groupby(["controller", "omega"])``."""
+        """One row per trial (:meth:`Trial.row`): parameters and every metric side by side
+        (a column missing from a kind of trial is NaN there), ready for
+        ``groupby(["kind", "controller", "omega"])``."""
         return _pd().DataFrame([t.row() for t in self._trials])
 
     def steps(self, telemetry: bool = True) -> pd.DataFrame:

@@ -8,7 +8,10 @@ A trial's recording is an MCAP file written by :mod:`services.recorder.writer`:
 * metadata :data:`METADATA_TRIAL` (written at open: spec, gains, trajectory, ``t0_ns``…),
   :data:`METADATA_SUMMARY` (written at close: counts, gaps, the services' summaries) and,
   after ``of2 recover``, :data:`METADATA_RECOVERY`; each value is JSON text;
-* the arm model the 3D view was drawn with, as attachment :data:`ATTACHMENT_MODEL` (MJCF).
+* the arm model the 3D view was drawn with, as attachment :data:`ATTACHMENT_MODEL` (MJCF);
+* in :data:`METADATA_TRIAL` under :data:`TRIAL_SCENE`, the facts of the sim's scene an
+  analysis needs (the table's height, where the pick object rests): :func:`scene_of` reads
+  them, or for a file written before they were stored, takes them from the MJCF attachment.
 
 Log times are nanoseconds since the epoch: ``t0_ns + round(t · 1e9)`` for a message of
 simulated time ``t`` (s).
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator
@@ -44,6 +48,7 @@ ATTACHMENT_MODEL = "model.mjcf"
 MODEL_MEDIA_TYPE = "application/xml"
 VIZ_PREFIX = "viz/"  # Foxglove channels: <ns>/viz/...
 
+TRIAL_SCENE = "scene"  # key in METADATA_TRIAL: Scene.to_dict() of the sim's scene (since issue 18)
 CONTACT_FIELDS = ("arm_table", "object_table", "arm_object", "arm_floor")  # N, ContactState force fields
 _RECOVER_HINT = "if the recorder was killed, run `of2 recover IN OUT` on it first"
 
@@ -341,6 +346,122 @@ def _contact_arrays(rows: dict[int, dict]) -> dict[str, np.ndarray] | None:
     if all("object_position" in r for r in st):
         out["object_position"] = np.array([r["object_position"] for r in st], dtype=float).reshape(-1, 3)
     return out
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Facts of the sim's scene that analysis needs (m, torso frame), as the recording states them.
+
+    Attributes:
+        table_top_z: height of the table's top face; None when the scene has no table.
+        object_rest_position: centre of the pick object where it rests at the start, on the
+            table, ``(x, y, z)``; None when the scene has no pick object.
+        object_half_size: half the pick cube's edge; None without a pick object.
+        source: where the facts came from: ``"metadata"`` (:data:`TRIAL_SCENE` in
+            :data:`METADATA_TRIAL`), ``"model.mjcf"`` (the attachment, for recordings written
+            before the facts were stored) or ``"none"`` (neither: nothing known).
+    """
+
+    table_top_z: float | None = None
+    object_rest_position: tuple[float, float, float] | None = None
+    object_half_size: float | None = None
+    source: str = "none"
+
+    @property
+    def object_rest_z(self) -> float | None:
+        """Height of the pick object's centre when it rests on the table (m), or None."""
+        return None if self.object_rest_position is None else self.object_rest_position[2]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The map stored under :data:`TRIAL_SCENE` (``source`` is not stored)."""
+        return {"table_top_z": self.table_top_z,
+                "object_rest_position": None if self.object_rest_position is None else list(self.object_rest_position),
+                "object_half_size": self.object_half_size}
+
+    @classmethod
+    def from_dict(cls, d: Any, source: str = "metadata") -> "Scene":
+        """A stored scene map, checked: every value a finite number (or null where absent).
+
+        Raises:
+            ValueError: not a map, an unknown key, or a value of the wrong shape.
+        """
+        if not isinstance(d, dict):
+            raise ValueError(f"the scene must be a map, got {d!r}")
+        unknown = set(d) - {"table_top_z", "object_rest_position", "object_half_size"}
+        if unknown:
+            raise ValueError(f"unknown scene key(s): {', '.join(sorted(unknown))}")
+
+        def num(name: str) -> float | None:
+            v = d.get(name)
+            if v is None:
+                return None
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"scene {name} must be a finite number of metres or null, got {v!r}")
+            return float(v)
+
+        pos = d.get("object_rest_position")
+        if pos is not None:
+            if (not isinstance(pos, list) or len(pos) != 3 or any(
+                    isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in pos)):
+                raise ValueError(f"scene object_rest_position must be 3 finite numbers (m) or null, got {pos!r}")
+            pos = tuple(float(x) for x in pos)
+        return cls(num("table_top_z"), pos, num("object_half_size"), source)
+
+
+def _mjcf_scene(mjcf: str) -> Scene:
+    """The scene facts of the MJCF the recording attached (bodies ``table``/``table_top`` and
+    ``pick_object``/``pick_object_geom`` as services/sim/model.py writes them); the object's
+    body position is its resting centre at the start. Raises ValueError on text that is not
+    such a model."""
+    try:
+        root = ET.fromstring(mjcf)
+    except ET.ParseError as exc:
+        raise ValueError(f"the {ATTACHMENT_MODEL} attachment is not XML ({exc})") from None
+
+    def floats(text: str | None, n: int) -> list[float] | None:
+        if text is None:
+            return None
+        vals = [float(x) for x in text.split()]
+        if len(vals) != n or not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"{ATTACHMENT_MODEL}: expected {n} finite numbers, got {text!r}")
+        return vals
+
+    table_top = obj_pos = half = None
+    table = root.find(".//body[@name='table']")
+    top = root.find(".//geom[@name='table_top']")
+    if table is not None and top is not None:
+        pos, size = floats(table.get("pos"), 3), floats(top.get("size"), 3)
+        if pos is not None and size is not None:
+            table_top = pos[2] + size[2]
+    body = root.find(".//body[@name='pick_object']")
+    geom = root.find(".//geom[@name='pick_object_geom']")
+    if body is not None:
+        p = floats(body.get("pos"), 3)
+        obj_pos = None if p is None else tuple(p)
+        if geom is not None:
+            size = floats(geom.get("size"), 3)
+            half = None if size is None else size[0]
+    return Scene(table_top, obj_pos, half, ATTACHMENT_MODEL)
+
+
+def scene_of(data: TrialData) -> Scene:
+    """The scene facts of a recording: from :data:`TRIAL_SCENE` in its :data:`METADATA_TRIAL`;
+    for a file written before these were stored, from its :data:`ATTACHMENT_MODEL` (the same
+    model builder the sim uses, so the same numbers); ``Scene()`` (source ``"none"``, every
+    fact None) when it has neither.
+
+    Raises:
+        RecordingError: a stored scene or attached model that is malformed.
+    """
+    stored = data.trial.get(TRIAL_SCENE)
+    try:
+        if stored is not None:
+            return Scene.from_dict(stored)
+        if data.model_mjcf:
+            return _mjcf_scene(data.model_mjcf)
+    except ValueError as exc:
+        raise RecordingError(f"{data.path}: {exc}") from None
+    return Scene()
 
 
 SUFFIX = ".mcap"  # the file name ending of a recording; folders are searched for it

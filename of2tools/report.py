@@ -21,7 +21,7 @@ import numpy as np
 
 from . import calibrate as cb
 from . import global_sensitivity as sa
-from of2 import controllers
+from of2 import analysis, controllers
 from of2.recording import TrialData
 from services.sim import priors
 
@@ -214,7 +214,7 @@ def _fig_disturbance(path: Path, recs: dict[str, tuple[Recording, dict]]) -> Non
     any_rec, m0 = next(iter(recs.values()))
     d = any_rec.data
     axes[0].plot(d.t, d.q_d[:, 0], "k--", lw=1.0, label="desired q_d,s0")
-    tol = setup.RETURN_TOLERANCE
+    tol = analysis.RETURN_TOLERANCE
     axes[0].fill_between(d.t, d.q_d[:, 0] - tol, d.q_d[:, 0] + tol, color="0.85", label=f"±{tol:g} rad")
     push = (any_rec.spec.get("scenario") or {}).get("pushes", [{}])[0]
     t0 = m0.get("push_time")

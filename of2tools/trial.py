@@ -27,7 +27,8 @@ from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import ControlError, ServiceUnavailable, TrialFailed
 from .health import HealthWatch
 from .local import LocalServices
-from services.sim.model import build_mjcf
+from of2.recording import Scene
+from services.sim.model import build_mjcf, scene
 
 # How long `--spawn auto/always` waits for the services it started: their start imports
 # MuJoCo and Zenoh, which takes tens of seconds on a loaded 2-core machine.
@@ -178,6 +179,11 @@ def view_model(spec: TrialSpec) -> str:
     """The arm's MJCF for the recorder's 3D view and the recording's attachment (rigid
     actuators: only its kinematics and geometry are used)."""
     return build_mjcf("rigid", payload_kg=float(spec.payload_kg), table=True, pick_object=spec.pick_object)
+
+
+def view_scene(spec: TrialSpec) -> Scene:
+    """The facts of the scene of :func:`view_model` (and of the sim's, built by the same code)."""
+    return scene(table=True, pick_object=spec.pick_object)
 
 
 def nominal_model_mjcf() -> str:
@@ -424,6 +430,8 @@ def trial_metadata(spec: TrialSpec, trial_id: str, t0_ns: int) -> dict:
                            "reads_velocity": info.reads_velocity, "needs_model": info.needs_model,
                            "commands": info.commands},
             "trajectory": spec.trajectory_spec(), "t0_ns": t0_ns,
+            # the scene facts the metrics need (the cube's resting height…), so the file alone suffices
+            recording.TRIAL_SCENE: view_scene(spec).to_dict(),
             "readings": {"q0": "paper's [0,0,3.14,0.872,0,0] read as [0,0,3.05,0.872,0,0,0] (e0 limit ±3.054)",
                          "speed": "omega of q_d,e1 = 0.872 + (pi/6) sin(omega t)"}}
 

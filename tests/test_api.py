@@ -24,6 +24,7 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 import of2
+from of2 import analysis as of2_analysis
 from of2 import recording, robot, wire
 from of2.bus import zenoh_message
 from of2.errors import RecordingError
@@ -103,7 +104,9 @@ def test_load_gives_arrays_frames_and_the_metrics_of2_prints(runs):
     m = trial.metrics()
     assert m["error_norm"] == pytest.approx(C * math.sqrt(n), rel=1e-9)  # Eq. (33) on a constant error
     assert m["torque_controller"] == pytest.approx(7 * TAU_CTRL) and m["torque_total"] == pytest.approx(7 * TAU_TOTAL)
-    assert m == analysis.tracking_metrics(recording.read_trial(runs / "a.mcap"))  # what of2 trial / compare print
+    assert m == of2_analysis.trial_metrics(recording.read_trial(runs / "a.mcap"))  # what of2 compare prints
+    assert trial.kind == "tracking" and m["error_norm_e1"] == pytest.approx(C * math.sqrt(n)) and m["error_norm_s0"] == 0
+    assert trial.tracking_metrics() == analysis.tracking_metrics(recording.read_trial(runs / "a.mcap"))  # of2 trial
     per = trial.metrics_per_joint()
     assert list(per.index) == list(robot.JOINTS)
     assert per.loc["e1", "error_norm"] == pytest.approx(C * math.sqrt(n)) and per.loc["s0", "error_norm"] == 0.0

@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from of2 import wire
-from of2tools.paper.analyze import PUSH_WINDOW
+from of2.analysis import PUSH_WINDOW
 from of2tools.cli import app
 from of2tools.paper import analyze, compare, setup
 from of2tools.paper.compare import aggregate, fmt

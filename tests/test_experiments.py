@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from of2 import robot, wire
+from of2 import analysis, recording, robot, wire
+from of2 import contact_metrics as cm
 from of2.recording import TrialData
-from of2tools.paper import analyze, gains, setup
-from of2tools.paper import contact_metrics as cm
+from of2tools.paper import gains, setup
 from of2tools.paper.teach import Demo, pick_place_specs, smooth
 from services.controller.trajectories import Hold, from_spec
 from services.sim.operator import Operator, OperatorSpec, Waypoint
@@ -65,7 +65,7 @@ def test_place_success():
 
 
 # --- the disturbance analysis on hand-made signals -------------------------------------------
-def _push_recording(tau_s0: float = 0.3) -> analyze.Recording:
+def _push_recording(tau_s0: float = 0.3) -> tuple[TrialData, float]:
     """s0 held at −π/6, pushed at t = 3 s: deviation 0.2·(1 − e^{−(t−3)/0.05}) during the 0.2 s
     push, then an exponential return with time constant ``tau_s0``."""
     dt, n = 0.001, 8000
@@ -82,22 +82,22 @@ def _push_recording(tau_s0: float = 0.3) -> analyze.Recording:
     q[:, 0] += dev
     tau = np.zeros((n, 7))
     tau[:, 0] = -100.0 * dev
-    data = TrialData(path=Path("synthetic.mcap"), namespace="of2", seq=np.arange(n), t=t, q=q, qdot=np.zeros((n, 7)),
-                     effort=tau + 1.0, commanded_effort=tau, gravity=np.ones((n, 7)), q_d=qd,
-                     holding=np.zeros(n, dtype=bool),
-                     events=[{"code": "push_start", "t": 3.0}, {"code": "push_end", "t": 3.2}])
     force = np.zeros((n, 3))
     force[during, 1] = 30.0
     contacts = {"t": t, "external_force": force, "grasping": np.zeros(n, dtype=bool),
-                **{k: np.zeros(n) for k in analyze.CONTACT_FIELDS}}
+                **{k: np.zeros(n) for k in recording.CONTACT_FIELDS}}
     spec = {"kind": "disturbance", "controller": "of2", "duration": 8.0, "actuator": "sea", "omega": 1.0,
             "payload_kg": 0.0}
-    return analyze.Recording(Path("synthetic.mcap"), data, contacts, spec, "disturbance"), peak
+    data = TrialData(path=Path("synthetic.mcap"), namespace="of2", seq=np.arange(n), t=t, q=q, qdot=np.zeros((n, 7)),
+                     effort=tau + 1.0, commanded_effort=tau, gravity=np.ones((n, 7)), q_d=qd,
+                     holding=np.zeros(n, dtype=bool), trial={"spec": spec}, contacts=contacts,
+                     events=[{"code": "push_start", "t": 3.0}, {"code": "push_end", "t": 3.2}])
+    return data, peak
 
 
 def test_disturbance_metrics_have_the_known_answers():
     rec, peak = _push_recording(tau_s0=0.3)
-    m = analyze._disturbance_metrics(rec)
+    m = analysis.disturbance_metrics(rec)
     assert m["push_time"] == 3.0
     assert m["push_force_peak"] == pytest.approx(30.0)
     assert m["push_impulse"] == pytest.approx(30.0 * 0.2)
@@ -111,7 +111,7 @@ def test_disturbance_metrics_have_the_known_answers():
 
 def test_a_joint_that_never_returns_has_no_return_time():
     rec, _ = _push_recording(tau_s0=100.0)
-    assert analyze._disturbance_metrics(rec)["time_to_return"] is None
+    assert analysis.disturbance_metrics(rec)["time_to_return"] is None
 
 
 # --- the simulated operator (pure numpy) on a point mass ---------------------------------------

@@ -60,7 +60,7 @@ DEFAULT_PUSH_FORCE = 30.0  # N, a firm human push
 DEFAULT_PUSH_BODY = "right_upper_forearm"
 DEFAULT_PUSH_DURATION = 0.2  # s
 DEFAULT_PUSH_TIME = 3.0  # s
-RETURN_TOLERANCE = 0.01  # rad
+# (the return tolerance of the disturbance metrics is of2.analysis.RETURN_TOLERANCE)
 
 # --- sensitivity to the robot model --------------------------------------------------------------
 # name → (actuator, PID mode, speed ratio, run OF² too). OF² does not depend on the PID's

@@ -30,7 +30,7 @@ from of2 import recording, robot, vocab
 from of2.bus import Bus
 from of2.errors import RecordingError
 from of2tools.trial import TrialLifecycle, TrialPlan, TrialResult, TrialSpec, new_trial_id, software_versions
-from services.sim.model import build_mjcf
+from services.sim.model import build_mjcf, scene
 from services.sim.scenario import GraspEvent, ScenarioSpec
 
 from . import setup
@@ -89,7 +89,7 @@ def run_teach(spec: TeachSpec, bus: Bus, *, record_name: str | None = None, out_
     trial_id = new_trial_id(spec.label)
     t0_ns = time.time_ns()
     meta = {"spec": spec.to_dict(), "trial_id": trial_id, "software": software_versions(), "t0_ns": t0_ns,
-            "scenario": spec.scenario,
+            "scenario": spec.scenario, recording.TRIAL_SCENE: scene(table=True, pick_object=True).to_dict(),
             "readings": {"teaching": "zero-G teaching: torque mode, no controller torque, the robot's gravity "
                                      "compensation only; a simulated operator pushes the hand"}}
     plan = TrialPlan(trial_id=trial_id, record_name=record_name or f"{trial_id}.mcap", t0_ns=t0_ns, metadata=meta,

@@ -53,6 +53,7 @@ import math
 from dataclasses import dataclass
 
 from of2 import vocab
+from of2.recording import Scene
 from of2.robot import DAMPING, JOINTS, POSITION_LOWER, POSITION_UPPER
 
 from .actuator import SeaParams
@@ -397,3 +398,13 @@ def build_mjcf(actuator: str = "sea", payload_kg: float = 0.0, table: bool = Tru
 def payload_inertia(mass_kg: float) -> float:
     """Principal moment (kg·m²) of the payload: solid sphere of :data:`PAYLOAD_RADIUS`."""
     return 0.4 * mass_kg * PAYLOAD_RADIUS**2
+
+
+def scene(table: bool = True, pick_object: bool = False) -> Scene:
+    """The facts of the scene :func:`build_mjcf` builds with these switches, for the recording
+    (of2.recording.TRIAL_SCENE): the table's top height and where the pick object rests (m)."""
+    if pick_object and not table:
+        raise ValueError("the pick object rests on the table: pick_object needs table")
+    return Scene(table_top_z=TABLE_TOP_Z if table else None,
+                 object_rest_position=tuple(PICK_OBJECT_POS) if pick_object else None,
+                 object_half_size=PICK_OBJECT_HALF_SIZE if pick_object else None, source="metadata")

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from of2.metrics import _signal  # (N,) finite float64, or ValueError naming the argument
+from .metrics import _signal  # (N,) finite float64, or ValueError naming the argument
 
 __all__ = ["peak_force", "contact_impulse", "place_error", "place_success",
            "DEFAULT_PLACE_TOLERANCE", "DEFAULT_REST_TOLERANCE"]
