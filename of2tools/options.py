@@ -41,6 +41,35 @@ RecordingPaths = Annotated[list[Path], typer.Argument(
     exists=True, readable=True, help="MCAP recordings written by of2, or folders of them (every *.mcap under a folder).")]
 
 
+FOLDER_COMMANDS = "`of2 compare`, `of2 export` and `of2 plot`"  # the commands that take folders of recordings
+
+
+def one_recording(ctx: typer.Context, param: typer.CallbackParam, value: Path | None) -> Path | None:
+    """Callback of a command that takes one recording (replay, rerun, recover, pick-place --demo).
+
+    A file passes as it is. A folder that holds exactly one ``*.mcap`` (sub-folders included)
+    stands for it, said on stderr; any other folder is refused (exit 2) with what it holds,
+    the command line to run instead, and the commands that do take folders.
+    """
+    if value is None or not value.is_dir():
+        return value
+    try:
+        found = recording.find_recordings(value)
+    except RecordingError:
+        found = []
+    cmd = ctx.command_path
+    flag = "" if param.param_type_name == "argument" else f"{param.opts[0]} "
+    if len(found) == 1:
+        console.print(f"{value} is a folder holding one recording: using {found[0]}")
+        return found[0]
+    if not found:
+        raise typer.BadParameter(f"{value} is a folder with no {recording.SUFFIX} recordings in it; "
+                                 f"`{cmd}` takes one recording file")
+    shown = ", ".join(str(f) for f in found[:3]) + (f" and {len(found) - 3} more" if len(found) > 3 else "")
+    raise typer.BadParameter(f"{value} is a folder of {len(found)} recordings ({shown}); `{cmd}` takes one file, "
+                             f"e.g. `{cmd} {flag}{found[0]}`; {FOLDER_COMMANDS} take folders")
+
+
 def recording_files(paths: list[Path]) -> list[Path]:
     """Files and folders from the command line → the recordings (:func:`of2.recording.find_recordings`);
     a folder without recordings is refused with exit code 2 (bad usage), naming it."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import socket
 import subprocess
 import sys
@@ -277,6 +278,31 @@ def test_folders_are_accepted_where_files_are(runs, tmp_path):
     (tmp_path / "nothing").mkdir()
     res = runner.invoke(app, ["compare", str(tmp_path / "nothing")])
     assert res.exit_code == 2 and "no .mcap recordings" in " ".join(res.output.split())
+
+
+def _said(res) -> str:
+    """A command's output as one line of words, without the error box's frame."""
+    return " ".join(re.sub("[│╭╮╰╯─]", " ", res.output).split())
+
+
+def test_single_file_commands_say_what_to_do_with_a_folder(runs, tmp_path):
+    for cmd in (["replay", str(runs)], ["rerun", str(runs)], ["recover", str(runs), str(tmp_path / "x.mcap")],
+                ["trial", "pick-place", "--demo", str(runs)]):
+        res = runner.invoke(app, cmd)
+        said = _said(res)
+        assert res.exit_code == 2, (cmd, res.output)
+        assert f"{runs} is a folder of 3 recordings" in said and "takes one file, e.g." in said, (cmd, said)
+        assert str(runs / "a.mcap") in said and "of2 compare" in said and "take folders" in said, (cmd, said)
+    (tmp_path / "empty").mkdir()
+    res = runner.invoke(app, ["replay", str(tmp_path / "empty")])
+    assert res.exit_code == 2 and "is a folder with no .mcap recordings in it" in _said(res)
+    # a folder holding one recording stands for it
+    res = runner.invoke(app, ["recover", str(runs / "more"), str(tmp_path / "c.mcap")])
+    assert res.exit_code == 0, res.output
+    assert "holding one recording: using" in _said(res)
+    assert of2.load(tmp_path / "c.mcap").metrics() == of2.load(runs / "more" / "c.mcap").metrics()
+    res = runner.invoke(app, ["trial", "pick-place", "--demo", str(runs / "more")])
+    assert res.exit_code == 2 and "c.mcap: not a teaching demonstration" in _said(res)
 
 
 def test_the_trial_table_fits_80_columns_without_cutting_names():

@@ -24,7 +24,7 @@ from of2 import robot
 from of2.errors import OF2Error, RecordingError
 from of2.recording import read_trial
 
-from ..options import RecordingPaths, compact_table, recording_files
+from ..options import RecordingPaths, compact_table, one_recording, recording_files
 from ..options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Json, Mode, Namespace, Spawn,
                        ZConfig, console, fail, gains_for, print_json, trial_bus_config)
 from ..paper import gains, setup
@@ -175,7 +175,7 @@ def teach_cmd(
 
 
 def pick_place_cmd(
-    demo: Annotated[Path, typer.Option("--demo", exists=True, dir_okay=False, readable=True, help="A demonstration recorded with `of2 teach`.")],
+    demo: Annotated[Path, typer.Option("--demo", exists=True, readable=True, callback=one_recording, help="A demonstration recorded with `of2 teach` (or a folder holding just that one).")],
     controller: ControllerName = "of2",
     gains: GainsFile = None,
     repeats: Annotated[int, typer.Option(min=1, max=1000, help="How many replays (each its own MCAP, its own encoder-noise seed).")] = 10,

@@ -25,15 +25,15 @@ from of2.recording import read_trial
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import OF2Error
 from ..options import (Connect, Json, Listen, Spawn, Mode, ZConfig, bus_config, connected_mode, console, fail,
-                       print_json, trial_bus_config)
+                       one_recording, print_json, trial_bus_config)
 from of2tools import replay as rp
 from of2tools import analysis
 from ..trial import Session, TrialSpec
 from of2tools.recover import recover_file
 from of2tools.live import LiveView
 
-Recording = Annotated[Path, typer.Argument(exists=True, dir_okay=False, readable=True,
-                                           help="An MCAP recording written by of2.")]
+Recording = Annotated[Path, typer.Argument(exists=True, readable=True, callback=one_recording,
+                                           help="An MCAP recording written by of2 (or a folder holding just one).")]
 TargetNamespace = Annotated[Optional[str], typer.Option(
     "--namespace", envvar="OF2_NAMESPACE",
     help="Namespace to publish under; default: the recording's own, so keys are the original ones.")]
@@ -208,8 +208,9 @@ def rerun_cmd(
 # ---------------------------------------------------------------------------- recover
 
 def recover_cmd(
-    src: Annotated[Path, typer.Argument(exists=True, dir_okay=False, readable=True,
-                                        help="The damaged recording (e.g. the recorder was killed).")],
+    src: Annotated[Path, typer.Argument(exists=True, readable=True, callback=one_recording,
+                                        help="The damaged recording (e.g. the recorder was killed), or a folder "
+                                             "holding just that one.")],
     dst: Annotated[Path, typer.Argument(dir_okay=False, help="Where to write the recovered, indexed recording.")],
     force: Annotated[bool, typer.Option("--force", help="Overwrite DST if it exists.")] = False,
     json_out: Json = False,
