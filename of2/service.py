@@ -87,13 +87,14 @@ class Service:
     def op_status(self, params: dict) -> dict:
         """Counters, rejections and connectivity. With ``{"probe": TOKEN}`` the service also
         publishes an ``events`` entry (code ``route_probe``, ``data.probe`` = TOKEN, at most
-        64 characters): the orchestrator asks the recorder whether it arrived, which proves
+        64 characters, ``data.service`` = its role: the Baxter bridge answers as ``sim``): the orchestrator asks the recorder whether it arrived, which proves
         that this service's messages reach the recorder before a trial starts."""
         probe = params.get("probe")
         if probe is not None:
             if not isinstance(probe, str) or not 0 < len(probe) <= wire.MAX_PROBE_CHARS:
                 raise ValueError(f"probe must be a string of 1 to {wire.MAX_PROBE_CHARS} characters")
-            self.bus.event("info", f"{self.name}: route probe {probe}", code=wire.ROUTE_PROBE, data={"probe": probe})
+            self.bus.event("info", f"{self.name}: route probe {probe}", code=wire.ROUTE_PROBE,
+                           data={"probe": probe, "service": self.name})
         return {"service": self.name, "counters": dict(self.counters), "rejected": dict(self.rejected),
                 "bus": dict(getattr(self.bus, "connectivity", {}))}
 

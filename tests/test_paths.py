@@ -98,7 +98,7 @@ def test_spawn_auto_starts_its_own_services(tmp_path):
     # the recorder (179 of 200 recorded). The lifecycle now waits for route probes of sim and
     # controller to reach the recorder before the trial starts; both are in the recording.
     probes = [e for e in raw_messages(files[0], wire.EVENTS) if e.get("code") == wire.ROUTE_PROBE]
-    assert {e["source"] for e in probes} >= {"sim", "controller"}
+    assert {e["data"]["service"] for e in probes} >= {"sim", "controller"}
 
 
 def test_route_probes_reach_the_recorder_before_the_trial_starts(stack):
@@ -107,7 +107,7 @@ def test_route_probes_reach_the_recorder_before_the_trial_starts(stack):
     _local, bus, _events, out = stack
     res = run_trial(TrialSpec(controller="pid", duration=0.05), bus, out_dir=out, service_check=lambda: None)
     probes = [e for e in raw_messages(res.path, wire.EVENTS) if e.get("code") == wire.ROUTE_PROBE]
-    tokens = {e["source"]: e["data"]["probe"] for e in probes}
+    tokens = {e["data"]["service"]: e["data"]["probe"] for e in probes}
     assert set(tokens) == {"sim", "controller"} and len(set(tokens.values())) == 1
     assert next(iter(tokens.values())).startswith(res.trial_id[:40])
 

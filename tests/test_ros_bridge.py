@@ -29,6 +29,8 @@ from of2tools.commands.ros import command_mode
 from of2tools.ros_local import RosServices, ros_available, ros_env
 from of2tools.trial import TrialSpec, run_trial
 
+from . import kit
+
 REASON = ros_available()
 if REASON is None:
     import yaml  # ships with ROS 1 (Debian's PyYAML, linked into the venv by scripts/install-ros.sh)

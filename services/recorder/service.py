@@ -145,9 +145,11 @@ class RecorderService(Service):
 
     def _note_probe(self, msg: dict) -> None:
         """Remember a route probe (called with ``_wlock`` held): its source's messages reach us."""
-        token = (msg.get("data") or {}).get("probe")
+        data = msg.get("data") or {}
+        token = data.get("probe")
         if isinstance(token, str):
-            tokens = self.probes.setdefault(str(msg.get("source", "")), [])
+            # keyed by the service's role (the Baxter bridge is "sim"), else by the bus source
+            tokens = self.probes.setdefault(str(data.get("service") or msg.get("source", "")), [])
             if len(tokens) < 16:  # a handful per trial; never an unbounded list
                 tokens.append(token)
 
