@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from of2.controllers import VelocityEstimator
 from of2.robot import N_JOINTS
 
 # kg·m², diag M(q0) of services.sim.model.build_mjcf("rigid", 0.0) at of2.robot.PAPER_Q0
@@ -42,3 +43,27 @@ def as_vec(values) -> np.ndarray:
     a = np.array(values, dtype=np.float64)
     a.setflags(write=False)
     return a
+
+
+class EstimatedVelocityLaw:
+    """What the PD-type baselines share: a velocity v̂ estimated from encoder positions
+    (:class:`of2.controllers.VelocityEstimator`, corner ``velocity_cutoff_hz``), the
+    tracking error e = q_d − q (rad) and the last torque (N·m), both reported as telemetry."""
+
+    def __init__(self, dt: float, velocity_cutoff_hz: float) -> None:
+        self.vel = VelocityEstimator(dt, velocity_cutoff_hz)
+        self._e = np.zeros(N_JOINTS)
+        self._tau = np.zeros(N_JOINTS)
+
+    def reset(self, q0: np.ndarray, q_d0: np.ndarray) -> None:
+        self.vel.reset(q0)
+
+    def _track(self, q: np.ndarray, ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Update v̂ and e for this step; (v̂, q̇_d, q̈_d)."""
+        v = self.vel.update(q)
+        qd_d, qdd_d = rates(ref)
+        np.subtract(ref.q, q, out=self._e)
+        return v, qd_d, qdd_d
+
+    def telemetry(self) -> dict[str, list[float]]:
+        return {"e": self._e.tolist(), "tau": self._tau.tolist()}

@@ -12,17 +12,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from of2.controllers import ControllerContext, ControllerError, Param, VelocityEstimator
+from of2.controllers import ControllerContext, ControllerError, Param
 from of2.wire import TORQUE_MODE
 
-from ._common import rates
+from ._common import EstimatedVelocityLaw
 from .nominal import NominalModel
 
 OMEGA_N = 40.0  # rad/s, frozen by the tuning sweep (docs/controllers.md)
 VELOCITY_CUTOFF_HZ = 20.0
 
 
-class ComputedTorque:
+class ComputedTorque(EstimatedVelocityLaw):
     """Inverse-dynamics (computed-torque) control on the nominal model."""
 
     SUMMARY = "computed torque on the nominal rigid model (MuJoCo inverse dynamics); estimated velocity"
@@ -42,23 +42,13 @@ class ComputedTorque:
         if context.model_mjcf is None:
             raise ControllerError("controller 'computed-torque' needs the nominal model (model_mjcf); "
                                   "the orchestrator passes it as the configure parameter 'model'")
+        super().__init__(context.dt, params["velocity_cutoff_hz"])
         self.model = NominalModel(context.model_mjcf)
         w, z = params["omega_n"], params["zeta"]
         self.kp, self.kd = w * w, 2.0 * z * w
-        self.vel = VelocityEstimator(context.dt, params["velocity_cutoff_hz"])
-        self._e = np.zeros(7)
-        self._tau = np.zeros(7)
-
-    def reset(self, q0: np.ndarray, q_d0: np.ndarray) -> None:
-        self.vel.reset(q0)
 
     def step(self, t: float, q: np.ndarray, ref) -> np.ndarray:
-        v = self.vel.update(q)
-        qd_d, qdd_d = rates(ref)
-        np.subtract(ref.q, q, out=self._e)
+        v, qd_d, qdd_d = self._track(q, ref)
         a = qdd_d + self.kd * (qd_d - v) + self.kp * self._e
         self._tau = self.model.inverse(q, v, a)
         return self._tau.copy()
-
-    def telemetry(self) -> dict[str, list[float]]:
-        return {"e": self._e.tolist(), "tau": self._tau.tolist()}

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from of2.controllers import ControllerContext, Param, VelocityEstimator
+from of2.controllers import ControllerContext, Param
 from of2.wire import TORQUE_MODE
 
-from ._common import as_vec, pd_gains, rates
+from ._common import EstimatedVelocityLaw, as_vec, pd_gains
 
 # Frozen by the tuning sweep of docs/controllers.md (tracking ω = 1 rad/s, no payload, SEA):
 # ω_n that minimised Eq. (33) among those without saturation.
@@ -22,7 +22,7 @@ VELOCITY_CUTOFF_HZ = 20.0
 _KP, _KD = pd_gains(OMEGA_N)
 
 
-class PDGravity:
+class PDGravity(EstimatedVelocityLaw):
     """PD on the tracking error, on top of the robot's gravity compensation."""
 
     SUMMARY = "PD + gravity (the robot's own gravity model); velocity by filtered differences of encoder positions"
@@ -39,23 +39,13 @@ class PDGravity:
     mode = TORQUE_MODE
 
     def __init__(self, params: dict, context: ControllerContext) -> None:
+        super().__init__(context.dt, params["velocity_cutoff_hz"])
         self.kp = as_vec(params["kp"])
         self.kd = as_vec(params["kd"])
-        self.vel = VelocityEstimator(context.dt, params["velocity_cutoff_hz"])
-        self._e = np.zeros(7)
-        self._tau = np.zeros(7)
-
-    def reset(self, q0: np.ndarray, q_d0: np.ndarray) -> None:
-        self.vel.reset(q0)
 
     def step(self, t: float, q: np.ndarray, ref) -> np.ndarray:
-        v = self.vel.update(q)
-        qd_d, _ = rates(ref)
-        np.subtract(ref.q, q, out=self._e)
+        v, qd_d, _ = self._track(q, ref)
         tau = self.kp * self._e
         tau += self.kd * (qd_d - v)
         self._tau = tau
         return tau.copy()
-
-    def telemetry(self) -> dict[str, list[float]]:
-        return {"e": self._e.tolist(), "tau": self._tau.tolist()}
