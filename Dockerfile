@@ -41,13 +41,17 @@ ENV PATH=/opt/venv/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     MPLBACKEND=Agg \
-    MPLCONFIGDIR=/tmp/matplotlib
+    MPLCONFIGDIR=/tmp/matplotlib \
+    NUMBA_CACHE_DIR=/opt/of2/numba-cache
 RUN groupadd --gid 10001 of2 \
  && useradd --uid 10001 --gid 10001 --home-dir /home/of2 --create-home --shell /usr/sbin/nologin of2 \
  && mkdir -p /data \
  && chown 10001:10001 /data
 COPY --from=deps /opt/venv /opt/venv
 # The project itself, non-editable, offline: its dependencies are all in the venv already.
+# Importing services.sim.physics compiles the sim's numba kernels (services/sim/jit.py) into
+# NUMBA_CACHE_DIR, so containers start warm; the cache stays writable for any user (OF2_UID),
+# who adds an entry if the host's CPU differs from the build machine's.
 COPY pyproject.toml README.m[d] /tmp/of2-src/
 COPY of2/ /tmp/of2-src/of2/
 COPY services/ /tmp/of2-src/services/
@@ -56,7 +60,8 @@ COPY schemas/ /opt/of2/schemas/
 RUN cd /tmp/of2-src \
  && pip install --no-index --no-deps --no-build-isolation --no-cache-dir . \
  && cd / && rm -rf /tmp/of2-src \
- && python -c 'import zenoh, mujoco, mcap, of2tools.cli, services'
+ && python -c 'import zenoh, mujoco, mcap, of2tools.cli, services, services.sim.physics' \
+ && chmod -R a+rwX /opt/of2/numba-cache
 USER 10001:10001
 WORKDIR /data
 # Recordings go here: mount a volume or a host folder (compose: OF2_RECORDINGS, default

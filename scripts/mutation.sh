@@ -21,6 +21,9 @@ case "${1:-}" in
   *) echo "usage: $0 law|metrics|analysis|firmware|actuator|codec|fastcheck [max-children]" >&2; exit 2 ;;
 esac
 py=${PYTHON:-.venv/bin/python}
+# mutmut replaces each function by a trampoline numba cannot compile: the sim's kernels
+# (services/sim/jit.py) then run as the plain Python they are written in.
+export NUMBA_DISABLE_JIT=1
 tmp=$(mktemp)
 cp pyproject.toml "$tmp"
 trap 'cp "$tmp" pyproject.toml; rm -f "$tmp"' EXIT

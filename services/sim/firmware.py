@@ -1,4 +1,4 @@
-"""Emulated Baxter joint firmware, pure numpy.
+"""Emulated Baxter joint firmware: per-joint arithmetic compiled with numba (services/sim/jit.py).
 
 What runs "inside the robot" every 1 ms control tick, between the JointCommand and the
 actuators:
@@ -38,6 +38,11 @@ command at most at ``speed_ratio`` × its own velocity limit, independently per 
 
 The SEA torque loop that turns the resulting joint-torque demand into motor torque lives
 in :mod:`services.sim.actuator`. Joint order [s0, s1, e0, e1, w0, w1, w2]; rad, rad/s, N·m.
+
+A tick's arithmetic is one compiled call (:func:`_firmware_tick`, a loop over the joints,
+~1 µs) instead of some twenty numpy calls on 7-element arrays (~20 µs); the numbers are
+the same IEEE operations in the same order (docs/performance.md, issue 13). Mode logic
+that is not per-joint arithmetic, validation and the gravity model stay in Python.
 """
 
 from __future__ import annotations
@@ -62,6 +67,7 @@ from of2 import vocab
 from of2.wire import ACCEPTED_MODES, MODE_NAMES, POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
 
 from .actuator import joint_tuple
+from .jit import BOOL, F64, I64, MAT, MAT_IN, VEC, VEC_IN, VOID, kernel
 from .model import ARM_LINKS, GRAVITY, rpy_to_quat
 
 VELOCITY_GUARDS = vocab.VELOCITY_GUARD.values
@@ -291,6 +297,161 @@ class FirmwareOutput:
     setpoint: np.ndarray
 
 
+# --- the compiled tick -------------------------------------------------------------------
+# Rows of the parameter block ``par`` (9, 7), fixed at construction, and of the state block
+# ``st`` (5, 7) that a tick updates in place; Firmware's private arrays are views of them.
+_P, _I, _D, _I_BOUND, _VMAX, _GUARD_GAIN, _EFFORT, _POS_LO, _POS_HI = range(9)
+_CMD, _SETPOINT, _INTEGRAL, _Q_PREV, _V_EST = range(5)
+# Rows of a tick's output block (4, 7): the fields of FirmwareOutput.
+_OUT_TAU, _OUT_GRAV, _OUT_TOTAL, _OUT_SETPOINT = range(4)
+# What _firmware_tick returns.
+TICK_OK, TICK_OVERSPEED, TICK_NONFINITE = 0, 1, -1
+
+
+def _clip(x, lo, hi):
+    """np.minimum(np.maximum(x, lo), hi) for one finite float."""
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return x
+
+
+_clip = kernel(F64(F64, F64, F64))(_clip)
+
+
+def _pid_joint(e, e_dot, j, par, st, dt):
+    """One joint's PID torque (N·m, clipped); updates the joint's integral st[_INTEGRAL, j].
+
+    u = P·e + I·∫e dt + D·ė with conditional integration (the integral is held while the
+    output is saturated and the error would push it further) and the integral bounded so
+    that |I·∫e| ≤ i_limit (anti-windup). e in rad, ė in rad/s.
+    """
+    limit = par[_EFFORT, j]
+    i_gain = par[_I, j]
+    pd = par[_P, j] * e + par[_D, j] * e_dot
+    integral = st[_INTEGRAL, j]
+    unclipped = pd + i_gain * integral
+    if not (abs(unclipped) >= limit and unclipped * e > 0.0):
+        integral = integral + e * dt
+    bound = par[_I_BOUND, j]
+    integral = _clip(integral, -bound, bound)
+    st[_INTEGRAL, j] = integral
+    return _clip(pd + i_gain * integral, -limit, limit)
+
+
+_pid_joint = kernel(F64(F64, F64, I64, MAT_IN, MAT, F64))(_pid_joint)
+
+
+def _pid_into(e, e_dot, par, st, dt, out):
+    """:func:`_pid_joint` over the 7 joints: e (rad), ė (rad/s) → out (N·m), (7,) each."""
+    for j in range(e.shape[0]):
+        out[j] = _pid_joint(e[j], e_dot[j], j, par, st, dt)
+
+
+_pid_into = kernel(VOID(VEC_IN, VEC_IN, MAT_IN, MAT, F64, VEC))(_pid_into)
+
+
+def _firmware_tick(mode, prev_mode, command, q, qd, grav, par, st, peak, out,
+                   speed_ratio, dt, alpha, encoder_velocity, feedforward, damp, primed):
+    """One firmware tick over the 7 joints (see :meth:`Firmware.step`), in place.
+
+    Args:
+        mode, prev_mode: this tick's and the previous tick's mode (of2.wire codes).
+        command: (7,) rad (position modes) or N·m (torque mode), not yet validated.
+        q, qd: (7,) measured angles (rad) and velocities (rad/s).
+        grav: (7,) gravity compensation to add (N·m; zeros when switched off).
+        par: (9, 7) parameter rows ``_P … _POS_HI``; st: (5, 7) state rows ``_CMD … _V_EST``.
+        peak: (7,) ``Firmware.overspeed_peak``, raised in place.
+        out: (4, 7) written with the rows of FirmwareOutput.
+        speed_ratio, dt (s), alpha: limiter ratio, period, velocity-filter coefficient.
+        encoder_velocity, feedforward, damp, primed: FirmwareOptions.pid_velocity ==
+            "encoder", .limiter_feedforward, velocity_guard == "damp", and whether the
+            velocity filter has a previous sample.
+
+    Returns:
+        TICK_NONFINITE (nothing changed) if the command is not finite, else TICK_OVERSPEED
+        when some |q̇_j| exceeds its limit, else TICK_OK.
+    """
+    n = command.shape[0]
+    for j in range(n):
+        if not math.isfinite(command[j]):
+            return TICK_NONFINITE
+    tau = out[_OUT_TAU]
+    # The velocity the PID's derivative sees: the true one, or the encoder's filtered Δq/dt
+    # (v ← v + α (Δq/dt − v)); the filter runs in every mode for a bumpless return.
+    v = qd
+    if encoder_velocity:
+        for j in range(n):
+            if not primed:  # first tick after a reset: no difference yet, at rest
+                st[_Q_PREV, j] = q[j]
+            raw = (q[j] - st[_Q_PREV, j]) / dt
+            st[_Q_PREV, j] = q[j]
+            st[_V_EST, j] = st[_V_EST, j] + alpha * (raw - st[_V_EST, j])
+        v = st[_V_EST]
+    if mode == TORQUE_MODE:
+        for j in range(n):
+            st[_SETPOINT, j] = q[j]
+            st[_INTEGRAL, j] = 0.0
+            limit = par[_EFFORT, j]
+            tau[j] = _clip(command[j], -limit, limit)
+    else:
+        for j in range(n):
+            if prev_mode == TORQUE_MODE:  # bumpless entry into position control
+                st[_SETPOINT, j] = q[j]
+                st[_INTEGRAL, j] = 0.0
+            target = _clip(command[j], par[_POS_LO, j], par[_POS_HI, j])
+            st[_CMD, j] = target
+            if mode == RAW_POSITION_MODE:
+                # Raw: the command is the setpoint; derivative on the measurement only (as
+                # ros_control's JointPositionController), so a step command gives no kick.
+                st[_SETPOINT, j] = target
+                rate = 0.0
+            else:
+                # Position: the limiter is the setpoint interpolator; its own rate (at most
+                # speed_ratio × velocity limit) feeds the derivative term, so a ramp is
+                # tracked without the lag D·q̇/P of a derivative on the measurement.
+                max_step = speed_ratio * par[_VMAX, j] * dt
+                step = _clip(target - st[_SETPOINT, j], -max_step, max_step)
+                st[_SETPOINT, j] = st[_SETPOINT, j] + step
+                rate = step / dt if feedforward else 0.0
+            tau[j] = _pid_joint(st[_SETPOINT, j] - q[j], rate - v[j], j, par, st, dt)
+    # Velocity watch (Firmware.step): count; in torque mode with the "damp" guard keep only
+    # the part of τ_j opposing the motion and brake −sign(q̇_j)·(τ_max,j / v_j)·(|q̇_j| − v_j).
+    result = TICK_OK
+    for j in range(n):
+        speed = abs(qd[j])
+        vmax = par[_VMAX, j]
+        if speed > vmax:
+            result = TICK_OVERSPEED
+            ratio = speed / vmax
+            if ratio > peak[j]:
+                peak[j] = ratio
+            if damp and mode == TORQUE_MODE:
+                direction = 1.0 if qd[j] > 0.0 else -1.0
+                kept = 0.0 if tau[j] * direction > 0.0 else tau[j]
+                limit = par[_EFFORT, j]
+                tau[j] = _clip(kept - direction * par[_GUARD_GAIN, j] * (speed - vmax), -limit, limit)
+    for j in range(n):
+        limit = par[_EFFORT, j]
+        out[_OUT_GRAV, j] = grav[j]
+        out[_OUT_TOTAL, j] = _clip(tau[j] + grav[j], -limit, limit)
+        out[_OUT_SETPOINT, j] = st[_SETPOINT, j]
+    return result
+
+
+_firmware_tick = kernel(I64(I64, I64, VEC_IN, VEC_IN, VEC_IN, VEC_IN, MAT_IN, MAT, VEC, MAT,
+                                 F64, F64, F64, BOOL, BOOL, BOOL, BOOL))(_firmware_tick)
+
+
+def _vector(name: str, value) -> np.ndarray:
+    """``value`` as a C-contiguous float64 (7,) array (no copy when it already is one)."""
+    a = np.ascontiguousarray(value, dtype=float)
+    if a.shape != (N_JOINTS,):
+        raise ValueError(f"{name} must have shape ({N_JOINTS},), not {a.shape}")
+    return a
+
+
 class Firmware:
     """Baxter's joint-level firmware for one arm; call :meth:`step` once per control tick.
 
@@ -300,7 +461,7 @@ class Firmware:
         gravity_comp: add nominal gravity compensation.
         dt: control period (s).
         velocity_guard: ``"monitor"`` (count joints over VELOCITY_LIMIT) or ``"damp"``
-            (count, and limit the torque-mode torque on them); see :meth:`_watch_velocity`.
+            (count, and limit the torque-mode torque on them); see :meth:`step`.
         options: realism switches (:class:`FirmwareOptions`); default the earlier twin's.
         payload_kg: payload the robot's gravity model includes when ``options.gravity_payload``.
         spring_model: the robot's model of the S1 spring, q (rad, (7,)) → torque (N·m, (7,)),
@@ -313,8 +474,6 @@ class Firmware:
         self.options = FirmwareOptions() if options is None else options
         if not isinstance(self.options, FirmwareOptions):
             raise ValueError(f"options must be a FirmwareOptions, not {type(self.options).__name__}")
-        self.velocity_limit = velocity_limits(self.options.velocity_limits)  # rad/s, (7,)
-        self._guard_gain = EFFORT_LIMIT / self.velocity_limit
         # The robot's own model of the S1 spring (a callable q → (7,) N·m), subtracted from
         # the gravity compensation; None = no spring in the robot.
         self.spring_model = spring_model
@@ -335,25 +494,29 @@ class Firmware:
         self._use_encoder_velocity = self.options.pid_velocity == "encoder"
         # first-order low-pass on the finite difference: v ← v + α (Δq/dt − v)
         self._alpha = 1.0 - math.exp(-2.0 * math.pi * self.options.velocity_filter_hz * self.dt)
-        self._q_prev = np.zeros(N_JOINTS)
-        self._v_est = np.zeros(N_JOINTS)
         self._v_primed = False
-        self._p = np.array(gains.p)
-        self._i = np.array(gains.i)
-        self._d = np.array(gains.d)
-        self._i_limit = np.array(gains.i_limit)
+        # Parameters of the compiled tick, one row each (see _P … _POS_HI).
+        par = np.zeros((9, N_JOINTS))
+        par[_P], par[_I], par[_D] = gains.p, gains.i, gains.d
         # bound on ∫e dt (rad·s) so that |I·∫e| ≤ i_limit; joints without I keep no integral
-        self._i_bound = np.divide(self._i_limit, self._i, out=np.zeros(N_JOINTS), where=self._i > 0.0)
+        np.divide(np.array(gains.i_limit), par[_I], out=par[_I_BOUND], where=par[_I] > 0.0)
+        par[_VMAX] = velocity_limits(self.options.velocity_limits)
+        par[_GUARD_GAIN] = EFFORT_LIMIT / par[_VMAX]
+        par[_EFFORT], par[_POS_LO], par[_POS_HI] = EFFORT_LIMIT, POSITION_LOWER, POSITION_UPPER
+        self._par = par
+        self.velocity_limit = par[_VMAX]  # rad/s, (7,): the limits in force (limiter, velocity watch)
+        self.velocity_limit.flags.writeable = False
+        # The tick's state (rows _CMD … _V_EST), updated in place; the attributes are views.
+        self._st = np.zeros((5, N_JOINTS))
+        self._command, self._setpoint, self._integral, self._q_prev, self._v_est = self._st
+        self._damp = velocity_guard == "damp"
         self.mode = POSITION_MODE
-        self._command = np.zeros(N_JOINTS)
-        self._setpoint = np.zeros(N_JOINTS)
-        self._integral = np.zeros(N_JOINTS)  # ∫e dt (rad·s)
 
     def reset(self, q: np.ndarray) -> None:
         """Enable the arm at rest holding angles ``q`` (rad) in position mode, counters cleared."""
         self.overspeed_steps = 0
         self.overspeed_peak = np.zeros(N_JOINTS)
-        self._v_est = np.zeros(N_JOINTS)
+        self._v_est[:] = 0.0
         self._v_primed = False
         self.hold(q)
 
@@ -367,18 +530,6 @@ class Firmware:
         """The encoder-derived velocity the PID uses with ``pid_velocity="encoder"`` (rad/s, copy)."""
         return self._v_est.copy()
 
-    def _velocity(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """The velocity the PID's derivative sees (rad/s): true, or filtered Δq/dt."""
-        if not self._use_encoder_velocity:
-            return qd
-        if not self._v_primed:  # first tick after a reset: no difference yet, at rest
-            self._q_prev = np.array(q, dtype=float)
-            self._v_primed = True
-        raw = (q - self._q_prev) / self.dt
-        self._q_prev = np.array(q, dtype=float)
-        self._v_est = self._v_est + self._alpha * (raw - self._v_est)
-        return self._v_est
-
     def gravity_compensation(self, q: np.ndarray) -> np.ndarray:
         """What the robot adds (N·m, (7,)): its gravity model minus its S1 spring model."""
         g = self.gravity_model.torque(q)
@@ -390,8 +541,8 @@ class Firmware:
         """Switch to position mode holding ``q`` (rad, (7,)); returns the held angles (copy)."""
         q = np.clip(np.asarray(q, dtype=float), POSITION_LOWER, POSITION_UPPER)
         self.mode = POSITION_MODE
-        self._command = q.copy()
-        self._setpoint = q.copy()
+        self._command[:] = q
+        self._setpoint[:] = q
         self._integral[:] = 0.0
         return q.copy()
 
@@ -409,87 +560,57 @@ class Firmware:
     def step(self, mode: int, command: np.ndarray, q: np.ndarray, qd: np.ndarray) -> FirmwareOutput:
         """One control tick.
 
+        Torque mode clips the command to the effort limit; position mode moves the setpoint
+        toward the (position-limited) command by at most ``speed_ratio`` × the velocity
+        limit × dt and runs the PID (u = P·e + I·∫e dt + D·(ṡ − q̇), conditional integration,
+        |I·∫e| ≤ i_limit); raw position mode takes the command as the setpoint (ṡ = 0).
+        Then the velocity watch: every tick with some |q̇_j| > v_j is counted
+        (``overspeed_steps``, ``overspeed_peak``); with ``velocity_guard="damp"``, in torque
+        mode, each such joint keeps only the part of τ_j that opposes the motion plus a brake
+        −sign(q̇_j)·(τ_max,j / v_j)·(|q̇_j| − v_j) (full effort at twice the limit), clipped to
+        the effort limit. Position modes are left alone there: their setpoints already move
+        at most at the limit (speed ratio ≤ 1). Finally the gravity compensation is added
+        and the sum clipped to the effort limit.
+
         Args:
             mode: POSITION_MODE, TORQUE_MODE or RAW_POSITION_MODE (of2.wire).
             command: joint angles (rad) in position modes, joint torques (N·m) in torque mode; (7,).
             q: measured joint angles (rad), (7,).
             qd: measured joint velocities (rad/s), (7,).
 
+        Returns:
+            This tick's torques (fresh arrays).
+
         Raises:
-            ValueError: unknown mode, wrong shape or non-finite command.
+            ValueError: unknown mode, wrong shape or non-finite command (state unchanged).
         """
         if mode not in ACCEPTED_MODES:
             raise ValueError(f"mode must be one of {ACCEPTED_MODES} ({MODE_NAMES}), not {mode!r}")
-        command = np.asarray(command, dtype=float)
-        if command.shape != (N_JOINTS,):
-            raise ValueError(f"command must have shape ({N_JOINTS},), not {command.shape}")
-        if not np.all(np.isfinite(command)):
+        command = _vector("command", command)
+        q = _vector("q", q)
+        qd = _vector("qd", qd)
+        grav = _vector("gravity compensation", self.gravity_compensation(q)) if self.gravity_comp else _ZEROS
+        out = np.empty((4, N_JOINTS))
+        result = _firmware_tick(mode, self.mode, command, q, qd, grav, self._par, self._st, self.overspeed_peak, out,
+                                self.speed_ratio, self.dt, self._alpha, self._use_encoder_velocity,
+                                self.options.limiter_feedforward, self._damp, self._v_primed)
+        if result == TICK_NONFINITE:
             raise ValueError(f"command must be finite, got {command.tolist()}")
-        if mode == TORQUE_MODE:
-            self.mode = mode
-            self._setpoint = q.copy()
-            self._integral[:] = 0.0
-            tau = np.minimum(np.maximum(command, -EFFORT_LIMIT), EFFORT_LIMIT)
-        else:
-            if self.mode == TORQUE_MODE:  # bumpless entry into position control
-                self._setpoint = q.copy()
-                self._integral[:] = 0.0
-            self.mode = mode
-            self._command = np.minimum(np.maximum(command, POSITION_LOWER), POSITION_UPPER)
-            if mode == RAW_POSITION_MODE:
-                # Raw: the command is the setpoint; derivative on the measurement only (as
-                # ros_control's JointPositionController), so a step command gives no kick.
-                self._setpoint = self._command.copy()
-                setpoint_rate = 0.0
-            else:
-                # Position: the limiter is the setpoint interpolator; its own rate (at most
-                # speed_ratio × VELOCITY_LIMIT) feeds the derivative term, so a ramp is
-                # tracked without the lag D·q̇/P of a derivative on the measurement.
-                max_step = self.speed_ratio * self.velocity_limit * self.dt
-                step = np.minimum(np.maximum(self._command - self._setpoint, -max_step), max_step)
-                self._setpoint = self._setpoint + step
-                setpoint_rate = step / self.dt if self.options.limiter_feedforward else 0.0
-            tau = self._pid(self._setpoint - q, setpoint_rate - self._velocity(q, qd))
-        if mode == TORQUE_MODE and self._use_encoder_velocity:
-            self._velocity(q, qd)  # keep the estimate running for a bumpless return to position mode
-        tau = self._watch_velocity(tau, qd)
-        grav = self.gravity_compensation(q) if self.gravity_comp else np.zeros(N_JOINTS)
-        total = np.minimum(np.maximum(tau + grav, -EFFORT_LIMIT), EFFORT_LIMIT)
-        return FirmwareOutput(tau, grav, total, self._setpoint.copy())
-
-    def _watch_velocity(self, tau: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """Count joints over VELOCITY_LIMIT; with ``velocity_guard="damp"``, limit torque mode's torque.
-
-        For each joint j with |q̇_j| > v_j in torque mode, the guard keeps only the part of
-        τ_j that opposes the motion and adds a brake −sign(q̇_j)·(τ_max,j / v_j)·(|q̇_j| − v_j)
-        (full effort at twice the limit), clipped to the effort limit. Position modes are
-        left alone: their setpoints already move at most at the limit (speed ratio ≤ 1).
-        Gravity compensation is added afterwards, unchanged.
-        """
-        speed = np.abs(qd)
-        vmax = self.velocity_limit
-        over = speed > vmax
-        if not over.any():
-            return tau
-        self.overspeed_steps += 1
-        np.maximum(self.overspeed_peak, np.where(over, speed / vmax, 0.0), out=self.overspeed_peak)
-        if self.velocity_guard != "damp" or self.mode != TORQUE_MODE:
-            return tau
-        direction = np.sign(qd)
-        braked = np.where(tau * direction > 0.0, 0.0, tau) - direction * self._guard_gain * (speed - vmax)
-        return np.where(over, np.clip(braked, -EFFORT_LIMIT, EFFORT_LIMIT), tau)
+        self.mode = mode
+        self._v_primed = self._use_encoder_velocity
+        if result == TICK_OVERSPEED:
+            self.overspeed_steps += 1
+        return FirmwareOutput(out[_OUT_TAU], out[_OUT_GRAV], out[_OUT_TOTAL], out[_OUT_SETPOINT])
 
     def _pid(self, e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
-        """PID torque (N·m, clipped) from position error ``e`` (rad) and error rate (rad/s)."""
-        pd = self._p * e + self._d * e_dot
-        # Conditional integration: hold the integral while the output is saturated and the
-        # error would push it further; then bound the integral term itself (anti-windup).
-        unclipped = pd + self._i * self._integral
-        saturated = (np.abs(unclipped) >= EFFORT_LIMIT) & (unclipped * e > 0.0)
-        integral = np.where(saturated, self._integral, self._integral + e * self.dt)
-        self._integral = np.minimum(np.maximum(integral, -self._i_bound), self._i_bound)
-        u = pd + self._i * self._integral
-        return np.minimum(np.maximum(u, -EFFORT_LIMIT), EFFORT_LIMIT)
+        """PID torque (N·m, clipped) from position error ``e`` (rad) and error rate (rad/s), (7,)."""
+        out = np.empty(N_JOINTS)
+        _pid_into(_vector("e", e), _vector("e_dot", e_dot), self._par, self._st, self.dt, out)
+        return out
+
+
+_ZEROS = np.zeros(N_JOINTS)  # the gravity compensation when switched off
+_ZEROS.flags.writeable = False
 
 # --- Openly retuned gains -------------------------------------------------------------
 # The public gains ring or go unstable in our model at 1 kHz, so the emulated factory PID
