@@ -263,7 +263,7 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     traj = from_spec(spec.trajectory_spec())
     law = OF2Law(dt=sim.config.timestep)
     steps = int(round(duration / sim.config.timestep))
-    lim = robot.EFFORT_LIMIT
+    lim, neg_lim = robot.EFFORT_LIMIT, -robot.EFFORT_LIMIT
     physics = 0.0
     every = max(1, steps // 50)
     c0 = time.process_time()
@@ -271,7 +271,9 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     for k in range(steps):
         st = sim.state()
         q_d = traj.sample(st.t).q
-        tau = np.clip(law.step(st.position, q_d), -lim, lim)
+        tau = law.step(st.position, q_d)
+        np.maximum(tau, neg_lim, out=tau)  # the controller service's clip (services/controller/service.py)
+        np.minimum(tau, lim, out=tau)
         p0 = time.perf_counter()
         sim.step(wire.TORQUE_MODE, tau)
         physics += time.perf_counter() - p0

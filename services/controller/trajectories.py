@@ -121,8 +121,7 @@ class Trajectory:
         if type(t) is float:  # the 1 kHz loop's case: the same evaluation, without _times' array checks
             if not math.isfinite(t):
                 raise ValueError("t must be finite")
-            s = self._evaluate(np.array((t,)))
-            return TrajectorySample(s.q[0], s.qd[0], s.qdd[0])
+            return self._evaluate_at(t)
         ts, scalar = _times(t)
         return _out(self._evaluate(ts), scalar)
 
@@ -143,6 +142,12 @@ class Trajectory:
 
     def _evaluate(self, t: np.ndarray) -> TrajectorySample:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def _evaluate_at(self, t: float) -> TrajectorySample:
+        """:meth:`_evaluate` at one finite time (s): (7,) arrays. Subclasses may do it cheaper,
+        with the same numbers (tests/test_perf_paths.py compares the two paths bit for bit)."""
+        s = self._evaluate(np.array((t,)))
+        return TrajectorySample(s.q[0], s.qd[0], s.qdd[0])
 
     def to_spec(self) -> dict[str, Any]:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -211,6 +216,20 @@ class ElbowSine(Trajectory):
         q[:, self.joint] += a * s
         qd[:, self.joint] = a * w * np.cos(w * t)
         qdd[:, self.joint] = -a * w * w * s
+        return TrajectorySample(q, qd, qdd)
+
+    def _evaluate_at(self, t: float) -> TrajectorySample:
+        # The 1 kHz loop's case in plain floats (~1.5 µs instead of ~6 µs of 1-element array
+        # calls): the same operations in the same order. math.sin/cos are the C library's,
+        # which numpy's float64 sin/cos also call here (tests/test_perf_paths.py checks).
+        a, w, j = self.amplitude, self.omega, self.joint
+        s = math.sin(w * t)
+        q = self.q0.copy()
+        q[j] += a * s
+        qd = np.zeros(N_JOINTS)
+        qd[j] = a * w * math.cos(w * t)
+        qdd = np.zeros(N_JOINTS)
+        qdd[j] = -a * w * w * s
         return TrajectorySample(q, qd, qdd)
 
     def to_spec(self) -> dict[str, Any]:

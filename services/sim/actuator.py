@@ -106,6 +106,16 @@ def torque_loop_damping_ratio(params: SeaParams) -> np.ndarray:
     return c / (2.0 * np.sqrt((1.0 + p["torque_kp"]) * p["spring_stiffness"] * p["motor_inertia"]))
 
 
+def sea_motor_torque(tau_des, k_s, k_p, k_d, deflection, deflection_rate):
+    """The torque-loop law τ_m = τ_des + K_p (τ_des − k_s δ) − K_d δ̇ (N·m).
+
+    Plain arithmetic, so it applies to floats or to (7,) arrays alike; the sim compiles it
+    for one joint inside its step kernel (services/sim/physics.py), :class:`SeaTorqueLoop`
+    applies it to arrays. τ_des (N·m), k_s (N·m/rad), K_p (1), K_d (N·m·s/rad), δ (rad), δ̇ (rad/s).
+    """
+    return tau_des + k_p * (tau_des - k_s * deflection) - k_d * deflection_rate
+
+
 class SeaTorqueLoop:
     """Motor torque that makes the spring deliver a desired joint torque.
 
@@ -126,4 +136,4 @@ class SeaTorqueLoop:
 
     def step(self, tau_des: np.ndarray, deflection: np.ndarray, deflection_rate: np.ndarray) -> np.ndarray:
         """Motor torque (N·m, shape (7,)) for desired joint torque ``tau_des`` (N·m)."""
-        return tau_des + self._kp * (tau_des - self._k * deflection) - self._kd * deflection_rate
+        return sea_motor_torque(tau_des, self._k, self._kp, self._kd, deflection, deflection_rate)

@@ -67,7 +67,7 @@ from of2 import vocab
 from of2.wire import ACCEPTED_MODES, MODE_NAMES, POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
 
 from .actuator import joint_tuple
-from .jit import BOOL, F64, I64, MAT, MAT_IN, VEC, VEC_IN, VOID, kernel
+from .jit import BOOL, F64, I64, MAT, VEC, VOID, kernel
 from .model import ARM_LINKS, GRAVITY, rpy_to_quat
 
 VELOCITY_GUARDS = vocab.VELOCITY_GUARD.values
@@ -219,53 +219,68 @@ class GravityModel:
             r = _quat_to_mat(rpy_to_quat(*link.rpy))
             self._rot0[k] = rot_p @ r
             self._pos0[k] = rot_p @ np.array(link.xyz) + pos_p
-        self._neg_g = tuple(-float(v) for v in gravity)
-        # Plain-float copies for torque(): scalar arithmetic on 7 joints is ~8x faster than
-        # numpy calls on 3-vectors (≈15 µs against ≈120 µs per call, measured).
-        self._rot0_f = [tuple(float(v) for v in r.ravel()) for r in self._rot0]
-        self._pos0_f = [tuple(float(v) for v in p) for p in self._pos0]
-        self._moment_f = [tuple(float(v) for v in s) for s in self._moment]
-        self._mass_f = [float(v) for v in self._mass]
+        # Plain float64 arrays for the compiled torque() (_gravity_torque): rotation rows, origins,
+        # first moments, masses, −g.
+        self._neg_g = -np.array(gravity, dtype=float)
+        self._rot0_rows = np.ascontiguousarray(self._rot0.reshape(N_JOINTS, 9))
+        self._work = np.empty((N_JOINTS, 9))  # scratch of _gravity_torque (one caller at a time)
 
     def torque(self, q: np.ndarray) -> np.ndarray:
-        """Holding torque g(q) (N·m, shape (7,)) at joint angles ``q`` (rad, shape (7,)).
+        """Holding torque g(q) (N·m, new (7,) array) at joint angles ``q`` (rad, shape (7,)).
 
         Forward pass: joint origins p_j, axes z_j and link first moments m_j·c_j in the
         torso frame. Backward pass: τ_j = (−g) · (z_j × Σ_{i≥j} m_i (c_i − p_j)).
         """
-        r00 = r11 = r22 = 1.0
-        r01 = r02 = r10 = r12 = r20 = r21 = 0.0
-        px = py = pz = 0.0
-        axes, origins, moments = [], [], []
-        for k, qk in enumerate(q.tolist()):
-            a, p, s, m = self._rot0_f[k], self._pos0_f[k], self._moment_f[k], self._mass_f[k]
-            px += r00 * p[0] + r01 * p[1] + r02 * p[2]
-            py += r10 * p[0] + r11 * p[1] + r12 * p[2]
-            pz += r20 * p[0] + r21 * p[1] + r22 * p[2]
-            c, sn = math.cos(qk), math.sin(qk)
-            # local rotation A_k · Rz(q_k)
-            l00, l01, l02 = c * a[0] + sn * a[1], c * a[1] - sn * a[0], a[2]
-            l10, l11, l12 = c * a[3] + sn * a[4], c * a[4] - sn * a[3], a[5]
-            l20, l21, l22 = c * a[6] + sn * a[7], c * a[7] - sn * a[6], a[8]
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
-                r00 * l00 + r01 * l10 + r02 * l20, r00 * l01 + r01 * l11 + r02 * l21, r00 * l02 + r01 * l12 + r02 * l22,
-                r10 * l00 + r11 * l10 + r12 * l20, r10 * l01 + r11 * l11 + r12 * l21, r10 * l02 + r11 * l12 + r12 * l22,
-                r20 * l00 + r21 * l10 + r22 * l20, r20 * l01 + r21 * l11 + r22 * l21, r20 * l02 + r21 * l12 + r22 * l22)
-            axes.append((r02, r12, r22))
-            origins.append((px, py, pz))
-            moments.append((m * px + r00 * s[0] + r01 * s[1] + r02 * s[2],
-                            m * py + r10 * s[0] + r11 * s[1] + r12 * s[2],
-                            m * pz + r20 * s[0] + r21 * s[1] + r22 * s[2]))
-        gx, gy, gz = self._neg_g
-        out = [0.0] * N_JOINTS
-        sx = sy = sz = smass = 0.0
-        for k in range(N_JOINTS - 1, -1, -1):
-            sx, sy, sz = sx + moments[k][0], sy + moments[k][1], sz + moments[k][2]
-            smass += self._mass_f[k]
-            o, z = origins[k], axes[k]
-            lx, ly, lz = sx - smass * o[0], sy - smass * o[1], sz - smass * o[2]
-            out[k] = gx * (z[1] * lz - z[2] * ly) + gy * (z[2] * lx - z[0] * lz) + gz * (z[0] * ly - z[1] * lx)
-        return np.array(out)
+        out = np.empty(N_JOINTS)
+        _gravity_torque(_vector("q", q), self._rot0_rows, self._pos0, self._moment, self._mass, self._neg_g,
+                        self._work, out)
+        return out
+
+
+def _gravity_torque(q, rot0, pos0, moment, mass, neg_g, work, out):
+    """:meth:`GravityModel.torque` in scalar arithmetic: out (N·m, (7,)) at q (rad, (7,)).
+
+    rot0 (7, 9): each joint's fixed rotation A_k (row-major); pos0, moment (7, 3): its origin
+    in the parent frame and the link's first moment Σ m·c (kg·m) in its own frame; mass (7,)
+    kg; neg_g (3,) −gravity (m/s²); work (7, 9) scratch for the axes, origins, moments.
+    """
+    r00 = r11 = r22 = 1.0
+    r01 = r02 = r10 = r12 = r20 = r21 = 0.0
+    px = py = pz = 0.0
+    n = q.shape[0]
+    for k in range(n):
+        m = mass[k]
+        px += r00 * pos0[k, 0] + r01 * pos0[k, 1] + r02 * pos0[k, 2]
+        py += r10 * pos0[k, 0] + r11 * pos0[k, 1] + r12 * pos0[k, 2]
+        pz += r20 * pos0[k, 0] + r21 * pos0[k, 1] + r22 * pos0[k, 2]
+        c, sn = math.cos(q[k]), math.sin(q[k])
+        # local rotation A_k · Rz(q_k)
+        a0, a1, a2, a3, a4, a5, a6, a7, a8 = (rot0[k, 0], rot0[k, 1], rot0[k, 2], rot0[k, 3], rot0[k, 4],
+                                              rot0[k, 5], rot0[k, 6], rot0[k, 7], rot0[k, 8])
+        l00, l01, l02 = c * a0 + sn * a1, c * a1 - sn * a0, a2
+        l10, l11, l12 = c * a3 + sn * a4, c * a4 - sn * a3, a5
+        l20, l21, l22 = c * a6 + sn * a7, c * a7 - sn * a6, a8
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
+            r00 * l00 + r01 * l10 + r02 * l20, r00 * l01 + r01 * l11 + r02 * l21, r00 * l02 + r01 * l12 + r02 * l22,
+            r10 * l00 + r11 * l10 + r12 * l20, r10 * l01 + r11 * l11 + r12 * l21, r10 * l02 + r11 * l12 + r12 * l22,
+            r20 * l00 + r21 * l10 + r22 * l20, r20 * l01 + r21 * l11 + r22 * l21, r20 * l02 + r21 * l12 + r22 * l22)
+        work[k, 0], work[k, 1], work[k, 2] = r02, r12, r22  # axis z_k
+        work[k, 3], work[k, 4], work[k, 5] = px, py, pz  # origin p_k
+        s0, s1, s2 = moment[k, 0], moment[k, 1], moment[k, 2]
+        work[k, 6] = m * px + r00 * s0 + r01 * s1 + r02 * s2  # first moment m_k c_k
+        work[k, 7] = m * py + r10 * s0 + r11 * s1 + r12 * s2
+        work[k, 8] = m * pz + r20 * s0 + r21 * s1 + r22 * s2
+    gx, gy, gz = neg_g[0], neg_g[1], neg_g[2]
+    sx = sy = sz = smass = 0.0
+    for k in range(n - 1, -1, -1):
+        sx, sy, sz = sx + work[k, 6], sy + work[k, 7], sz + work[k, 8]
+        smass += mass[k]
+        z0, z1, z2 = work[k, 0], work[k, 1], work[k, 2]
+        lx, ly, lz = sx - smass * work[k, 3], sy - smass * work[k, 4], sz - smass * work[k, 5]
+        out[k] = gx * (z1 * lz - z2 * ly) + gy * (z2 * lx - z0 * lz) + gz * (z0 * ly - z1 * lx)
+
+
+_gravity_torque = kernel(VOID(VEC, MAT, MAT, MAT, VEC, VEC, MAT, VEC))(_gravity_torque)
 
 
 def _quat_to_mat(q: tuple[float, float, float, float]) -> np.ndarray:
@@ -340,7 +355,7 @@ def _pid_joint(e, e_dot, j, par, st, dt):
     return _clip(pd + i_gain * integral, -limit, limit)
 
 
-_pid_joint = kernel(F64(F64, F64, I64, MAT_IN, MAT, F64))(_pid_joint)
+_pid_joint = kernel(F64(F64, F64, I64, MAT, MAT, F64))(_pid_joint)
 
 
 def _pid_into(e, e_dot, par, st, dt, out):
@@ -349,7 +364,7 @@ def _pid_into(e, e_dot, par, st, dt, out):
         out[j] = _pid_joint(e[j], e_dot[j], j, par, st, dt)
 
 
-_pid_into = kernel(VOID(VEC_IN, VEC_IN, MAT_IN, MAT, F64, VEC))(_pid_into)
+_pid_into = kernel(VOID(VEC, VEC, MAT, MAT, F64, VEC))(_pid_into)
 
 
 def _firmware_tick(mode, prev_mode, command, q, qd, grav, par, st, peak, out,
@@ -440,16 +455,33 @@ def _firmware_tick(mode, prev_mode, command, q, qd, grav, par, st, peak, out,
     return result
 
 
-_firmware_tick = kernel(I64(I64, I64, VEC_IN, VEC_IN, VEC_IN, VEC_IN, MAT_IN, MAT, VEC, MAT,
+_firmware_tick = kernel(I64(I64, I64, VEC, VEC, VEC, VEC, MAT, MAT, VEC, MAT,
                                  F64, F64, F64, BOOL, BOOL, BOOL, BOOL))(_firmware_tick)
 
 
+_SHAPE = (N_JOINTS,)
+
+
 def _vector(name: str, value) -> np.ndarray:
-    """``value`` as a C-contiguous float64 (7,) array (no copy when it already is one)."""
+    """``value`` as a writable C-contiguous float64 (7,) array (itself when it already is one)."""
     a = np.ascontiguousarray(value, dtype=float)
-    if a.shape != (N_JOINTS,):
+    if a.shape != _SHAPE:
         raise ValueError(f"{name} must have shape ({N_JOINTS},), not {a.shape}")
-    return a
+    return a if a.flags.writeable else a.copy()
+
+
+def frozen_record(cls, **fields):
+    """An instance of the frozen dataclass ``cls`` with ``fields`` (all of them), set directly.
+
+    The generated ``__init__`` of a frozen dataclass sets each field through
+    ``object.__setattr__`` (~1.2 µs for 4 fields, ~1.9 µs for 7, measured); the 1 kHz path
+    builds its result records (FirmwareOutput, physics.SimState) this way instead. The
+    object is the same: same fields, and still frozen to its users. Only for dataclasses
+    without ``__post_init__``, ``__slots__`` or defaults that matter.
+    """
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
 
 
 class Firmware:
@@ -586,21 +618,37 @@ class Firmware:
         """
         if mode not in ACCEPTED_MODES:
             raise ValueError(f"mode must be one of {ACCEPTED_MODES} ({MODE_NAMES}), not {mode!r}")
-        command = _vector("command", command)
-        q = _vector("q", q)
-        qd = _vector("qd", qd)
-        grav = _vector("gravity compensation", self.gravity_compensation(q)) if self.gravity_comp else _ZEROS
+        # The 1 kHz path takes (7,) float64 arrays as they are; anything else is converted or
+        # refused by _vector, here for the shape and below (TypeError) for what the compiled
+        # tick does not take as it is: another dtype or layout, a read-only array.
+        if type(command) is not np.ndarray or command.shape != _SHAPE:
+            command = _vector("command", command)
+        if type(q) is not np.ndarray or q.shape != _SHAPE:
+            q = _vector("q", q)
+        if type(qd) is not np.ndarray or qd.shape != _SHAPE:
+            qd = _vector("qd", qd)
+        grav = self.gravity_compensation(q) if self.gravity_comp else _ZEROS
         out = np.empty((4, N_JOINTS))
-        result = _firmware_tick(mode, self.mode, command, q, qd, grav, self._par, self._st, self.overspeed_peak, out,
-                                self.speed_ratio, self.dt, self._alpha, self._use_encoder_velocity,
-                                self.options.limiter_feedforward, self._damp, self._v_primed)
+        try:
+            result = _firmware_tick(int(mode), self.mode, command, q, qd, grav, self._par, self._st,
+                                    self.overspeed_peak, out, self.speed_ratio, self.dt, self._alpha,
+                                    self._use_encoder_velocity, self.options.limiter_feedforward, self._damp,
+                                    self._v_primed)
+        except TypeError:
+            command, q, qd = _vector("command", command), _vector("q", q), _vector("qd", qd)
+            grav = _vector("gravity compensation", grav)
+            result = _firmware_tick(int(mode), self.mode, command, q, qd, grav, self._par, self._st,
+                                    self.overspeed_peak, out, self.speed_ratio, self.dt, self._alpha,
+                                    self._use_encoder_velocity, self.options.limiter_feedforward, self._damp,
+                                    self._v_primed)
         if result == TICK_NONFINITE:
             raise ValueError(f"command must be finite, got {command.tolist()}")
         self.mode = mode
         self._v_primed = self._use_encoder_velocity
         if result == TICK_OVERSPEED:
             self.overspeed_steps += 1
-        return FirmwareOutput(out[_OUT_TAU], out[_OUT_GRAV], out[_OUT_TOTAL], out[_OUT_SETPOINT])
+        return frozen_record(FirmwareOutput, commanded_effort=out[_OUT_TAU], gravity_effort=out[_OUT_GRAV],
+                             joint_torque=out[_OUT_TOTAL], setpoint=out[_OUT_SETPOINT])
 
     def _pid(self, e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
         """PID torque (N·m, clipped) from position error ``e`` (rad) and error rate (rad/s), (7,)."""
@@ -609,8 +657,7 @@ class Firmware:
         return out
 
 
-_ZEROS = np.zeros(N_JOINTS)  # the gravity compensation when switched off
-_ZEROS.flags.writeable = False
+_ZEROS = np.zeros(N_JOINTS)  # the gravity compensation when switched off (never written)
 
 # --- Openly retuned gains -------------------------------------------------------------
 # The public gains ring or go unstable in our model at 1 kHz, so the emulated factory PID

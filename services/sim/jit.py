@@ -31,13 +31,13 @@ from collections.abc import Callable
 import numba
 from numba import types
 
-# Argument types of the kernels' signatures. Inputs are typed read-only so that read-only
-# arrays (constants such as of2.robot.PAPER_Q0) are accepted as well as writable ones.
+# Argument types of the kernels' signatures: writable float64 arrays. A call only takes the
+# dispatcher's fast path when every argument's type matches the signature exactly; a
+# read-only array (or another layout) makes numba search for a conversion on every call
+# (~0.3 µs per argument, measured), so callers pass writable arrays (they copy read-only input).
 F64, I64, BOOL = types.float64, types.int64, types.boolean
-VEC_IN = types.Array(types.float64, 1, "C", readonly=True)  # (7,) float64, read
-VEC = types.Array(types.float64, 1, "C")  # (7,) float64, written
-MAT_IN = types.Array(types.float64, 2, "C", readonly=True)  # (rows, 7) float64, read
-MAT = types.Array(types.float64, 2, "C")  # (rows, 7) float64, written
+VEC = types.Array(types.float64, 1, "C")  # (7,) float64
+MAT = types.Array(types.float64, 2, "C")  # (rows, 7) float64
 VOID = types.void
 
 

@@ -1,9 +1,9 @@
 """MuJoCo simulation of Baxter's right arm behind its emulated firmware.
 
 :class:`BaxterSim` owns one MuJoCo model built by :func:`services.sim.model.build_mjcf`,
-the :class:`services.sim.firmware.Firmware` and, for series-elastic actuators, the
-:class:`services.sim.actuator.SeaTorqueLoop`. One :meth:`BaxterSim.step` is one control
-tick and one physics step (1 ms by default).
+the :class:`services.sim.firmware.Firmware` and, for series-elastic actuators, the SEA torque
+loop (:func:`services.sim.actuator.sea_motor_torque`). One :meth:`BaxterSim.step` is one
+control tick and one physics step (1 ms by default).
 
 Joint order [s0, s1, e0, e1, w0, w1, w2]; angles rad, velocities rad/s, torques N·m,
 forces N, positions m, quaternions (w, x, y, z), all in the torso (world) frame.
@@ -12,6 +12,10 @@ Measurement model: reported and controlled-on positions are the true link angles
 optional Gaussian noise, then quantised to the encoder resolution. Velocities are the
 true link velocities (Baxter reports a filtered estimate; we do not model its error).
 The SEA torque loop reads the true spring deflection.
+
+The per-joint arithmetic around ``mj_step`` (torque loop, finite checks, encoder
+measurement, joint effort) is compiled with numba (services/sim/jit.py) and works in place
+on MuJoCo's MjData arrays, which are numpy views: bit-identical to the numpy it replaced.
 """
 
 from __future__ import annotations
@@ -25,9 +29,11 @@ import numpy as np
 from of2.errors import OF2Error
 from of2.robot import DEFAULT_SPEED_RATIO, ENCODER_RESOLUTION, JOINTS, N_JOINTS, POSITION_LOWER, POSITION_UPPER
 
-from .actuator import SeaParams, SeaTorqueLoop
+from .actuator import SeaParams, sea_motor_torque
 from .effects import EffectParams, JointEffects, S1Spring
-from .firmware import VELOCITY_GUARDS, Firmware, FirmwareOptions, GravityModel, PidGains, tuned_pid_gains
+from .firmware import (VELOCITY_GUARDS, Firmware, FirmwareOptions, GravityModel, PidGains, frozen_record,
+                       tuned_pid_gains)
+from .jit import F64, I64, MAT, VEC, VOID, kernel, types
 from .model import ACTUATORS, INTEGRATOR, LINK_NAMES, build_mjcf, payload_inertia
 
 
@@ -48,6 +54,83 @@ _FATAL_WARNINGS = np.array([
     int(mujoco.mjtWarning.mjWARN_CONTACTFULL),
     int(mujoco.mjtWarning.mjWARN_CNSTRFULL),
 ])
+
+
+# --- compiled per-joint arithmetic (services/sim/jit.py) ------------------------------------
+# Rows of BaxterSim._adr (int64 (5, 7)): MjData addresses of each joint's link angle, motor
+# angle, link velocity, motor velocity and actuator. Rows of BaxterSim._sea_par (4, 7):
+# spring stiffness k_s, torque-loop K_p and K_d, spring damping b_s (services/sim/actuator.py).
+_LINK_Q, _MOTOR_Q, _LINK_V, _MOTOR_V, _ACT = range(5)
+_K_S, _K_P, _K_D, _B_S = range(4)
+_STRIDED = types.Array(types.float64, 1, "A")  # a strided MjData view such as qpos[1::2]
+_WARNINGS = types.Array(types.int32, 1, "A")  # MjData.warning.number (a field of a record array)
+_MASK = types.Array(types.int32, 1, "C")
+_ADR = types.Array(types.int64, 2, "C")
+_CHECK_OK, _CHECK_WARNING, _CHECK_NONFINITE = 0, 1, 2
+
+_NO_NOISE = np.zeros(N_JOINTS)  # never written
+_sea_torque = kernel(F64(F64, F64, F64, F64, F64, F64))(sea_motor_torque)
+
+
+def _drive_sea(tau, qpos, qvel, qd, adr, sea, ctrl):
+    """SEA torque loop of every joint into ``ctrl``: τ_m,j from τ_des = ``tau`` (N·m, (7,)), the
+    spring deflection θ − q from ``qpos`` and its rate θ̇ − q̇ from ``qvel`` minus ``qd``."""
+    for j in range(tau.shape[0]):
+        deflection = qpos[adr[_MOTOR_Q, j]] - qpos[adr[_LINK_Q, j]]
+        rate = qvel[adr[_MOTOR_V, j]] - qd[j]
+        ctrl[adr[_ACT, j]] = _sea_torque(tau[j], sea[_K_S, j], sea[_K_P, j], sea[_K_D, j], deflection, rate)
+
+
+_drive_sea = kernel(VOID(VEC, VEC, VEC, VEC, _ADR, MAT, VEC))(_drive_sea)
+
+
+def _spring_torque_into(qpos, qvel, adr, sea, out):
+    """Actual SEA joint torque k_s (θ − q) + b_s (θ̇ − q̇) (N·m) of every joint into ``out`` (7,)."""
+    for j in range(out.shape[0]):
+        out[j] = (sea[_K_S, j] * (qpos[adr[_MOTOR_Q, j]] - qpos[adr[_LINK_Q, j]])
+                  + sea[_B_S, j] * (qvel[adr[_MOTOR_V, j]] - qvel[adr[_LINK_V, j]]))
+
+
+_spring_torque_into = kernel(VOID(VEC, VEC, _ADR, MAT, VEC))(_spring_torque_into)
+
+
+def _check_state(warnings, fatal, qpos, qvel):
+    """_CHECK_WARNING if a fatal MuJoCo warning was counted, _CHECK_NONFINITE if qpos/qvel hold
+    NaN/inf (their sum of squares is then not finite), else _CHECK_OK."""
+    for i in range(warnings.shape[0]):
+        if warnings[i] * fatal[i] != 0:
+            return _CHECK_WARNING
+    total = 0.0
+    for i in range(qpos.shape[0]):
+        total += qpos[i] * qpos[i]
+    for i in range(qvel.shape[0]):
+        total += qvel[i] * qvel[i]
+    if not math.isfinite(total):
+        return _CHECK_NONFINITE
+    return _CHECK_OK
+
+
+_check_state = kernel(I64(_WARNINGS, _MASK, VEC, VEC))(_check_state)
+
+
+def _measure_into(q, noise, add_noise, quantum, out):
+    """Encoder reading of true angles ``q`` (rad): plus ``noise`` (rad) if ``add_noise``, then
+    round(q / quantum) · quantum (half to even, as np.round) if ``quantum`` > 0; into ``out``."""
+    for j in range(out.shape[0]):
+        x = q[j]
+        if add_noise:
+            x = x + noise[j]
+        if quantum > 0.0:
+            x = np.rint(x / quantum) * quantum
+        out[j] = x
+
+
+_measure_into = kernel(VOID(_STRIDED, VEC, types.boolean, F64, VEC))(_measure_into)
+
+
+def _addresses(m: mujoco.MjModel, prefix: str, kind: str) -> np.ndarray:
+    """``qposadr`` or ``dofadr`` of the joints ``{prefix}_{s0 … w2}``, (7,) int."""
+    return np.array([getattr(m.joint(f"{prefix}_{j}"), kind)[0] for j in JOINTS])
 
 
 def _as_index(adr: np.ndarray) -> slice | np.ndarray:
@@ -254,8 +337,14 @@ class BaxterSim:
             sp = cfg.sea.as_arrays()
             self._k_s = sp["spring_stiffness"]
             self._b_s = sp["spring_damping"]
-            self._torque_loop = SeaTorqueLoop(cfg.sea)
+            self._sea_par = np.array([sp["spring_stiffness"], sp["torque_kp"], sp["torque_kd"], sp["spring_damping"]])
         self._act = _as_index([m.actuator(f"act_{j}").id for j in JOINTS])
+        # The same addresses as integer rows for the kernels (motor rows repeat the link rows
+        # for rigid actuators; the kernels that read them run for SEA only).
+        rows = [_addresses(m, "right", "qposadr"), _addresses(m, "motor" if self._sea else "right", "qposadr"),
+                _addresses(m, "right", "dofadr"), _addresses(m, "motor" if self._sea else "right", "dofadr"),
+                np.array([m.actuator(f"act_{j}").id for j in JOINTS])]
+        self._adr = np.array(rows, dtype=np.int64)
         self._payload_body = m.body("payload").id
         self._pose_bodies = list(LINK_NAMES) + ["payload"] + (["pick_object"] if cfg.pick_object else [])
         self._pose_ids = np.array([m.body(b).id for b in self._pose_bodies])
@@ -317,7 +406,7 @@ class BaxterSim:
         self._external.clear()
         self._rng = np.random.default_rng(self.config.seed)
         d.qpos[self._qadr] = q0
-        self._meas_q = self._measure(q0)
+        self._meas_q = self._measure(d.qpos[self._qadr])
         self.firmware.reset(self._meas_q)
         out = self.firmware.step(self.firmware.mode, self._meas_q, self._meas_q, np.zeros(N_JOINTS))
         self.firmware.reset(self._meas_q)  # the probe above must not advance the integrator
@@ -354,10 +443,7 @@ class BaxterSim:
         out = self.firmware.step(mode, command, self._meas_q, qd)
         tau = out.joint_torque
         if self._sea:
-            qpos, qvel = d.qpos, d.qvel
-            deflection = qpos[self._mqadr] - qpos[self._qadr]
-            rate = qvel[self._mvadr] - qd
-            d.ctrl[self._act] = self._torque_loop.step(tau, deflection, rate)
+            _drive_sea(tau, d.qpos, d.qvel, qd, self._adr, self._sea_par, d.ctrl)
         else:
             d.ctrl[self._act] = tau
         if self._effects is not None:
@@ -384,26 +470,24 @@ class BaxterSim:
     def check_invalid_state(self) -> None:
         """Raise :class:`InvalidPhysicsState` on MuJoCo warnings or non-finite qpos/qvel."""
         d = self.data
-        if np.dot(self._warnings, self._fatal_mask):  # any fatal warning counted (one C call)
+        code = _check_state(self._warnings, self._fatal_mask, d.qpos, d.qvel)
+        if code == _CHECK_WARNING:
             for w in _FATAL_WARNINGS:
                 if d.warning[w].number > 0:
                     raise InvalidPhysicsState(
                         f"MuJoCo warning {mujoco.mjtWarning(w).name} at t={d.time:.4f} s "
                         f"(info {d.warning[w].lastinfo}); the state is no longer valid, reset the sim")
-        # NaN/inf anywhere makes the sum of squares non-finite (one cheap reduction each).
-        if not math.isfinite(float(np.dot(d.qpos, d.qpos) + np.dot(d.qvel, d.qvel))):
+        if code == _CHECK_NONFINITE:
             raise InvalidPhysicsState(f"non-finite qpos/qvel at t={d.time:.4f} s")
 
     def _measure(self, q: np.ndarray) -> np.ndarray:
-        q = np.array(q, dtype=float)
-        if self._noise > 0.0:
-            q = q + self._rng.normal(0.0, self._noise, N_JOINTS)
-        if self._quantum > 0.0:
-            # round(q / res) * res, computed in place (np.round of float64 is np.rint: half to even)
-            np.divide(q, self._quantum, out=q)
-            np.rint(q, out=q)
-            np.multiply(q, self._quantum, out=q)
-        return q
+        """Encoder angles (rad, new (7,) array) for true link angles ``q`` (rad, (7,), may be a
+        strided view): Gaussian noise if configured, then quantised to the resolution."""
+        noisy = self._noise > 0.0
+        noise = self._rng.normal(0.0, self._noise, N_JOINTS) if noisy else _NO_NOISE
+        out = np.empty(N_JOINTS)
+        _measure_into(q, noise, noisy, self._quantum, out)
+        return out
 
     # --- state -----------------------------------------------------------------------
     @property
@@ -413,17 +497,17 @@ class BaxterSim:
 
     def joint_effort(self) -> np.ndarray:
         """Actual joint torque (N·m, (7,) copy): spring torque (SEA) or applied torque (rigid)."""
-        d = self.data
         if self._sea:
-            qpos, qvel = d.qpos, d.qvel
-            return (self._k_s * (qpos[self._mqadr] - qpos[self._qadr])
-                    + self._b_s * (qvel[self._mvadr] - qvel[self._vadr]))
+            out = np.empty(N_JOINTS)
+            _spring_torque_into(self.data.qpos, self.data.qvel, self._adr, self._sea_par, out)
+            return out
         return np.array(self._last_applied, dtype=float)
 
     def state(self) -> SimState:
         """The joint state after the latest step (copies)."""
         d = self.data
-        return SimState(
+        return frozen_record(
+            SimState,
             t=float(d.time),
             position=self._meas_q.copy(),
             velocity=d.qvel[self._vadr].copy(),
