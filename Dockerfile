@@ -49,7 +49,7 @@ RUN groupadd --gid 10001 of2 \
  && chown 10001:10001 /data
 COPY --from=deps /opt/venv /opt/venv
 # The project itself, non-editable, offline: its dependencies are all in the venv already.
-# Importing services.sim.physics compiles the sim's numba kernels (services/sim/jit.py) into
+# Importing services.sim.physics compiles the sim's numba kernels (of2/jit.py) into
 # NUMBA_CACHE_DIR, so containers start warm; the cache stays writable for any user (OF2_UID),
 # who adds an entry if the host's CPU differs from the build machine's.
 COPY pyproject.toml README.m[d] /tmp/of2-src/

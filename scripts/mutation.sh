@@ -21,8 +21,8 @@ case "${1:-}" in
   *) echo "usage: $0 law|metrics|analysis|firmware|actuator|codec|fastcheck [max-children]" >&2; exit 2 ;;
 esac
 py=${PYTHON:-.venv/bin/python}
-# mutmut replaces each function by a trampoline numba cannot compile: the sim's kernels
-# (services/sim/jit.py) then run as the plain Python they are written in.
+# mutmut replaces each function by a trampoline numba cannot compile: the numba kernels
+# (of2/jit.py) then run as the plain Python they are written in.
 export NUMBA_DISABLE_JIT=1
 tmp=$(mktemp)
 cp pyproject.toml "$tmp"

@@ -1,4 +1,4 @@
-"""Emulated Baxter joint firmware: per-joint arithmetic compiled with numba (services/sim/jit.py).
+"""Emulated Baxter joint firmware: per-joint arithmetic compiled with numba (of2/jit.py).
 
 What runs "inside the robot" every 1 ms control tick, between the JointCommand and the
 actuators:
@@ -67,7 +67,7 @@ from of2 import vocab
 from of2.wire import ACCEPTED_MODES, MODE_NAMES, POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
 
 from .actuator import joint_tuple
-from .jit import BOOL, F64, I64, MAT, VEC, VOID, kernel
+from of2.jit import BOOL, F64, I64, MAT, VEC, VOID, kernel
 from .model import ARM_LINKS, GRAVITY, rpy_to_quat
 
 VELOCITY_GUARDS = vocab.VELOCITY_GUARD.values

@@ -14,7 +14,7 @@ true link velocities (Baxter reports a filtered estimate; we do not model its er
 The SEA torque loop reads the true spring deflection.
 
 The per-joint arithmetic around ``mj_step`` (torque loop, finite checks, encoder
-measurement, joint effort) is compiled with numba (services/sim/jit.py) and works in place
+measurement, joint effort) is compiled with numba (of2/jit.py) and works in place
 on MuJoCo's MjData arrays, which are numpy views: bit-identical to the numpy it replaced.
 """
 
@@ -33,7 +33,7 @@ from .actuator import SeaParams, sea_motor_torque
 from .effects import EffectParams, JointEffects, S1Spring
 from .firmware import (VELOCITY_GUARDS, Firmware, FirmwareOptions, GravityModel, PidGains, frozen_record,
                        tuned_pid_gains)
-from .jit import F64, I64, MAT, VEC, VOID, kernel, types
+from of2.jit import F64, I64, MAT, VEC, VOID, kernel, types
 from .model import ACTUATORS, INTEGRATOR, LINK_NAMES, build_mjcf, payload_inertia
 
 
@@ -56,7 +56,7 @@ _FATAL_WARNINGS = np.array([
 ])
 
 
-# --- compiled per-joint arithmetic (services/sim/jit.py) ------------------------------------
+# --- compiled per-joint arithmetic (of2/jit.py) ------------------------------------
 # Rows of BaxterSim._adr (int64 (5, 7)): MjData addresses of each joint's link angle, motor
 # angle, link velocity, motor velocity and actuator. Rows of BaxterSim._sea_par (4, 7):
 # spring stiffness k_s, torque-loop K_p and K_d, spring damping b_s (services/sim/actuator.py).
