@@ -5,20 +5,32 @@
   URDF numbers, equal to ~1e-13 N·m (not bit for bit: a different summation order).
 * Evenly spaced MuJoCo addresses become slices (views) on the step path.
 * A trajectory sampled at a Python float skips the array checks: bit-identical output.
+* The per-joint arithmetic of firmware, SEA loop, encoder, state checks and the OF² law is
+  compiled with numba (of2/jit.py): the compiled code computes what the same functions
+  compute interpreted (NUMBA_DISABLE_JIT=1), bit for bit; the law's step equals its matrix
+  form to rounding; any array the public methods accepted before is still accepted.
 """
 
 from __future__ import annotations
 
+import hashlib
+import logging
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
+from of2.jit import F64, kernel
 from of2.robot import PAPER_Q0, POSITION_LOWER, POSITION_UPPER
-from of2.wire import TORQUE_MODE
+from of2.wire import POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
+from services.controller.of2_law import OF2Law
 from services.controller.trajectories import ElbowSine, Hold, StepTo, _out, _times
-from services.sim.firmware import GravityModel
+from services.sim.firmware import TUNED_PID_GAINS_SEA, Firmware, FirmwareOptions, GravityModel
 from services.sim.model import build_mjcf
 from services.sim.physics import BaxterSim, NominalGravity, SimConfig, _as_index
 
@@ -111,3 +123,135 @@ def test_sampling_at_a_non_finite_float_is_refused():
     for bad in (math.nan, math.inf, -math.inf):
         with pytest.raises(ValueError, match="finite"):
             ElbowSine().sample(bad)
+
+
+# --- the compiled kernels (of2/jit.py) ----------------------------------------------------
+
+def _trace_digest() -> str:
+    """SHA-256 over everything a short run through every kernel produces: the firmware's
+    three modes with the encoder velocity filter, the damp guard (overspeed) and noise, the
+    rigid and SEA actuators, the OF² law on the elbow sine, the payload gravity model."""
+    h = hashlib.sha256()
+    rng = np.random.default_rng(7)
+    cfg = SimConfig(velocity_guard="damp", encoder_noise_std=1e-4,
+                    firmware=FirmwareOptions(pid_velocity="encoder", limiter_feedforward=False))
+    for config in (cfg, SimConfig(actuator="rigid", payload_kg=1.0)):
+        sim = BaxterSim(config)
+        sim.reset(PAPER_Q0)
+        for k in range(240):
+            phase = k // 80
+            if phase == 0:
+                sim.step(POSITION_MODE, PAPER_Q0 + 0.3)
+            elif phase == 1:
+                sim.step(TORQUE_MODE, rng.normal(0.0, 30.0, 7))
+            else:
+                sim.step(RAW_POSITION_MODE, PAPER_Q0 - 0.05)
+            st = sim.state()
+            for a in (st.position, st.velocity, st.effort, st.commanded_effort, st.gravity_model_effort,
+                      sim.firmware.setpoint, sim.firmware.velocity_estimate, sim.firmware.overspeed_peak):
+                h.update(a.tobytes())
+        h.update(str(sim.firmware.overspeed_steps).encode())
+    sim, law, traj = BaxterSim(SimConfig(payload_kg=1.0)), OF2Law(), ElbowSine(omega=2.0)
+    sim.reset(PAPER_Q0)
+    for _ in range(150):
+        st = sim.state()
+        tau = law.step(st.position, traj.sample(st.t).q)
+        sim.step(TORQUE_MODE, np.clip(tau, -50.0, 50.0))
+        h.update(tau.tobytes())
+        h.update(sim.state().position.tobytes())
+    g = GravityModel(payload_kg=1.0)
+    for q in _random_poses(20, 8):
+        h.update(g.torque(q).tobytes())
+    return h.hexdigest()
+
+
+def test_compiled_kernels_compute_what_their_python_computes():
+    # The same functions interpreted (numba off) in a fresh process: the compiled code is the
+    # same arithmetic (no fastmath), so the digests agree bit for bit. This is also what
+    # mutation testing runs (scripts/mutation.sh sets NUMBA_DISABLE_JIT=1).
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
+    code = "import sys; sys.path.insert(0, sys.argv[1]); import test_perf_paths as t; print(t._trace_digest())"
+    out = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent)], env=env, capture_output=True,
+                         text=True, timeout=600, check=True)
+    assert out.stdout.strip() == _trace_digest()
+
+
+def test_the_kernels_are_compiled_not_interpreted():
+    from services.sim import firmware, physics
+    from services.controller import of2_law
+    for k in (firmware._firmware_tick, firmware._pid_joint, firmware._gravity_torque, physics._drive_sea,
+              physics._check_state, physics._measure_into, physics._spring_torque_into, of2_law._advance):
+        assert len(k.signatures) == 1, k  # compiled once, for its one signature, at import
+
+
+def test_firmware_step_accepts_any_7_vector_and_refuses_the_rest():
+    def run(conv):
+        fw = Firmware(TUNED_PID_GAINS_SEA)
+        fw.reset(PAPER_Q0)
+        out = []
+        for k in range(6):
+            mode = POSITION_MODE if k < 3 else TORQUE_MODE
+            cmd = PAPER_Q0 + 0.01 * k if k < 3 else np.full(7, 3.0 * k)
+            o = fw.step(mode, conv(cmd), conv(PAPER_Q0 + 0.001 * k), conv(np.full(7, 0.1)))
+            out.append(np.concatenate([o.commanded_effort, o.gravity_effort, o.joint_torque, o.setpoint]))
+        return np.array(out)
+
+    def read_only(x):
+        y = np.array(x, dtype=float)
+        y.flags.writeable = False
+        return y
+
+    ref = run(lambda x: x)
+    for conv in (list, read_only, lambda x: np.repeat(x, 2)[::2], lambda x: np.asfortranarray(x)):
+        np.testing.assert_array_equal(run(conv), ref)
+    fw = Firmware(TUNED_PID_GAINS_SEA)
+    fw.reset(PAPER_Q0)
+    for args, msg in (((np.zeros(6), PAPER_Q0, np.zeros(7)), "command must have shape"),
+                      ((PAPER_Q0, PAPER_Q0[:6], np.zeros(7)), "q must have shape"),
+                      ((PAPER_Q0, PAPER_Q0, np.zeros((1, 7))), "qd must have shape"),
+                      ((np.full(7, np.inf), PAPER_Q0, np.zeros(7)), "finite")):
+        before = fw.setpoint
+        with pytest.raises(ValueError, match=msg):
+            fw.step(POSITION_MODE, *args)
+        np.testing.assert_array_equal(fw.setpoint, before)
+
+
+def test_of2_step_equals_its_matrix_form_to_rounding():
+    # The compiled step sums in index order; numpy's @ goes to BLAS (fused multiply-adds):
+    # the same equations, so they agree to rounding (measured worst 2e-15 relative).
+    law = OF2Law()
+    ref = np.zeros((6, 7))
+    rng = np.random.default_rng(11)
+    q_d = PAPER_Q0.copy()
+    worst = 0.0
+    for k in range(2000):
+        q = PAPER_Q0 + rng.normal(0.0, 0.05, 7)
+        tau = law.step(q, q_d)
+        e = q_d - q
+        if k == 0:
+            ref[3:] = e
+            ref[0], ref[1], ref[2] = 0.0, law._k * e, 0.0
+        else:
+            ref[3] = ref[4]
+            ref[4] = e
+            ref[:3] = law._G @ ref
+        y = law._C @ ref
+        tau_ref = y[3] + np.sign(y[2]) * law.gains.k1
+        np.testing.assert_allclose(law.state.z, ref, rtol=1e-12, atol=1e-12)
+        ref[:] = law.state.z  # follow the law's own state: compare one step's arithmetic at a time
+        worst = max(worst, float(np.max(np.abs(tau - tau_ref) / (1.0 + np.abs(tau_ref)))))
+    assert worst < 1e-12
+    assert law.step(list(PAPER_Q0), tuple(PAPER_Q0)).shape == (7,)  # sequences still accepted
+    with pytest.raises(ValueError, match="finite"):
+        law.step(np.full(7, np.nan), PAPER_Q0)
+    with pytest.raises(ValueError, match="shape"):
+        law.step(PAPER_Q0[:6], PAPER_Q0[:6])
+
+
+def test_a_kernel_without_a_cache_location_is_compiled_uncached(caplog):
+    namespace: dict = {}
+    exec("def twice(x):\n    return 2.0 * x\n", namespace)  # no source file: numba cannot cache it
+    with caplog.at_level(logging.WARNING, logger="of2.jit"):
+        twice = kernel(F64(F64))(namespace["twice"])
+    assert twice(1.5) == 3.0
+    assert "without a cache" in caplog.text

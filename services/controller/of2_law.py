@@ -36,11 +36,13 @@ exact for the same interpolated e, consistent with e_f and p. The only discretis
 error is the first-order-hold interpolation of e, so the samples agree with the
 continuous filter to O(dt²) (see ``tests/test_of2_law.py``). The matrix exponential is
 computed once, at construction, by scaling and squaring of a Taylor series
-(:func:`expm`); the hot path is numpy only. r_f,k, τ̂_d,k and τ_k then follow from
-(4), (15), (13) at t_k: their linear parts are one product with the rows of
-:func:`output_matrix` (written out there equation by equation), then the sign term
-is added. One step costs about 5 µs on a 2-core machine (two 3×6 / 4×6 by 6×7 matrix
-products and a handful of in-place ufuncs, no allocation but the returned τ).
+(:func:`expm`). r_f,k, τ̂_d,k and τ_k then follow from (4), (15), (13) at t_k: their
+linear parts are one product with the rows of :func:`output_matrix` (written out there
+equation by equation), then the sign term is added. The step itself (:func:`_advance`:
+the two 3×6 / 4×6 by 6×7 products and the sign term) is a loop compiled with numba
+(of2/jit.py), ~1 µs instead of ~5 µs of numpy calls on a 2-core machine; its sums run
+in index order, without the fused multiply-adds of the BLAS numpy calls for ``@``, so
+τ differs from that in the last bits (docs/performance.md, issue 13).
 
 Initial conditions (taken at the first :meth:`OF2Law.step` after construction or
 :meth:`OF2Law.reset`, where e(0) is the first sample of e)::
@@ -62,6 +64,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from of2.jit import BOOL, F64, MAT, VEC, kernel
 from of2.robot import N_JOINTS, PAPER_K1, PAPER_K2, PAPER_KD
 
 __all__ = [
@@ -300,6 +303,69 @@ def output_matrix(gains: OF2Gains) -> np.ndarray:
     )
 
 
+def _advance(q, q_d, g, c, k, k1, first, z, x_next, y):
+    """One sample of the law, in place: e = q_d − q (2), the filter z ← (G z) when not
+    ``first`` (else the initial conditions), then y = C z with row 2 replaced by K₁ sgn(e + e_f)
+    and row 3 by τ (13).
+
+    Args:
+        q, q_d: (7,) rad. g: (3, 6) filter rows; c: (4, 6) :func:`output_matrix`; k: k₂ + 1;
+        k1: (7,) N·m. first: the first sample since a reset. z: (6, 7) :class:`OF2State`
+        rows; x_next: (3, 7) scratch; y: (4, 7) outputs r_f, τ̂_d, K₁ sgn(e + e_f), τ.
+
+    Returns:
+        False, with nothing changed, if e is not finite (its sum of squares is not: a NaN,
+        an inf, or absurdly large), else True.
+    """
+    n = q.shape[0]
+    total = 0.0
+    for j in range(n):
+        e = q_d[j] - q[j]
+        total += e * e
+    if not math.isfinite(total):
+        return False
+    for j in range(n):
+        e = q_d[j] - q[j]  # (2)
+        if first:
+            # e(0) = e; e_f(0) = 0, p(0) = (k2+1) e(0) so r_f(0) = 0; ∫ = 0
+            z[3, j] = e
+            z[4, j] = e
+            z[5, j] = e
+            z[0, j] = 0.0
+            z[1, j] = e * k
+            z[2, j] = 0.0
+        else:
+            z[3, j] = z[4, j]
+            z[4, j] = e
+    if not first:
+        # (3)–(5) and the integral of (15), exact from t_{k−1} to t_k for linear e
+        for r in range(3):
+            for j in range(n):
+                acc = 0.0
+                for i in range(6):
+                    acc += g[r, i] * z[i, j]
+                x_next[r, j] = acc
+        for r in range(3):
+            for j in range(n):
+                z[r, j] = x_next[r, j]
+    # r_f (4), τ̂_d (15), e + e_f, τ − K1 sgn(e + e_f)
+    for r in range(4):
+        for j in range(n):
+            acc = 0.0
+            for i in range(6):
+                acc += c[r, i] * z[i, j]
+            y[r, j] = acc
+    for j in range(n):
+        s = y[2, j]
+        sgn = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)  # sgn(0) = 0, as numpy's sign
+        y[2, j] = sgn * k1[j]  # K1 sgn(e + e_f)
+        y[3, j] += y[2, j]  # (13)  τ = K1 sgn(e + e_f) − (k2+1) r_f + e + τ̂_d
+    return True
+
+
+_advance = kernel(BOOL(VEC, VEC, MAT, MAT, F64, VEC, BOOL, MAT, MAT, MAT))(_advance)
+
+
 class OF2Law:
     """OF² torque law over joint positions only.
 
@@ -325,12 +391,11 @@ class OF2Law:
         self.dt = dt
         phi, g_prev, g_cur = discretise(gains.k2, dt)
         # x_k = G @ z, z = [e_f, p, I, e_prev, e, e0] after e_prev, e are shifted in
-        self._G = np.column_stack([phi, g_prev, g_cur, np.zeros(3)])
+        self._G = np.ascontiguousarray(np.column_stack([phi, g_prev, g_cur, np.zeros(3)]))
         self._C = output_matrix(gains)
         self._k = gains.k2 + 1.0
-        self._k1 = gains.k1
+        self._k1 = gains.k1.copy()  # writable for the compiled step (OF2Gains keeps its read-only one)
         self.state = OF2State()
-        self._e_in = np.empty(N_JOINTS)
         self._x_next = np.empty((3, N_JOINTS))
         # rows r_f, τ̂_d, sgn term, τ (the last two hold e + e_f and τ − sgn term until
         # step() finishes); overwritten in place every step
@@ -355,36 +420,20 @@ class OF2Law:
         Raises:
             ValueError: wrong shape or non-finite input; the state is left unchanged.
         """
-        q = np.asarray(q)
-        q_d = np.asarray(q_d)
+        if type(q) is not np.ndarray or type(q_d) is not np.ndarray or q.dtype != np.float64 \
+                or q_d.dtype != np.float64:
+            q, q_d = np.asarray(q, dtype=np.float64), np.asarray(q_d, dtype=np.float64)
         if q.shape != _SHAPE or q_d.shape != _SHAPE:
             raise ValueError(f"q and q_d must have shape {_SHAPE}, got {q.shape} and {q_d.shape}")
-        e_in = self._e_in
-        np.subtract(q_d, q, out=e_in)  # (2)  e = q_d − q
-        # a sum of squares is finite only if every entry is (and is not absurdly large)
-        if not math.isfinite(e_in.dot(e_in)):
-            raise ValueError("q and q_d must be finite")
         st = self.state
-        if st.n_steps == 0:
-            # e(0) = e_in; e_f(0) = 0, p(0) = (k2+1) e(0) so r_f(0) = 0; ∫ = 0
-            st.z[3:] = e_in
-            st.e_f[:] = 0.0
-            np.multiply(e_in, self._k, out=st.p)
-            st.integral[:] = 0.0
-        else:
-            st.e_prev[:] = st.e
-            st.e[:] = e_in
-            # (3)–(5) and the integral of (15), exact from t_{k−1} to t_k for linear e
-            np.matmul(self._G, st.z, out=self._x_next)
-            st.z[:3] = self._x_next
+        args = (self._G, self._C, self._k, self._k1, st.n_steps == 0, st.z, self._x_next, self._y)
+        try:
+            ok = _advance(q, q_d, *args)
+        except TypeError:  # a read-only or non-contiguous array: the compiled step takes writable C arrays
+            ok = _advance(np.array(q), np.array(q_d), *args)
+        if not ok:
+            raise ValueError("q and q_d must be finite")
         st.n_steps += 1
-
-        y = self._y
-        np.matmul(self._C, st.z, out=y)  # r_f (4), τ̂_d (15), e + e_f, τ − K1 sgn(e + e_f)
-        sgn_term = self._sgn_term
-        np.sign(sgn_term, out=sgn_term)
-        sgn_term *= self._k1  # K1 sgn(e + e_f)
-        self._tau += sgn_term  # (13)  τ = K1 sgn(e + e_f) − (k2+1) r_f + e + τ̂_d
         return self._tau.copy()
 
     def telemetry(self) -> OF2Telemetry:
