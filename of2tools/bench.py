@@ -88,7 +88,7 @@ TARGETS = (
     ("realtime_deadline_miss_ratio", "<=", 0.001, "≤ 0.1 %"),
     ("realtime_jitter_us_p99", "<=", 200.0, "≤ 200 µs"),
     ("of2_step_us", "<=", 10.0, "≤ 10 µs"),
-    ("recorder_msgs_per_s", ">=", 20000.0, "≥ 20,000 msg/s"),
+    ("recorder_msgs_per_s", ">=", 40000.0, "≥ 40,000 msg/s (issue 13)"),
     ("recorder_lost", "<=", 0, "0"),
 )
 
@@ -291,8 +291,9 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
 
 
 PING, PONG = "bench/ping", "bench/pong"
-# Offered load of the recorder test (msg/s): above the 20,000 msg/s target, evenly paced.
-BLAST_RATE = 30_000.0
+# Offered load of the recorder test (msg/s): above issue 13's 40,000 msg/s target, evenly
+# paced (a sender that cannot keep the pace sends as fast as it can: "blast publisher" in the table).
+BLAST_RATE = 50_000.0
 
 
 def sample_state(seq: int = 0, t: float = 0.0, trial_id: str | None = None) -> dict:
@@ -727,6 +728,29 @@ def run_bench(cfg: BenchConfig | None = None, progress: Progress = _quiet) -> tu
                 os.environ[k] = v
     fig["machine"] += ", " + _scheduling_text(cfg, det.get("scheduling"))
     return fig, det
+
+
+def median_figures(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The figures of several bench runs as one: each numeric key the median over the runs
+    that measured it (None if none did); the rest (scheduling, scale, the machine) from the
+    last run, with ``machine`` saying how many runs the medians are of. ``runs`` keeps every
+    run's numeric figures, ``repeat`` their number.
+
+    Raises:
+        ValueError: no runs.
+    """
+    if not runs:
+        raise ValueError("median_figures needs at least one run")
+    out: dict[str, Any] = dict(runs[-1])
+    numeric = [k for k in KEYS if k not in ("cpu_count", "cpu_model", "machine", "scheduling", "scale")]
+    for k in numeric:
+        vals = [r[k] for r in runs if isinstance(r.get(k), (int, float)) and not isinstance(r.get(k), bool)]
+        out[k] = float(np.median(vals)) if vals else None
+    if len(runs) > 1:
+        out["machine"] = f"median of {len(runs)} runs; last run: {runs[-1]['machine']}"
+    out["runs"] = [{k: r.get(k) for k in numeric} | {"machine": r.get("machine")} for r in runs]
+    out["repeat"] = len(runs)
+    return out
 
 
 def _scheduling_text(cfg: BenchConfig, sched: dict | None) -> str:

@@ -98,3 +98,35 @@ def test_bench_config_scheduling_options():
         bench.BenchConfig(rt_priority=99)
     with pytest.raises(ValueError, match="cpu_affinity"):
         bench.BenchConfig(cpu_affinity=1)
+
+
+def test_median_figures_of_several_runs():
+    """--repeat: each numeric figure is the median over the runs that measured it; a figure no
+    run measured stays None; every run is kept; the machine line says what the medians are of."""
+    def run(i: int, rtt, lost) -> dict:
+        fig = {k: None for k in bench.KEYS}
+        fig.update(cpu_count=2, cpu_model="cpu", machine=f"run {i}", scheduling={"sim": i}, scale={"i": i},
+                   zenoh_rtt_us_p50=rtt, recorder_lost=lost)
+        return fig
+
+    runs = [run(0, 100.0, 0), run(1, 300.0, 2), run(2, 150.0, None)]
+    fig = bench.median_figures(runs)
+    assert fig["zenoh_rtt_us_p50"] == 150.0  # median of 100, 300, 150
+    assert fig["recorder_lost"] == 1.0  # median of the two runs that measured it
+    assert fig["loop_rtt_us_p50"] is None
+    assert fig["scheduling"] == {"sim": 2} and fig["scale"] == {"i": 2} and fig["cpu_count"] == 2
+    assert fig["machine"] == "median of 3 runs; last run: run 2"
+    assert fig["repeat"] == 3 and [r["zenoh_rtt_us_p50"] for r in fig["runs"]] == [100.0, 300.0, 150.0]
+    assert set(bench.KEYS) <= set(fig)
+    with pytest.raises(ValueError, match="at least one run"):
+        bench.median_figures([])
+
+
+def test_repeat_is_bounded_on_the_command_line():
+    from typer.testing import CliRunner
+
+    from of2tools.cli import app
+
+    for bad in ("0", "21"):
+        res = CliRunner().invoke(app, ["bench", "--repeat", bad])
+        assert res.exit_code == 2 and "--repeat" in res.output

@@ -137,6 +137,10 @@ def bench_cmd(
     ros: Annotated[bool, typer.Option("--ros", help="Also measure what the Baxter bridge adds (state in on ROS → "
                                                     "command out on ROS) over a private roscore (needs ROS 1: "
                                                     "scripts/install-ros.sh).")] = False,
+    repeat: Annotated[int, typer.Option(
+        "--repeat", min=1, max=20,
+        help="Run the whole bench N times and report each figure's median (a shared, noisy machine "
+             "needs several runs); --json adds every run's figures under 'runs'.")] = 1,
     json_out: Json = False,
 ) -> None:
     """Measure the loop on this machine: bare Zenoh and loop round trips, lockstep and in-process speed,
@@ -149,7 +153,7 @@ def bench_cmd(
     Starts its own services (separate processes on loopback) under a private namespace. Takes about
     3 minutes (--quick: about 1 minute). Prints a table on stderr; with --json, one JSON object on stdout.
     """
-    from ..bench import BenchConfig, run_bench
+    from ..bench import BenchConfig, median_figures, run_bench
     from of2.errors import OF2Error
 
     opts = {"out_dir": out, "rt_priority": rt_priority, "cpu_affinity": cpu_affinity}
@@ -167,10 +171,18 @@ def bench_cmd(
                 tasks[stage] = prog.add_task(stage, total=1.0)
             prog.update(tasks[stage], completed=max(0.0, min(1.0, fraction)))
 
-        try:
-            fig, det = run_bench(cfg, progress=progress)
-        except (OF2Error, RuntimeError, OSError) as exc:
-            raise fail(f"the bench could not finish: {exc}")
+        runs = []
+        for i in range(repeat):
+            def stage_progress(stage: str, fraction: float, i: int = i) -> None:
+                progress(f"run {i + 1}/{repeat}: {stage}" if repeat > 1 else stage, fraction)
+
+            try:
+                fig, det = run_bench(cfg, progress=stage_progress)
+            except (OF2Error, RuntimeError, OSError) as exc:
+                raise fail(f"the bench could not finish{f' (run {i + 1} of {repeat})' if repeat > 1 else ''}: {exc}")
+            runs.append(fig)
+        if repeat > 1:
+            fig = median_figures(runs)
         if ros:  # an optional section of its own: of2tools/bench_ros.py
             from ..bench_ros import ros_bridge_bench
 
