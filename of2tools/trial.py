@@ -27,7 +27,8 @@ from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import ControlError, ServiceUnavailable, TrialFailed
 from .health import HealthWatch
 from .local import LocalServices
-from services.sim.model import build_mjcf
+from of2.recording import Scene
+from services.sim.model import build_mjcf, scene
 
 # How long `--spawn auto/always` waits for the services it started: their start imports
 # MuJoCo and Zenoh, which takes tens of seconds on a loaded 2-core machine.
@@ -180,6 +181,11 @@ def view_model(spec: TrialSpec) -> str:
     return build_mjcf("rigid", payload_kg=float(spec.payload_kg), table=True, pick_object=spec.pick_object)
 
 
+def view_scene(spec: TrialSpec) -> Scene:
+    """The facts of the scene of :func:`view_model` (and of the sim's, built by the same code)."""
+    return scene(table=True, pick_object=spec.pick_object)
+
+
 def nominal_model_mjcf() -> str:
     """The nominal dynamics model a model-based controller is given (MJCF text): the rigid arm
     with the motors' reflected inertia, no payload, no table, what the robot's maker knows."""
@@ -235,6 +241,12 @@ HUNG_AFTER_S = 2.0
 # nothing but the hold. Realtime trials go on (the sim holds the arm) and re-arm the
 # controller when it answers again.
 LOCKSTEP_GIVE_UP_S = 5.0
+# Before a trial starts, every publisher the recorder records must be heard by it (a route
+# probe, of2/wire.py ROUTE_PROBE): right after services start, Zenoh may not have routed
+# one peer's messages to another yet. Re-probe this often, give up after the timeout.
+ROUTE_TIMEOUT_S = 15.0
+ROUTE_REPROBE_S = 0.5
+RECORDED_PUBLISHERS = ("sim", "controller")
 
 
 def new_trial_id(label: str) -> str:
@@ -342,6 +354,40 @@ class TrialLifecycle:
         self.recording = opened.get("path", p.record_name)
         return self
 
+    def _await_routes(self) -> None:
+        """Wait until the recorder hears each publisher of the plan (sim, controller).
+
+        Each is asked for a route probe (``status {"probe": token}``: an ``events`` entry,
+        recorded like any other); the recorder's status lists the probes it received since
+        ``open``. Liveliness alone does not prove it: a token can reach this process while
+        the publisher's messages do not yet reach the recorder.
+
+        Raises:
+            ServiceUnavailable: a publisher's probe did not reach the recorder in ROUTE_TIMEOUT_S.
+        """
+        pending = [s for s in self.plan.services if s in RECORDED_PUBLISHERS]
+        token = f"{self.plan.trial_id[:40]}-{time.monotonic_ns() % 10**9}"
+        deadline = time.monotonic() + ROUTE_TIMEOUT_S
+        probed = -math.inf
+        while pending:
+            now = time.monotonic()
+            if now - probed >= ROUTE_REPROBE_S:  # again: a probe sent before the route was up is lost
+                for name in pending:
+                    self.bus.request(name, "status", {"probe": token})
+                probed = now
+            heard = self.bus.request("recorder", "status", {}).get("probes")
+            if heard is None:  # a recorder from before route probes: nothing to check against
+                return
+            pending = [s for s in pending if token not in heard.get(s, ())]
+            if not pending:
+                return
+            if now > deadline:
+                raise ServiceUnavailable(
+                    f"the recorder does not receive the messages of {', '.join(pending)} "
+                    f"(no route probe arrived in {ROUTE_TIMEOUT_S:g} s on namespace {self.bus.namespace!r}); "
+                    "check that every service reaches the others (`of2 status`), e.g. that they share a router")
+            time.sleep(0.005)
+
     def run(self) -> TrialOutcome:
         """Configure, reset, start, follow, stop and close; the outcome."""
         bus, p = self.bus, self.plan
@@ -350,6 +396,7 @@ class TrialLifecycle:
             ctl = bus.request("controller", "configure", p.controller)
         # A robot (the Baxter bridge) moves to q0 at its speed ratio before it answers.
         meta_sim = bus.request("sim", "reset", p.sim_reset, timeout=30.0)
+        self._await_routes()
         if p.controller is not None:
             bus.request("controller", "start", {})
         bus.request("sim", "start", {"trial_id": p.trial_id, **p.sim_start})
@@ -424,6 +471,8 @@ def trial_metadata(spec: TrialSpec, trial_id: str, t0_ns: int) -> dict:
                            "reads_velocity": info.reads_velocity, "needs_model": info.needs_model,
                            "commands": info.commands},
             "trajectory": spec.trajectory_spec(), "t0_ns": t0_ns,
+            # the scene facts the metrics need (the cube's resting height…), so the file alone suffices
+            recording.TRIAL_SCENE: view_scene(spec).to_dict(),
             "readings": {"q0": "paper's [0,0,3.14,0.872,0,0] read as [0,0,3.05,0.872,0,0,0] (e0 limit ±3.054)",
                          "speed": "omega of q_d,e1 = 0.872 + (pi/6) sin(omega t)"}}
 

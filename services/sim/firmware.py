@@ -1,4 +1,4 @@
-"""Emulated Baxter joint firmware, pure numpy.
+"""Emulated Baxter joint firmware: per-joint arithmetic compiled with numba (of2/jit.py).
 
 What runs "inside the robot" every 1 ms control tick, between the JointCommand and the
 actuators:
@@ -38,6 +38,11 @@ command at most at ``speed_ratio`` × its own velocity limit, independently per 
 
 The SEA torque loop that turns the resulting joint-torque demand into motor torque lives
 in :mod:`services.sim.actuator`. Joint order [s0, s1, e0, e1, w0, w1, w2]; rad, rad/s, N·m.
+
+A tick's arithmetic is one compiled call (:func:`_firmware_tick`, a loop over the joints,
+~1 µs) instead of some twenty numpy calls on 7-element arrays (~20 µs); the numbers are
+the same IEEE operations in the same order (docs/performance.md, issue 13). Mode logic
+that is not per-joint arithmetic, validation and the gravity model stay in Python.
 """
 
 from __future__ import annotations
@@ -62,6 +67,7 @@ from of2 import vocab
 from of2.wire import ACCEPTED_MODES, MODE_NAMES, POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
 
 from .actuator import joint_tuple
+from of2.jit import BOOL, F64, I64, MAT, VEC, VOID, kernel
 from .model import ARM_LINKS, GRAVITY, rpy_to_quat
 
 VELOCITY_GUARDS = vocab.VELOCITY_GUARD.values
@@ -213,53 +219,68 @@ class GravityModel:
             r = _quat_to_mat(rpy_to_quat(*link.rpy))
             self._rot0[k] = rot_p @ r
             self._pos0[k] = rot_p @ np.array(link.xyz) + pos_p
-        self._neg_g = tuple(-float(v) for v in gravity)
-        # Plain-float copies for torque(): scalar arithmetic on 7 joints is ~8x faster than
-        # numpy calls on 3-vectors (≈15 µs against ≈120 µs per call, measured).
-        self._rot0_f = [tuple(float(v) for v in r.ravel()) for r in self._rot0]
-        self._pos0_f = [tuple(float(v) for v in p) for p in self._pos0]
-        self._moment_f = [tuple(float(v) for v in s) for s in self._moment]
-        self._mass_f = [float(v) for v in self._mass]
+        # Plain float64 arrays for the compiled torque() (_gravity_torque): rotation rows, origins,
+        # first moments, masses, −g.
+        self._neg_g = -np.array(gravity, dtype=float)
+        self._rot0_rows = np.ascontiguousarray(self._rot0.reshape(N_JOINTS, 9))
+        self._work = np.empty((N_JOINTS, 9))  # scratch of _gravity_torque (one caller at a time)
 
     def torque(self, q: np.ndarray) -> np.ndarray:
-        """Holding torque g(q) (N·m, shape (7,)) at joint angles ``q`` (rad, shape (7,)).
+        """Holding torque g(q) (N·m, new (7,) array) at joint angles ``q`` (rad, shape (7,)).
 
         Forward pass: joint origins p_j, axes z_j and link first moments m_j·c_j in the
         torso frame. Backward pass: τ_j = (−g) · (z_j × Σ_{i≥j} m_i (c_i − p_j)).
         """
-        r00 = r11 = r22 = 1.0
-        r01 = r02 = r10 = r12 = r20 = r21 = 0.0
-        px = py = pz = 0.0
-        axes, origins, moments = [], [], []
-        for k, qk in enumerate(q.tolist()):
-            a, p, s, m = self._rot0_f[k], self._pos0_f[k], self._moment_f[k], self._mass_f[k]
-            px += r00 * p[0] + r01 * p[1] + r02 * p[2]
-            py += r10 * p[0] + r11 * p[1] + r12 * p[2]
-            pz += r20 * p[0] + r21 * p[1] + r22 * p[2]
-            c, sn = math.cos(qk), math.sin(qk)
-            # local rotation A_k · Rz(q_k)
-            l00, l01, l02 = c * a[0] + sn * a[1], c * a[1] - sn * a[0], a[2]
-            l10, l11, l12 = c * a[3] + sn * a[4], c * a[4] - sn * a[3], a[5]
-            l20, l21, l22 = c * a[6] + sn * a[7], c * a[7] - sn * a[6], a[8]
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
-                r00 * l00 + r01 * l10 + r02 * l20, r00 * l01 + r01 * l11 + r02 * l21, r00 * l02 + r01 * l12 + r02 * l22,
-                r10 * l00 + r11 * l10 + r12 * l20, r10 * l01 + r11 * l11 + r12 * l21, r10 * l02 + r11 * l12 + r12 * l22,
-                r20 * l00 + r21 * l10 + r22 * l20, r20 * l01 + r21 * l11 + r22 * l21, r20 * l02 + r21 * l12 + r22 * l22)
-            axes.append((r02, r12, r22))
-            origins.append((px, py, pz))
-            moments.append((m * px + r00 * s[0] + r01 * s[1] + r02 * s[2],
-                            m * py + r10 * s[0] + r11 * s[1] + r12 * s[2],
-                            m * pz + r20 * s[0] + r21 * s[1] + r22 * s[2]))
-        gx, gy, gz = self._neg_g
-        out = [0.0] * N_JOINTS
-        sx = sy = sz = smass = 0.0
-        for k in range(N_JOINTS - 1, -1, -1):
-            sx, sy, sz = sx + moments[k][0], sy + moments[k][1], sz + moments[k][2]
-            smass += self._mass_f[k]
-            o, z = origins[k], axes[k]
-            lx, ly, lz = sx - smass * o[0], sy - smass * o[1], sz - smass * o[2]
-            out[k] = gx * (z[1] * lz - z[2] * ly) + gy * (z[2] * lx - z[0] * lz) + gz * (z[0] * ly - z[1] * lx)
-        return np.array(out)
+        out = np.empty(N_JOINTS)
+        _gravity_torque(_vector("q", q), self._rot0_rows, self._pos0, self._moment, self._mass, self._neg_g,
+                        self._work, out)
+        return out
+
+
+def _gravity_torque(q, rot0, pos0, moment, mass, neg_g, work, out):
+    """:meth:`GravityModel.torque` in scalar arithmetic: out (N·m, (7,)) at q (rad, (7,)).
+
+    rot0 (7, 9): each joint's fixed rotation A_k (row-major); pos0, moment (7, 3): its origin
+    in the parent frame and the link's first moment Σ m·c (kg·m) in its own frame; mass (7,)
+    kg; neg_g (3,) −gravity (m/s²); work (7, 9) scratch for the axes, origins, moments.
+    """
+    r00 = r11 = r22 = 1.0
+    r01 = r02 = r10 = r12 = r20 = r21 = 0.0
+    px = py = pz = 0.0
+    n = q.shape[0]
+    for k in range(n):
+        m = mass[k]
+        px += r00 * pos0[k, 0] + r01 * pos0[k, 1] + r02 * pos0[k, 2]
+        py += r10 * pos0[k, 0] + r11 * pos0[k, 1] + r12 * pos0[k, 2]
+        pz += r20 * pos0[k, 0] + r21 * pos0[k, 1] + r22 * pos0[k, 2]
+        c, sn = math.cos(q[k]), math.sin(q[k])
+        # local rotation A_k · Rz(q_k)
+        a0, a1, a2, a3, a4, a5, a6, a7, a8 = (rot0[k, 0], rot0[k, 1], rot0[k, 2], rot0[k, 3], rot0[k, 4],
+                                              rot0[k, 5], rot0[k, 6], rot0[k, 7], rot0[k, 8])
+        l00, l01, l02 = c * a0 + sn * a1, c * a1 - sn * a0, a2
+        l10, l11, l12 = c * a3 + sn * a4, c * a4 - sn * a3, a5
+        l20, l21, l22 = c * a6 + sn * a7, c * a7 - sn * a6, a8
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
+            r00 * l00 + r01 * l10 + r02 * l20, r00 * l01 + r01 * l11 + r02 * l21, r00 * l02 + r01 * l12 + r02 * l22,
+            r10 * l00 + r11 * l10 + r12 * l20, r10 * l01 + r11 * l11 + r12 * l21, r10 * l02 + r11 * l12 + r12 * l22,
+            r20 * l00 + r21 * l10 + r22 * l20, r20 * l01 + r21 * l11 + r22 * l21, r20 * l02 + r21 * l12 + r22 * l22)
+        work[k, 0], work[k, 1], work[k, 2] = r02, r12, r22  # axis z_k
+        work[k, 3], work[k, 4], work[k, 5] = px, py, pz  # origin p_k
+        s0, s1, s2 = moment[k, 0], moment[k, 1], moment[k, 2]
+        work[k, 6] = m * px + r00 * s0 + r01 * s1 + r02 * s2  # first moment m_k c_k
+        work[k, 7] = m * py + r10 * s0 + r11 * s1 + r12 * s2
+        work[k, 8] = m * pz + r20 * s0 + r21 * s1 + r22 * s2
+    gx, gy, gz = neg_g[0], neg_g[1], neg_g[2]
+    sx = sy = sz = smass = 0.0
+    for k in range(n - 1, -1, -1):
+        sx, sy, sz = sx + work[k, 6], sy + work[k, 7], sz + work[k, 8]
+        smass += mass[k]
+        z0, z1, z2 = work[k, 0], work[k, 1], work[k, 2]
+        lx, ly, lz = sx - smass * work[k, 3], sy - smass * work[k, 4], sz - smass * work[k, 5]
+        out[k] = gx * (z1 * lz - z2 * ly) + gy * (z2 * lx - z0 * lz) + gz * (z0 * ly - z1 * lx)
+
+
+_gravity_torque = kernel(VOID(VEC, MAT, MAT, MAT, VEC, VEC, MAT, VEC))(_gravity_torque)
 
 
 def _quat_to_mat(q: tuple[float, float, float, float]) -> np.ndarray:
@@ -291,6 +312,178 @@ class FirmwareOutput:
     setpoint: np.ndarray
 
 
+# --- the compiled tick -------------------------------------------------------------------
+# Rows of the parameter block ``par`` (9, 7), fixed at construction, and of the state block
+# ``st`` (5, 7) that a tick updates in place; Firmware's private arrays are views of them.
+_P, _I, _D, _I_BOUND, _VMAX, _GUARD_GAIN, _EFFORT, _POS_LO, _POS_HI = range(9)
+_CMD, _SETPOINT, _INTEGRAL, _Q_PREV, _V_EST = range(5)
+# Rows of a tick's output block (4, 7): the fields of FirmwareOutput.
+_OUT_TAU, _OUT_GRAV, _OUT_TOTAL, _OUT_SETPOINT = range(4)
+# What _firmware_tick returns.
+TICK_OK, TICK_OVERSPEED, TICK_NONFINITE = 0, 1, -1
+
+
+def _clip(x, lo, hi):
+    """np.minimum(np.maximum(x, lo), hi) for one finite float."""
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return x
+
+
+_clip = kernel(F64(F64, F64, F64))(_clip)
+
+
+def _pid_joint(e, e_dot, j, par, st, dt):
+    """One joint's PID torque (N·m, clipped); updates the joint's integral st[_INTEGRAL, j].
+
+    u = P·e + I·∫e dt + D·ė with conditional integration (the integral is held while the
+    output is saturated and the error would push it further) and the integral bounded so
+    that |I·∫e| ≤ i_limit (anti-windup). e in rad, ė in rad/s.
+    """
+    limit = par[_EFFORT, j]
+    i_gain = par[_I, j]
+    pd = par[_P, j] * e + par[_D, j] * e_dot
+    integral = st[_INTEGRAL, j]
+    unclipped = pd + i_gain * integral
+    if not (abs(unclipped) >= limit and unclipped * e > 0.0):
+        integral = integral + e * dt
+    bound = par[_I_BOUND, j]
+    integral = _clip(integral, -bound, bound)
+    st[_INTEGRAL, j] = integral
+    return _clip(pd + i_gain * integral, -limit, limit)
+
+
+_pid_joint = kernel(F64(F64, F64, I64, MAT, MAT, F64))(_pid_joint)
+
+
+def _pid_into(e, e_dot, par, st, dt, out):
+    """:func:`_pid_joint` over the 7 joints: e (rad), ė (rad/s) → out (N·m), (7,) each."""
+    for j in range(e.shape[0]):
+        out[j] = _pid_joint(e[j], e_dot[j], j, par, st, dt)
+
+
+_pid_into = kernel(VOID(VEC, VEC, MAT, MAT, F64, VEC))(_pid_into)
+
+
+def _firmware_tick(mode, prev_mode, command, q, qd, grav, par, st, peak, out,
+                   speed_ratio, dt, alpha, encoder_velocity, feedforward, damp, primed):
+    """One firmware tick over the 7 joints (see :meth:`Firmware.step`), in place.
+
+    Args:
+        mode, prev_mode: this tick's and the previous tick's mode (of2.wire codes).
+        command: (7,) rad (position modes) or N·m (torque mode), not yet validated.
+        q, qd: (7,) measured angles (rad) and velocities (rad/s).
+        grav: (7,) gravity compensation to add (N·m; zeros when switched off).
+        par: (9, 7) parameter rows ``_P … _POS_HI``; st: (5, 7) state rows ``_CMD … _V_EST``.
+        peak: (7,) ``Firmware.overspeed_peak``, raised in place.
+        out: (4, 7) written with the rows of FirmwareOutput.
+        speed_ratio, dt (s), alpha: limiter ratio, period, velocity-filter coefficient.
+        encoder_velocity, feedforward, damp, primed: FirmwareOptions.pid_velocity ==
+            "encoder", .limiter_feedforward, velocity_guard == "damp", and whether the
+            velocity filter has a previous sample.
+
+    Returns:
+        TICK_NONFINITE (nothing changed) if the command is not finite, else TICK_OVERSPEED
+        when some |q̇_j| exceeds its limit, else TICK_OK.
+    """
+    n = command.shape[0]
+    for j in range(n):
+        if not math.isfinite(command[j]):
+            return TICK_NONFINITE
+    tau = out[_OUT_TAU]
+    # The velocity the PID's derivative sees: the true one, or the encoder's filtered Δq/dt
+    # (v ← v + α (Δq/dt − v)); the filter runs in every mode for a bumpless return.
+    v = qd
+    if encoder_velocity:
+        for j in range(n):
+            if not primed:  # first tick after a reset: no difference yet, at rest
+                st[_Q_PREV, j] = q[j]
+            raw = (q[j] - st[_Q_PREV, j]) / dt
+            st[_Q_PREV, j] = q[j]
+            st[_V_EST, j] = st[_V_EST, j] + alpha * (raw - st[_V_EST, j])
+        v = st[_V_EST]
+    if mode == TORQUE_MODE:
+        for j in range(n):
+            st[_SETPOINT, j] = q[j]
+            st[_INTEGRAL, j] = 0.0
+            limit = par[_EFFORT, j]
+            tau[j] = _clip(command[j], -limit, limit)
+    else:
+        for j in range(n):
+            if prev_mode == TORQUE_MODE:  # bumpless entry into position control
+                st[_SETPOINT, j] = q[j]
+                st[_INTEGRAL, j] = 0.0
+            target = _clip(command[j], par[_POS_LO, j], par[_POS_HI, j])
+            st[_CMD, j] = target
+            if mode == RAW_POSITION_MODE:
+                # Raw: the command is the setpoint; derivative on the measurement only (as
+                # ros_control's JointPositionController), so a step command gives no kick.
+                st[_SETPOINT, j] = target
+                rate = 0.0
+            else:
+                # Position: the limiter is the setpoint interpolator; its own rate (at most
+                # speed_ratio × velocity limit) feeds the derivative term, so a ramp is
+                # tracked without the lag D·q̇/P of a derivative on the measurement.
+                max_step = speed_ratio * par[_VMAX, j] * dt
+                step = _clip(target - st[_SETPOINT, j], -max_step, max_step)
+                st[_SETPOINT, j] = st[_SETPOINT, j] + step
+                rate = step / dt if feedforward else 0.0
+            tau[j] = _pid_joint(st[_SETPOINT, j] - q[j], rate - v[j], j, par, st, dt)
+    # Velocity watch (Firmware.step): count; in torque mode with the "damp" guard keep only
+    # the part of τ_j opposing the motion and brake −sign(q̇_j)·(τ_max,j / v_j)·(|q̇_j| − v_j).
+    result = TICK_OK
+    for j in range(n):
+        speed = abs(qd[j])
+        vmax = par[_VMAX, j]
+        if speed > vmax:
+            result = TICK_OVERSPEED
+            ratio = speed / vmax
+            if ratio > peak[j]:
+                peak[j] = ratio
+            if damp and mode == TORQUE_MODE:
+                direction = 1.0 if qd[j] > 0.0 else -1.0
+                kept = 0.0 if tau[j] * direction > 0.0 else tau[j]
+                limit = par[_EFFORT, j]
+                tau[j] = _clip(kept - direction * par[_GUARD_GAIN, j] * (speed - vmax), -limit, limit)
+    for j in range(n):
+        limit = par[_EFFORT, j]
+        out[_OUT_GRAV, j] = grav[j]
+        out[_OUT_TOTAL, j] = _clip(tau[j] + grav[j], -limit, limit)
+        out[_OUT_SETPOINT, j] = st[_SETPOINT, j]
+    return result
+
+
+_firmware_tick = kernel(I64(I64, I64, VEC, VEC, VEC, VEC, MAT, MAT, VEC, MAT,
+                                 F64, F64, F64, BOOL, BOOL, BOOL, BOOL))(_firmware_tick)
+
+
+_SHAPE = (N_JOINTS,)
+
+
+def _vector(name: str, value) -> np.ndarray:
+    """``value`` as a writable C-contiguous float64 (7,) array (itself when it already is one)."""
+    a = np.ascontiguousarray(value, dtype=float)
+    if a.shape != _SHAPE:
+        raise ValueError(f"{name} must have shape ({N_JOINTS},), not {a.shape}")
+    return a if a.flags.writeable else a.copy()
+
+
+def frozen_record(cls, **fields):
+    """An instance of the frozen dataclass ``cls`` with ``fields`` (all of them), set directly.
+
+    The generated ``__init__`` of a frozen dataclass sets each field through
+    ``object.__setattr__`` (~1.2 µs for 4 fields, ~1.9 µs for 7, measured); the 1 kHz path
+    builds its result records (FirmwareOutput, physics.SimState) this way instead. The
+    object is the same: same fields, and still frozen to its users. Only for dataclasses
+    without ``__post_init__``, ``__slots__`` or defaults that matter.
+    """
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
+
+
 class Firmware:
     """Baxter's joint-level firmware for one arm; call :meth:`step` once per control tick.
 
@@ -300,7 +493,7 @@ class Firmware:
         gravity_comp: add nominal gravity compensation.
         dt: control period (s).
         velocity_guard: ``"monitor"`` (count joints over VELOCITY_LIMIT) or ``"damp"``
-            (count, and limit the torque-mode torque on them); see :meth:`_watch_velocity`.
+            (count, and limit the torque-mode torque on them); see :meth:`step`.
         options: realism switches (:class:`FirmwareOptions`); default the earlier twin's.
         payload_kg: payload the robot's gravity model includes when ``options.gravity_payload``.
         spring_model: the robot's model of the S1 spring, q (rad, (7,)) → torque (N·m, (7,)),
@@ -313,8 +506,6 @@ class Firmware:
         self.options = FirmwareOptions() if options is None else options
         if not isinstance(self.options, FirmwareOptions):
             raise ValueError(f"options must be a FirmwareOptions, not {type(self.options).__name__}")
-        self.velocity_limit = velocity_limits(self.options.velocity_limits)  # rad/s, (7,)
-        self._guard_gain = EFFORT_LIMIT / self.velocity_limit
         # The robot's own model of the S1 spring (a callable q → (7,) N·m), subtracted from
         # the gravity compensation; None = no spring in the robot.
         self.spring_model = spring_model
@@ -335,25 +526,29 @@ class Firmware:
         self._use_encoder_velocity = self.options.pid_velocity == "encoder"
         # first-order low-pass on the finite difference: v ← v + α (Δq/dt − v)
         self._alpha = 1.0 - math.exp(-2.0 * math.pi * self.options.velocity_filter_hz * self.dt)
-        self._q_prev = np.zeros(N_JOINTS)
-        self._v_est = np.zeros(N_JOINTS)
         self._v_primed = False
-        self._p = np.array(gains.p)
-        self._i = np.array(gains.i)
-        self._d = np.array(gains.d)
-        self._i_limit = np.array(gains.i_limit)
+        # Parameters of the compiled tick, one row each (see _P … _POS_HI).
+        par = np.zeros((9, N_JOINTS))
+        par[_P], par[_I], par[_D] = gains.p, gains.i, gains.d
         # bound on ∫e dt (rad·s) so that |I·∫e| ≤ i_limit; joints without I keep no integral
-        self._i_bound = np.divide(self._i_limit, self._i, out=np.zeros(N_JOINTS), where=self._i > 0.0)
+        np.divide(np.array(gains.i_limit), par[_I], out=par[_I_BOUND], where=par[_I] > 0.0)
+        par[_VMAX] = velocity_limits(self.options.velocity_limits)
+        par[_GUARD_GAIN] = EFFORT_LIMIT / par[_VMAX]
+        par[_EFFORT], par[_POS_LO], par[_POS_HI] = EFFORT_LIMIT, POSITION_LOWER, POSITION_UPPER
+        self._par = par
+        self.velocity_limit = par[_VMAX]  # rad/s, (7,): the limits in force (limiter, velocity watch)
+        self.velocity_limit.flags.writeable = False
+        # The tick's state (rows _CMD … _V_EST), updated in place; the attributes are views.
+        self._st = np.zeros((5, N_JOINTS))
+        self._command, self._setpoint, self._integral, self._q_prev, self._v_est = self._st
+        self._damp = velocity_guard == "damp"
         self.mode = POSITION_MODE
-        self._command = np.zeros(N_JOINTS)
-        self._setpoint = np.zeros(N_JOINTS)
-        self._integral = np.zeros(N_JOINTS)  # ∫e dt (rad·s)
 
     def reset(self, q: np.ndarray) -> None:
         """Enable the arm at rest holding angles ``q`` (rad) in position mode, counters cleared."""
         self.overspeed_steps = 0
         self.overspeed_peak = np.zeros(N_JOINTS)
-        self._v_est = np.zeros(N_JOINTS)
+        self._v_est[:] = 0.0
         self._v_primed = False
         self.hold(q)
 
@@ -367,18 +562,6 @@ class Firmware:
         """The encoder-derived velocity the PID uses with ``pid_velocity="encoder"`` (rad/s, copy)."""
         return self._v_est.copy()
 
-    def _velocity(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """The velocity the PID's derivative sees (rad/s): true, or filtered Δq/dt."""
-        if not self._use_encoder_velocity:
-            return qd
-        if not self._v_primed:  # first tick after a reset: no difference yet, at rest
-            self._q_prev = np.array(q, dtype=float)
-            self._v_primed = True
-        raw = (q - self._q_prev) / self.dt
-        self._q_prev = np.array(q, dtype=float)
-        self._v_est = self._v_est + self._alpha * (raw - self._v_est)
-        return self._v_est
-
     def gravity_compensation(self, q: np.ndarray) -> np.ndarray:
         """What the robot adds (N·m, (7,)): its gravity model minus its S1 spring model."""
         g = self.gravity_model.torque(q)
@@ -390,8 +573,8 @@ class Firmware:
         """Switch to position mode holding ``q`` (rad, (7,)); returns the held angles (copy)."""
         q = np.clip(np.asarray(q, dtype=float), POSITION_LOWER, POSITION_UPPER)
         self.mode = POSITION_MODE
-        self._command = q.copy()
-        self._setpoint = q.copy()
+        self._command[:] = q
+        self._setpoint[:] = q
         self._integral[:] = 0.0
         return q.copy()
 
@@ -409,87 +592,72 @@ class Firmware:
     def step(self, mode: int, command: np.ndarray, q: np.ndarray, qd: np.ndarray) -> FirmwareOutput:
         """One control tick.
 
+        Torque mode clips the command to the effort limit; position mode moves the setpoint
+        toward the (position-limited) command by at most ``speed_ratio`` × the velocity
+        limit × dt and runs the PID (u = P·e + I·∫e dt + D·(ṡ − q̇), conditional integration,
+        |I·∫e| ≤ i_limit); raw position mode takes the command as the setpoint (ṡ = 0).
+        Then the velocity watch: every tick with some |q̇_j| > v_j is counted
+        (``overspeed_steps``, ``overspeed_peak``); with ``velocity_guard="damp"``, in torque
+        mode, each such joint keeps only the part of τ_j that opposes the motion plus a brake
+        −sign(q̇_j)·(τ_max,j / v_j)·(|q̇_j| − v_j) (full effort at twice the limit), clipped to
+        the effort limit. Position modes are left alone there: their setpoints already move
+        at most at the limit (speed ratio ≤ 1). Finally the gravity compensation is added
+        and the sum clipped to the effort limit.
+
         Args:
             mode: POSITION_MODE, TORQUE_MODE or RAW_POSITION_MODE (of2.wire).
             command: joint angles (rad) in position modes, joint torques (N·m) in torque mode; (7,).
             q: measured joint angles (rad), (7,).
             qd: measured joint velocities (rad/s), (7,).
 
+        Returns:
+            This tick's torques (fresh arrays).
+
         Raises:
-            ValueError: unknown mode, wrong shape or non-finite command.
+            ValueError: unknown mode, wrong shape or non-finite command (state unchanged).
         """
         if mode not in ACCEPTED_MODES:
             raise ValueError(f"mode must be one of {ACCEPTED_MODES} ({MODE_NAMES}), not {mode!r}")
-        command = np.asarray(command, dtype=float)
-        if command.shape != (N_JOINTS,):
-            raise ValueError(f"command must have shape ({N_JOINTS},), not {command.shape}")
-        if not np.all(np.isfinite(command)):
+        # The 1 kHz path takes (7,) float64 arrays as they are; anything else is converted or
+        # refused by _vector, here for the shape and below (TypeError) for what the compiled
+        # tick does not take as it is: another dtype or layout, a read-only array.
+        if type(command) is not np.ndarray or command.shape != _SHAPE:
+            command = _vector("command", command)
+        if type(q) is not np.ndarray or q.shape != _SHAPE:
+            q = _vector("q", q)
+        if type(qd) is not np.ndarray or qd.shape != _SHAPE:
+            qd = _vector("qd", qd)
+        grav = self.gravity_compensation(q) if self.gravity_comp else _ZEROS
+        out = np.empty((4, N_JOINTS))
+        try:
+            result = _firmware_tick(int(mode), self.mode, command, q, qd, grav, self._par, self._st,
+                                    self.overspeed_peak, out, self.speed_ratio, self.dt, self._alpha,
+                                    self._use_encoder_velocity, self.options.limiter_feedforward, self._damp,
+                                    self._v_primed)
+        except TypeError:
+            command, q, qd = _vector("command", command), _vector("q", q), _vector("qd", qd)
+            grav = _vector("gravity compensation", grav)
+            result = _firmware_tick(int(mode), self.mode, command, q, qd, grav, self._par, self._st,
+                                    self.overspeed_peak, out, self.speed_ratio, self.dt, self._alpha,
+                                    self._use_encoder_velocity, self.options.limiter_feedforward, self._damp,
+                                    self._v_primed)
+        if result == TICK_NONFINITE:
             raise ValueError(f"command must be finite, got {command.tolist()}")
-        if mode == TORQUE_MODE:
-            self.mode = mode
-            self._setpoint = q.copy()
-            self._integral[:] = 0.0
-            tau = np.minimum(np.maximum(command, -EFFORT_LIMIT), EFFORT_LIMIT)
-        else:
-            if self.mode == TORQUE_MODE:  # bumpless entry into position control
-                self._setpoint = q.copy()
-                self._integral[:] = 0.0
-            self.mode = mode
-            self._command = np.minimum(np.maximum(command, POSITION_LOWER), POSITION_UPPER)
-            if mode == RAW_POSITION_MODE:
-                # Raw: the command is the setpoint; derivative on the measurement only (as
-                # ros_control's JointPositionController), so a step command gives no kick.
-                self._setpoint = self._command.copy()
-                setpoint_rate = 0.0
-            else:
-                # Position: the limiter is the setpoint interpolator; its own rate (at most
-                # speed_ratio × VELOCITY_LIMIT) feeds the derivative term, so a ramp is
-                # tracked without the lag D·q̇/P of a derivative on the measurement.
-                max_step = self.speed_ratio * self.velocity_limit * self.dt
-                step = np.minimum(np.maximum(self._command - self._setpoint, -max_step), max_step)
-                self._setpoint = self._setpoint + step
-                setpoint_rate = step / self.dt if self.options.limiter_feedforward else 0.0
-            tau = self._pid(self._setpoint - q, setpoint_rate - self._velocity(q, qd))
-        if mode == TORQUE_MODE and self._use_encoder_velocity:
-            self._velocity(q, qd)  # keep the estimate running for a bumpless return to position mode
-        tau = self._watch_velocity(tau, qd)
-        grav = self.gravity_compensation(q) if self.gravity_comp else np.zeros(N_JOINTS)
-        total = np.minimum(np.maximum(tau + grav, -EFFORT_LIMIT), EFFORT_LIMIT)
-        return FirmwareOutput(tau, grav, total, self._setpoint.copy())
-
-    def _watch_velocity(self, tau: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """Count joints over VELOCITY_LIMIT; with ``velocity_guard="damp"``, limit torque mode's torque.
-
-        For each joint j with |q̇_j| > v_j in torque mode, the guard keeps only the part of
-        τ_j that opposes the motion and adds a brake −sign(q̇_j)·(τ_max,j / v_j)·(|q̇_j| − v_j)
-        (full effort at twice the limit), clipped to the effort limit. Position modes are
-        left alone: their setpoints already move at most at the limit (speed ratio ≤ 1).
-        Gravity compensation is added afterwards, unchanged.
-        """
-        speed = np.abs(qd)
-        vmax = self.velocity_limit
-        over = speed > vmax
-        if not over.any():
-            return tau
-        self.overspeed_steps += 1
-        np.maximum(self.overspeed_peak, np.where(over, speed / vmax, 0.0), out=self.overspeed_peak)
-        if self.velocity_guard != "damp" or self.mode != TORQUE_MODE:
-            return tau
-        direction = np.sign(qd)
-        braked = np.where(tau * direction > 0.0, 0.0, tau) - direction * self._guard_gain * (speed - vmax)
-        return np.where(over, np.clip(braked, -EFFORT_LIMIT, EFFORT_LIMIT), tau)
+        self.mode = mode
+        self._v_primed = self._use_encoder_velocity
+        if result == TICK_OVERSPEED:
+            self.overspeed_steps += 1
+        return frozen_record(FirmwareOutput, commanded_effort=out[_OUT_TAU], gravity_effort=out[_OUT_GRAV],
+                             joint_torque=out[_OUT_TOTAL], setpoint=out[_OUT_SETPOINT])
 
     def _pid(self, e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
-        """PID torque (N·m, clipped) from position error ``e`` (rad) and error rate (rad/s)."""
-        pd = self._p * e + self._d * e_dot
-        # Conditional integration: hold the integral while the output is saturated and the
-        # error would push it further; then bound the integral term itself (anti-windup).
-        unclipped = pd + self._i * self._integral
-        saturated = (np.abs(unclipped) >= EFFORT_LIMIT) & (unclipped * e > 0.0)
-        integral = np.where(saturated, self._integral, self._integral + e * self.dt)
-        self._integral = np.minimum(np.maximum(integral, -self._i_bound), self._i_bound)
-        u = pd + self._i * self._integral
-        return np.minimum(np.maximum(u, -EFFORT_LIMIT), EFFORT_LIMIT)
+        """PID torque (N·m, clipped) from position error ``e`` (rad) and error rate (rad/s), (7,)."""
+        out = np.empty(N_JOINTS)
+        _pid_into(_vector("e", e), _vector("e_dot", e_dot), self._par, self._st, self.dt, out)
+        return out
+
+
+_ZEROS = np.zeros(N_JOINTS)  # the gravity compensation when switched off (never written)
 
 # --- Openly retuned gains -------------------------------------------------------------
 # The public gains ring or go unstable in our model at 1 kHz, so the emulated factory PID
