@@ -86,7 +86,9 @@ def test_a_long_exception_text_reaches_the_requester_cut(pair):
         return {"answered": op}
 
     queryable = server.serve_control("sim", handler)
+    token = server.declare_alive("sim")  # after the queryable, as Service.start_serving: seen alive = can answer
     try:
+        assert not client.wait_alive(["sim"], timeout=30.0)
         assert client.request("sim", "status", timeout=10.0) == {"answered": "status"}
         with pytest.raises(ControlError) as err:
             client.request("sim", "start", timeout=10.0)
@@ -94,4 +96,5 @@ def test_a_long_exception_text_reaches_the_requester_cut(pair):
         assert "ValueError: the start of the reason; xxx" in text
         assert text.endswith(f" … [cut to {BOUNDS['error']} of {len(long_reason) + len('ValueError: ')} characters]")
     finally:
+        token.undeclare()
         queryable.undeclare()
