@@ -1,0 +1,300 @@
+"""services.sim.firmware on its own (no MuJoCo): known answers for one tick of the PID,
+its anti-windup, the velocity watch and its "damp" guard, the gravity-compensation sum and
+clip, the mode changes, and the refusals. The firmware inside the arm:
+tests/test_sim_physics.py and tests/test_limiter.py."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from of2.robot import EFFORT_LIMIT, PAPER_Q0, POSITION_UPPER, VELOCITY_LIMIT
+from of2.wire import POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
+from services.sim.firmware import (
+    TUNED_PID_GAINS_RIGID,
+    TUNED_PID_GAINS_SEA,
+    Firmware,
+    FirmwareOptions,
+    PidGains,
+    tuned_pid_gains,
+    velocity_limits,
+)
+
+DT = 0.001
+E1 = 3
+ZERO = np.zeros(7)
+Q0 = PAPER_Q0.copy()
+Q0[2] = 2.5  # e0 away from its limit (3.054): a command of q + a few mrad is not clipped
+GAINS = PidGains(p=(100.0, 200.0, 300.0, 400.0, 50.0, 60.0, 70.0), i=(0.0, 10.0, 20.0, 30.0, 40.0, 0.0, 5.0),
+                 d=(1.0, 2.0, 3.0, 4.0, 0.5, 0.6, 0.7))
+
+
+def _fw(**kw) -> Firmware:
+    fw = Firmware(GAINS, gravity_comp=False, **kw)
+    fw.reset(Q0)
+    return fw
+
+
+def test_one_raw_position_tick_is_p_e_plus_i_e_dt_minus_d_qd():
+    fw = _fw()
+    e = np.array([0.01, -0.02, 0.005, 0.03, -0.01, 0.02, 0.0])
+    qd = np.array([0.1, -0.2, 0.0, 0.3, 0.05, -0.1, 0.2])
+    out = fw.step(RAW_POSITION_MODE, Q0 + e, Q0, qd)
+    p, i, d = (np.array(v) for v in (GAINS.p, GAINS.i, GAINS.d))
+    np.testing.assert_allclose(out.commanded_effort, p * e + i * e * DT - d * qd, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(out.gravity_effort, ZERO)
+    np.testing.assert_allclose(out.joint_torque, out.commanded_effort, rtol=0, atol=0)
+    np.testing.assert_allclose(out.setpoint, Q0 + e, atol=1e-15)
+    # the integral keeps adding e·dt: on the second tick I·2·e·dt
+    out2 = fw.step(RAW_POSITION_MODE, Q0 + e, Q0, ZERO)
+    np.testing.assert_allclose(out2.commanded_effort, p * e + i * 2 * e * DT, rtol=1e-12, atol=1e-15)
+
+
+def test_the_integral_term_is_bounded_by_i_limit():
+    """|I·∫e| ≤ i_limit (default half the effort limit); P = D = 0 to see the integral alone."""
+    gains = PidGains(p=(0.0,) * 7, i=(1000.0,) * 7, d=(0.0,) * 7)
+    fw = Firmware(gains, gravity_comp=False)
+    fw.reset(Q0)
+    e = np.full(7, 0.02)  # I·e·dt = 0.02 N·m a tick: s1's bound of 50 N·m after 2.5 s
+    for k in range(1, 3001):
+        out = fw.step(RAW_POSITION_MODE, Q0 + e, Q0, ZERO)
+        if k == 100:
+            np.testing.assert_allclose(out.commanded_effort[[0, 1, 3]], 2.0, rtol=1e-9)  # 100 × 0.02
+    np.testing.assert_allclose(out.commanded_effort[[0, 1, 3, 4]], 0.5 * EFFORT_LIMIT[[0, 1, 3, 4]], rtol=1e-12)
+
+
+def test_integration_stops_while_the_output_is_saturated_along_the_error():
+    """A big error saturates P·e: the integral stays at 0, so it does not wind up and the
+    output leaves saturation as soon as P·e does."""
+    gains = PidGains(p=(1e5,) * 7, i=(100.0,) * 7, d=(0.0,) * 7)
+    fw = Firmware(gains, gravity_comp=False)
+    fw.reset(Q0)
+    big = Q0.copy()
+    big[E1] += 0.1  # P·e = 10,000 N·m ≫ 50
+    for _ in range(500):
+        out = fw.step(RAW_POSITION_MODE, big, Q0, ZERO)
+    assert out.commanded_effort[E1] == EFFORT_LIMIT[E1]
+    small = Q0.copy()
+    small[E1] += 1e-5  # P·e = 1 N·m: unsaturated, and no stored integral on top
+    out = fw.step(RAW_POSITION_MODE, small, Q0, ZERO)
+    assert out.commanded_effort[E1] == pytest.approx(1e5 * 1e-5 + 100.0 * 1e-5 * DT, rel=1e-9)
+
+
+def test_joints_without_an_integral_gain_keep_none():
+    fw = _fw()
+    e = np.full(7, 0.001)
+    for _ in range(200):
+        out = fw.step(RAW_POSITION_MODE, Q0 + e, Q0, ZERO)
+    # s0 and w1 have I = 0: their torque is P·e only
+    np.testing.assert_allclose(out.commanded_effort[[0, 5]], np.array(GAINS.p)[[0, 5]] * 0.001, rtol=1e-12)
+
+
+def test_torque_mode_clips_to_the_effort_limit_and_adds_gravity_then_clips_again():
+    fw = Firmware(GAINS)  # gravity compensation on
+    fw.reset(Q0)
+    cmd = np.array([80.0, -200.0, 10.0, -10.0, 20.0, 0.0, -3.0])
+    out = fw.step(TORQUE_MODE, cmd, Q0, ZERO)
+    np.testing.assert_array_equal(out.commanded_effort, np.clip(cmd, -EFFORT_LIMIT, EFFORT_LIMIT))
+    grav = fw.gravity_model.torque(Q0)
+    np.testing.assert_array_equal(out.gravity_effort, grav)
+    np.testing.assert_allclose(out.joint_torque, np.clip(out.commanded_effort + grav, -EFFORT_LIMIT, EFFORT_LIMIT),
+                               rtol=1e-15)
+    assert np.any(np.abs(grav) > 1.0)  # the pose loads some joints: the sum is not the command
+    np.testing.assert_array_equal(out.setpoint, Q0)  # torque mode: the setpoint is the measurement
+
+
+def test_without_gravity_compensation_nothing_is_added():
+    fw = _fw()
+    out = fw.step(TORQUE_MODE, np.full(7, 1.0), Q0, ZERO)
+    np.testing.assert_array_equal(out.gravity_effort, ZERO)
+    np.testing.assert_array_equal(out.joint_torque, np.full(7, 1.0))
+
+
+def test_the_spring_model_is_subtracted_from_the_gravity_compensation():
+    spring = np.array([0.0, 12.5, 0.0, 0.0, 0.0, 0.0, 0.0])
+    fw = Firmware(GAINS, spring_model=lambda q: spring)
+    np.testing.assert_allclose(fw.gravity_compensation(Q0), fw.gravity_model.torque(Q0) - spring,
+                               rtol=1e-15)
+
+
+def test_returning_from_torque_mode_is_bumpless():
+    fw = _fw()
+    fw.step(RAW_POSITION_MODE, Q0 + 0.01, Q0, ZERO)  # some integral stored
+    q_now = Q0 + 0.2 * np.sign(np.arange(7) % 2 - 0.5) * 0.1
+    fw.step(TORQUE_MODE, ZERO, q_now, ZERO)
+    out = fw.step(POSITION_MODE, Q0, q_now, ZERO)
+    # the setpoint starts at the measured angles and moves toward the command by one limited step
+    max_step = fw.speed_ratio * VELOCITY_LIMIT * DT
+    np.testing.assert_allclose(out.setpoint, q_now + np.clip(Q0 - q_now, -max_step, max_step), atol=1e-15)
+    assert fw.mode == POSITION_MODE
+
+
+def test_hold_clips_to_the_joint_limits_and_clears_the_integral():
+    fw = _fw()
+    for _ in range(10):
+        fw.step(RAW_POSITION_MODE, Q0 + 0.01, Q0, ZERO)
+    fw.step(TORQUE_MODE, ZERO, Q0, ZERO)
+    held = fw.hold(POSITION_UPPER + 1.0)
+    np.testing.assert_array_equal(held, POSITION_UPPER)
+    np.testing.assert_array_equal(fw.setpoint, POSITION_UPPER)
+    assert fw.mode == POSITION_MODE
+    out = fw.step(RAW_POSITION_MODE, POSITION_UPPER, POSITION_UPPER, ZERO)
+    np.testing.assert_array_equal(out.commanded_effort, ZERO)  # e = 0 and no integral left
+
+
+# ----------------------------------------------------------------------------- velocity watch
+
+
+def _overspeed(e1_speed: float) -> np.ndarray:
+    qd = np.zeros(7)
+    qd[E1] = e1_speed
+    return qd
+
+
+def test_the_watch_counts_ticks_and_the_peak_ratio():
+    fw = _fw()
+    for speed in (1.0, 1.5, 3.0, 2.25, 0.0):  # e1's limit: 1.5 rad/s
+        fw.step(TORQUE_MODE, ZERO, Q0, _overspeed(speed))
+    assert fw.overspeed_steps == 2  # 1.5 is at the limit, not over it
+    np.testing.assert_allclose(fw.overspeed_peak, np.where(np.arange(7) == E1, 2.0, 0.0))
+    fw.reset(Q0)
+    assert fw.overspeed_steps == 0 and not fw.overspeed_peak.any()
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_the_damp_guard_drops_the_push_and_brakes_by_the_excess(sign):
+    """e1 at 2 rad/s (limit 1.5): brake −sign·(50/1.5)·0.5 = −16.67 N·m; a torque along the
+    motion is dropped, one against it kept; at 4.5 rad/s the brake is clipped to 50 N·m."""
+    fw = _fw(velocity_guard="damp")
+    gain = EFFORT_LIMIT[E1] / VELOCITY_LIMIT[E1]
+    push = np.zeros(7)
+    push[E1] = sign * 10.0
+    out = fw.step(TORQUE_MODE, push, Q0, _overspeed(sign * 2.0))
+    assert out.commanded_effort[E1] == pytest.approx(-sign * gain * 0.5, rel=1e-12)
+    out = fw.step(TORQUE_MODE, -push, Q0, _overspeed(sign * 2.0))
+    assert out.commanded_effort[E1] == pytest.approx(-sign * 10.0 - sign * gain * 0.5, rel=1e-12)
+    out = fw.step(TORQUE_MODE, push, Q0, _overspeed(sign * 4.5))
+    assert out.commanded_effort[E1] == -sign * EFFORT_LIMIT[E1]
+    others = np.arange(7) != E1
+    np.testing.assert_array_equal(out.commanded_effort[others], 0.0)  # joints within their limits untouched
+    assert fw.overspeed_steps == 3
+
+
+def test_the_guard_leaves_monitor_and_position_modes_alone():
+    push = np.zeros(7)
+    push[E1] = 10.0
+    monitor = _fw()
+    assert monitor.step(TORQUE_MODE, push, Q0, _overspeed(2.0)).commanded_effort[E1] == 10.0
+    damp = _fw(velocity_guard="damp")
+    plain = _fw()
+    a = damp.step(RAW_POSITION_MODE, Q0 + 0.001, Q0, _overspeed(2.0))
+    b = plain.step(RAW_POSITION_MODE, Q0 + 0.001, Q0, _overspeed(2.0))
+    np.testing.assert_array_equal(a.commanded_effort, b.commanded_effort)
+    assert damp.overspeed_steps == 1
+
+
+# ----------------------------------------------------------------------------- settings and refusals
+
+
+def test_velocity_limits_by_source():
+    np.testing.assert_array_equal(velocity_limits("urdf"), VELOCITY_LIMIT)
+    paper = velocity_limits("paper")
+    assert paper[E1] == 2.0 and np.array_equal(np.delete(paper, E1), np.delete(VELOCITY_LIMIT, E1))
+    velocity_limits("paper")[0] = 99.0  # a copy each time
+    assert velocity_limits("urdf")[0] == VELOCITY_LIMIT[0]
+    np.testing.assert_array_equal(Firmware(GAINS, options=FirmwareOptions(velocity_limits="paper")).velocity_limit,
+                                  paper)
+    with pytest.raises(ValueError, match=r"velocity_limits must be one of \('urdf', 'paper'\), not 'x'"):
+        velocity_limits("x")
+
+
+def test_tuned_gains_by_actuator():
+    assert tuned_pid_gains("rigid") is TUNED_PID_GAINS_RIGID and tuned_pid_gains("sea") is TUNED_PID_GAINS_SEA
+    with pytest.raises(ValueError, match="actuator must be 'rigid' or 'sea', not 'x'"):
+        tuned_pid_gains("x")
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"pid_velocity": "fast"}, r"pid_velocity must be one of \('true', 'encoder'\), not 'fast'"),
+    ({"velocity_filter_hz": 0.05}, r"velocity_filter_hz must be a number in \[0.1, 1000\] Hz, not 0.05"),
+    ({"velocity_filter_hz": 1000.5}, "velocity_filter_hz"),
+    ({"velocity_filter_hz": True}, "velocity_filter_hz"),
+    ({"velocity_filter_hz": math.nan}, "velocity_filter_hz"),
+    ({"velocity_filter_hz": "50"}, "velocity_filter_hz"),
+    ({"limiter_feedforward": 1}, "limiter_feedforward must be true or false, not 1"),
+    ({"gravity_payload": "yes"}, "gravity_payload must be true or false, not 'yes'"),
+    ({"velocity_limits": "ros"}, "velocity_limits must be one of"),
+])
+def test_firmware_options_refusals(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        FirmwareOptions(**kwargs)
+
+
+def test_firmware_options_bounds_and_types():
+    assert FirmwareOptions(velocity_filter_hz=0.1).velocity_filter_hz == 0.1
+    assert FirmwareOptions(velocity_filter_hz=1000).velocity_filter_hz == 1000.0
+    assert type(FirmwareOptions(velocity_filter_hz=20).velocity_filter_hz) is float
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"speed_ratio": 1.01}, r"speed_ratio must be in \[0, 1\], not 1.01"),
+    ({"speed_ratio": -0.1}, "speed_ratio"),
+    ({"dt": 0.0}, r"dt must be > 0 s, not 0.0"),
+    ({"dt": math.inf}, "dt must be > 0 s"),
+    ({"velocity_guard": "brake"}, r"velocity_guard must be one of \('monitor', 'damp'\), not 'brake'"),
+    ({"options": {"pid_velocity": "true"}}, "options must be a FirmwareOptions, not dict"),
+])
+def test_firmware_refusals(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Firmware(GAINS, **kwargs)
+
+
+def test_speed_ratio_bounds_are_inclusive_and_settable():
+    assert Firmware(GAINS, speed_ratio=0.0).speed_ratio == 0.0
+    fw = Firmware(GAINS, speed_ratio=1.0)
+    fw.set_speed_ratio(0.5)
+    assert fw.speed_ratio == 0.5
+    for bad in (1.5, -0.01, math.nan):
+        with pytest.raises(ValueError, match="speed_ratio must be in"):
+            fw.set_speed_ratio(bad)
+    assert fw.speed_ratio == 0.5
+
+
+def test_pid_gains_refuse_negative_values_naming_the_field():
+    with pytest.raises(ValueError, match=r"^PidGains\.d must be finite and >= 0, got \(-1\.0,"):
+        PidGains(p=(1.0,) * 7, i=(0.0,) * 7, d=(-1.0,) + (0.0,) * 6)
+    with pytest.raises(ValueError, match=r"^PidGains\.i_limit needs 7 values"):
+        PidGains(p=(1.0,) * 7, i=(0.0,) * 7, d=(0.0,) * 7, i_limit=(1.0,) * 3)
+    assert PidGains(p=(0,) * 7, i=(0,) * 7, d=(0,) * 7).p == (0.0,) * 7
+
+
+def test_step_refusals_leave_the_state_alone():
+    fw = _fw()
+    fw.step(POSITION_MODE, Q0 + 0.01, Q0, ZERO)
+    before = fw.setpoint
+    with pytest.raises(ValueError, match=r"mode must be one of \(1, 3, 4\)"):
+        fw.step(2, Q0, Q0, ZERO)
+    bad = Q0.copy()
+    bad[2] = math.nan
+    with pytest.raises(ValueError, match="command must be finite"):
+        fw.step(POSITION_MODE, bad, Q0, ZERO)
+    with pytest.raises(ValueError, match=r"command must have shape \(7,\), not \(6,\)"):
+        fw.step(POSITION_MODE, Q0[:6], Q0, ZERO)
+    with pytest.raises(ValueError, match=r"q must have shape \(7,\)"):
+        fw.step(POSITION_MODE, Q0, Q0[:5], ZERO)
+    np.testing.assert_array_equal(fw.setpoint, before)
+    assert fw.mode == POSITION_MODE
+
+
+def test_lists_and_other_dtypes_are_taken_as_float64():
+    a, b = _fw(), _fw()
+    x = a.step(RAW_POSITION_MODE, (Q0 + 0.01).tolist(), Q0.tolist(), [0] * 7)
+    y = b.step(RAW_POSITION_MODE, (Q0 + 0.01).astype(np.float32).astype(np.float64), Q0, ZERO)
+    np.testing.assert_allclose(x.commanded_effort, (np.array(GAINS.p) + np.array(GAINS.i) * DT) * 0.01, rtol=1e-9)
+    ro = Q0.copy()
+    ro.flags.writeable = False
+    z = _fw().step(RAW_POSITION_MODE, ro, ro, ZERO)  # a read-only array is copied, not refused
+    np.testing.assert_array_equal(z.commanded_effort, ZERO)
+    assert y.commanded_effort.shape == (7,)
