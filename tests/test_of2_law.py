@@ -384,7 +384,8 @@ def test_state_rows_hold_the_error_samples_and_count_the_steps():
     np.testing.assert_allclose(law.state.e0, errors[0], atol=1e-15)
     np.testing.assert_allclose(law.state.e, errors[-1], atol=1e-15)
     np.testing.assert_allclose(law.state.e_prev, errors[-2], atol=1e-15)
-    # the row attributes are views of z, in the documented order [e_f, p, I, e_prev, e, e0]
+    # the row attributes are views of z, a (6, 7) array in the order [e_f, p, I, e_prev, e, e0]
+    assert law.state.z.shape == (6, 7) and law.state.z.dtype == np.float64
     for row, name in enumerate(("e_f", "p", "integral", "e_prev", "e", "e0")):
         assert np.shares_memory(getattr(law.state, name), law.state.z[row])
         np.testing.assert_array_equal(getattr(law.state, name), law.state.z[row])
