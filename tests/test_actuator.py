@@ -1,6 +1,7 @@
-"""services.sim.actuator on its own (pure numpy, no MuJoCo): the SEA torque loop's law,
-its locked-link dynamics against the bandwidth and damping helpers, and the validation of
-SeaParams. The loop inside the simulated arm: tests/test_sim_physics.py."""
+"""services.sim.actuator on its own (pure numpy, no MuJoCo): the SEA torque loop's law
+(:func:`sea_motor_torque`, the function the sim compiles into its step), its locked-link
+dynamics against the bandwidth and damping helpers, and the validation of SeaParams. The
+loop inside the simulated arm: tests/test_sim_physics.py."""
 
 from __future__ import annotations
 
@@ -10,33 +11,34 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from services.sim.actuator import SeaParams, SeaTorqueLoop, joint_tuple, torque_loop_bandwidth_hz, torque_loop_damping_ratio
+from services.sim.actuator import (SeaParams, joint_tuple, sea_motor_torque, torque_loop_bandwidth_hz,
+                                   torque_loop_damping_ratio)
 
 
 def test_the_torque_loop_law_term_by_term():
     """τ_m = τ_des + K_p (τ_des − k_s δ) − K_d δ̇, per joint, with the defaults' numbers."""
     p = SeaParams()
-    loop = SeaTorqueLoop(p)
     k, kp, kd = (np.array(getattr(p, n)) for n in ("spring_stiffness", "torque_kp", "torque_kd"))
     tau = np.array([5.0, -10.0, 2.0, 0.0, 1.0, -1.5, 0.5])
     delta = np.array([0.001, 0.002, -0.003, 0.0, 0.004, -0.001, 0.0])
     rate = np.array([0.1, -0.2, 0.0, 0.3, -0.1, 0.05, 0.0])
-    np.testing.assert_allclose(loop.step(tau, delta, rate), tau + kp * (tau - k * delta) - kd * rate, rtol=1e-14)
-    # s0: 5 + 8·(5 − 843·0.001) − 53.6·0.1 = 32.896 N·m, by hand
-    assert loop.step(tau, delta, rate)[0] == pytest.approx(5.0 + 8.0 * (5.0 - 0.843) - 5.36, rel=1e-14)
+    np.testing.assert_allclose(sea_motor_torque(tau, k, kp, kd, delta, rate), tau + kp * (tau - k * delta) - kd * rate,
+                               rtol=1e-14)
+    # s0: 5 + 8·(5 − 843·0.001) − 53.6·0.1 = 32.896 N·m, by hand, with scalars as the sim's kernel uses it
+    assert sea_motor_torque(5.0, 843.0, 8.0, 53.6, 0.001, 0.1) == pytest.approx(5.0 + 8.0 * (5.0 - 0.843) - 5.36,
+                                                                                  rel=1e-14)
     # at the spring deflection that delivers τ_des, at rest, the motor torque is τ_des
-    np.testing.assert_allclose(loop.step(tau, tau / k, np.zeros(7)), tau, atol=1e-12)
-    np.testing.assert_allclose(loop.spring_torque(delta), k * delta, rtol=1e-15)
+    np.testing.assert_allclose(sea_motor_torque(tau, k, kp, kd, tau / k, np.zeros(7)), tau, atol=1e-12)
 
 
 def _locked_link_poles(p: SeaParams) -> np.ndarray:
-    """Poles of the motor with the link held (δ = θ), closed through SeaTorqueLoop.step:
+    """Poles of the motor with the link held (δ = θ), closed through sea_motor_torque:
     J_m δ̈ = τ_m(δ, δ̇) − b_m δ̇ − (k_s δ + b_s δ̇); the loop's gains are read by probing it."""
-    loop = SeaTorqueLoop(p)
     a = p.as_arrays()
     zero, one = np.zeros(7), np.ones(7)
-    d_delta = loop.step(zero, one, zero)  # ∂τ_m/∂δ
-    d_rate = loop.step(zero, zero, one)  # ∂τ_m/∂δ̇
+    args = (a["spring_stiffness"], a["torque_kp"], a["torque_kd"])
+    d_delta = sea_motor_torque(zero, *args, one, zero)  # ∂τ_m/∂δ
+    d_rate = sea_motor_torque(zero, *args, zero, one)  # ∂τ_m/∂δ̇
     poles = []
     for j in range(7):
         stiff = (d_delta[j] - a["spring_stiffness"][j]) / a["motor_inertia"][j]
