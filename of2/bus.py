@@ -380,6 +380,10 @@ def control_reply(service: str, op: str, *, data: dict | None = None, error: str
         return control_reply(service, op, error=f"internal error: the reply does not match its schema ({exc})")
 
 
+# maxLength of an Event's text (schemas/Event.json): what Bus.event cuts a long text to.
+_EVENT_TEXT_MAX = int(codec.schema(wire.MESSAGE_TYPE[wire.EVENTS])["properties"]["text"]["maxLength"])
+
+
 @functools.lru_cache(maxsize=None)
 def _reply_bounds() -> dict[str, int]:
     """maxLength of ControlReply's strings, from its schema (the one place they are set)."""
@@ -460,8 +464,10 @@ class Bus:
 
     def event(self, level: str, text: str, *, code: str | None = None, t: float | None = None,
               trial_id: str | None = None, data: dict | None = None) -> None:
-        """Publish an ``events`` entry and log it locally."""
-        msg: dict[str, Any] = {"level": level, "source": self.source, "text": text, "t_wall": time.time()}
+        """Publish an ``events`` entry and log it locally. A ``text`` longer than the Event
+        schema allows is cut to its bound with a note (:func:`cut_to`), not dropped."""
+        msg: dict[str, Any] = {"level": level, "source": self.source, "text": cut_to(text, _EVENT_TEXT_MAX),
+                               "t_wall": time.time()}
         if code:
             msg["code"] = code
         if t is not None:

@@ -98,3 +98,37 @@ def test_a_long_exception_text_reaches_the_requester_cut(pair):
     finally:
         token.undeclare()
         queryable.undeclare()
+
+
+def test_a_long_event_text_is_cut_not_dropped(pair):
+    """Bus.event with a text past Event's maxLength: the event arrives, cut with the note
+    (it used to fail its own schema check and be dropped with only a local log line)."""
+    import threading
+
+    server, client = pair
+    got: list[dict] = []
+    arrived = threading.Event()
+
+    def on_event(_key: str, payload: bytes) -> None:
+        ev = codec.decode("Event", payload)
+        if ev.get("code") == "long_text_test":
+            got.append(ev)
+            arrived.set()
+
+    sub = client.subscribe(wire.EVENTS, on_event)
+    token = server.declare_alive("sim")
+    try:
+        assert not client.wait_alive(["sim"], timeout=30.0)
+        limit = codec.schema("Event")["properties"]["text"]["maxLength"]
+        text = "a fault: " + "y" * 9000
+        deadline = 0
+        while not arrived.is_set() and deadline < 50:  # the subscription may take a moment to reach the publisher
+            server.event("warning", text, code="long_text_test")
+            arrived.wait(0.2)
+            deadline += 1
+        assert got, "the long event never arrived"
+        assert len(got[0]["text"]) == limit and got[0]["text"].startswith("a fault: yyy")
+        assert got[0]["text"].endswith(f" … [cut to {limit} of {len(text)} characters]")
+    finally:
+        token.undeclare()
+        sub.undeclare()
