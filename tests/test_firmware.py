@@ -298,3 +298,47 @@ def test_lists_and_other_dtypes_are_taken_as_float64():
     z = _fw().step(RAW_POSITION_MODE, ro, ro, ZERO)  # a read-only array is copied, not refused
     np.testing.assert_array_equal(z.commanded_effort, ZERO)
     assert y.commanded_effort.shape == (7,)
+
+
+def test_the_gravity_model_holds_for_any_direction_of_gravity():
+    """Along −z (the robot's case) the z-coordinates of the joint origins never enter g(q);
+    a tilted gravity vector makes every coordinate count. Against MuJoCo with the same gravity."""
+    import mujoco
+
+    from services.sim.firmware import GravityModel
+    from services.sim.model import build_mjcf
+
+    tilted = (3.0, -2.0, -9.0)
+    m = mujoco.MjModel.from_xml_string(build_mjcf("rigid", table=False))
+    m.opt.gravity[:] = tilted
+    d = mujoco.MjData(m)
+    model = GravityModel(gravity=tilted)
+    for q in np.random.default_rng(5).uniform(-1.0, 1.0, (8, 7)):
+        d.qpos[:7] = np.clip(q, -1.0, 1.0)
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(m, d)
+        np.testing.assert_allclose(model.torque(d.qpos[:7].copy()), d.qfrc_bias[:7], rtol=1e-9, atol=1e-10)
+    with pytest.raises(ValueError, match=r"^q must have shape \(7,\), not \(6,\)$"):
+        model.torque(np.zeros(6))
+
+
+def test_the_payload_reaches_the_gravity_model_only_with_the_switch():
+    from services.sim.firmware import GravityModel
+
+    on = Firmware(GAINS, options=FirmwareOptions(gravity_payload=True))
+    on.set_model_payload(1.5)
+    assert on.gravity_model.payload_kg == 1.5
+    np.testing.assert_allclose(on.gravity_compensation(Q0), GravityModel(payload_kg=1.5).torque(Q0), rtol=1e-15)
+    assert np.any(np.abs(on.gravity_compensation(Q0) - GravityModel().torque(Q0)) > 0.1)
+    off = Firmware(GAINS)
+    before = off.gravity_model
+    off.set_model_payload(1.5)
+    assert off.gravity_model is before
+
+
+def test_set_speed_ratio_accepts_both_ends():
+    fw = Firmware(GAINS)
+    fw.set_speed_ratio(0.0)
+    assert fw.speed_ratio == 0.0
+    fw.set_speed_ratio(1.0)
+    assert fw.speed_ratio == 1.0
