@@ -453,3 +453,31 @@ def test_expm_known_answers_and_refusals():
             expm(bad)
     with pytest.raises(ValueError, match="expm needs a finite matrix"):
         expm(np.array([[0.0, np.inf], [0.0, 0.0]]))
+
+
+def test_step_takes_lists_other_dtypes_and_read_only_arrays_alike():
+    """The compiled step takes writable float64 arrays; anything else is converted (the
+    retry on TypeError in OF2Law.step). Under mutmut the kernels run as plain Python
+    (NUMBA_DISABLE_JIT), which takes any of these as they are: this test guards the
+    conversions in the ordinary, compiled runs."""
+    rng = np.random.default_rng(11)
+    seq = [(PAPER_Q0 + rng.normal(0, 0.02, 7), PAPER_Q0 + rng.normal(0, 0.02, 7)) for _ in range(30)]
+    ref, law = OF2Law(), OF2Law()
+    for k, (q, q_d) in enumerate(seq):
+        want = ref.step(q, q_d)
+        if k % 4 == 0:
+            got = law.step(q.tolist(), q_d.tolist())
+        elif k % 4 == 1:
+            ro_q, ro_qd = q.copy(), q_d.copy()
+            ro_q.flags.writeable = ro_qd.flags.writeable = False
+            got = law.step(ro_q, ro_qd)
+        elif k % 4 == 2:
+            got = law.step(np.stack([q, q])[:, ::1][0], np.ascontiguousarray(q_d))
+        else:
+            wide = np.zeros(14)
+            wide[::2] = q  # a strided (non-contiguous) view
+            got = law.step(wide[::2], q_d.astype(np.longdouble).astype(np.float64))
+        np.testing.assert_array_equal(got, want)
+    f32 = OF2Law().step(PAPER_Q0.astype(np.float32), (PAPER_Q0 + 0.1).astype(np.float32))
+    np.testing.assert_allclose(f32, OF2Law().step(PAPER_Q0.astype(np.float32).astype(np.float64),
+                                                  (PAPER_Q0 + 0.1).astype(np.float32).astype(np.float64)), rtol=1e-15)
