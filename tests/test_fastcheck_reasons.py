@@ -104,6 +104,15 @@ def test_a_value_outside_the_wire_domain_is_unsure_naming_its_type(field, value)
     assert str(err.value) == type(value).__name__
 
 
+@pytest.mark.parametrize("schema, value", [
+    ({"type": "null"}, np.float64(1.0)), ({"type": "object"}, np.zeros(3)), ({"type": "array"}, [np.float64(0.5)]),
+    ({"type": "array"}, [{"a": np.int64(1)}]), ({"type": "boolean"}, np.bool_(False)),
+])
+def test_unsure_on_small_schemas(schema, value):
+    with pytest.raises(fastcheck.Unsure):
+        fastcheck.compile_checker(schema)(value)
+
+
 def test_unsure_inside_a_number_vector_and_a_string_vector():
     with pytest.raises(fastcheck.Unsure, match="float32"):
         codec._fast_checker("JointCommand")(_msg("JointCommand", command=[np.float32(0.0)] * 7))
@@ -170,6 +179,10 @@ def test_small_schemas_agree_with_jsonschema(schema, value):
      {"a": {"x": 1}}, "a.x must be null"),
     ({"type": "object", "properties": {"a": {"type": "number"}}, "additionalProperties": False}, {"a": 1, 2: 0, "b": 1},
      "message must not contain 'b', 2 (additional properties)"),
+    ({"type": "array"}, [{"k": [1.0, {"deep": math.nan}]}], "message: non-finite number (NaN or Inf)"),
+    ({"type": "object", "properties": {"a": {"type": "array"}}}, {"a": [{"x": -math.inf}]},
+     "a: non-finite number (NaN or Inf)"),
+    ({"type": "object", "properties": {"a": {"type": "object"}}}, {"a": 1}, "a must be a map"),
 ])
 def test_reasons_on_small_schemas(schema, value, reason):
     with pytest.raises(fastcheck.Reject) as err:
