@@ -183,6 +183,7 @@ def test_small_schemas_agree_with_jsonschema(schema, value):
     ({"type": "object", "properties": {"a": {"type": "array"}}}, {"a": [{"x": -math.inf}]},
      "a: non-finite number (NaN or Inf)"),
     ({"type": "object", "properties": {"a": {"type": "object"}}}, {"a": 1}, "a must be a map"),
+    ({"type": "array", "items": {"type": "number", "minimum": 0}}, [1.0, -1.0], "[] must be >= 0"),
 ])
 def test_reasons_on_small_schemas(schema, value, reason):
     with pytest.raises(fastcheck.Reject) as err:
@@ -217,6 +218,10 @@ def test_reasons_on_small_schemas(schema, value, reason):
      "x: keyword(s) ['maximum'] not supported with type 'array'"),
     ({"type": "object", "properties": {"x": {"type": "object", "items": {}}}},
      "x: keyword(s) ['items'] not supported with type 'object'"),
+    ({"type": "object", "properties": {"x": {"type": "string", "pattern": "a"}}},
+     "x: unsupported schema keyword(s) ['pattern']"),
+    ({"type": "object", "properties": {"x": {"oneOf": [{"type": "null"}, {"type": "string", "pattern": "a"}]}}},
+     "x: unsupported schema keyword(s) ['pattern']"),  # inside an alternative: still named by its field
 ])
 def test_schemas_outside_the_subset_are_refused_naming_where(schema, reason):
     with pytest.raises(fastcheck.Unsupported) as err:
@@ -225,6 +230,8 @@ def test_schemas_outside_the_subset_are_refused_naming_where(schema, reason):
 
 
 def test_annotations_are_accepted_everywhere():
+    titled = fastcheck.compile_checker({"oneOf": [{"type": "null"}, {"type": "integer"}], "title": "t", "description": "d"})
+    assert titled(None) is None and titled(3) is None
     schema = {"type": "object", "title": "T", "description": "d", "$id": "x", "$schema": "y",
               "properties": {"n": {"type": "number", "description": "m", "default": 1, "examples": [1]},
                              "v": {"type": "array", "items": {"type": "number", "description": "rad"}},
