@@ -1,14 +1,17 @@
 """The in-process trial engine: one TrialSpec, sim and controller in this process, no bus.
 
-A lockstep trial through the services is, step by step: the sim publishes state k
-(:func:`services.sim.service.state_message`), the controller answers it (its configure
-and ``_answer``, mirrored line for line by :class:`_Controller` on the same
-``of2.controllers`` plug-in), the sim steps with the command
-(:func:`services.sim.service.command_array`, :meth:`BaxterSim.step`). This engine does
-exactly that in the same order, with the same values (msgpack and JSON carry
-float64 exactly, so nothing on the wire changes a number): the recorded commands are the
-same bit for bit (tests/test_engine.py proves it against the three services). What it
-leaves out is what lockstep never exercises when nothing is lost: the wait for the
+A lockstep trial through the services is, step by step: the sim publishes state k, the
+controller answers it, the sim steps with the command. This engine runs the sim service's
+own loops (:class:`services.sim.service.SimService` ``_lockstep``, the robot-interface
+loop :func:`services.sim.interface.run_lockstep`, the teaching ``_free_run``, ``_apply``
+with the scenario's pushes, grasps and contacts) on an in-process port in place of the bus
+(:class:`_Port`): where the service would publish state k and wait for the command that
+answers it, the port hands the state to the controller service's own configure and
+answer (:mod:`services.controller.core`) and gives the answer back at once. msgpack and
+JSON carry float64 exactly, so nothing on the wire changes a number: the recorded
+commands are the same bit for bit (tests/test_engine.py proves it against the three
+services, for the ideal and the baxter-sdk interface and for a pick-and-place replay).
+What it leaves out is what lockstep never exercises when nothing is lost: the wait for the
 command, the watchdog, the e-stop.
 
 It optionally writes the same MCAP as the recorder (:class:`services.recorder.writer.TrialWriter`),
@@ -22,7 +25,6 @@ as the SEA parameters): that is how a sweep samples the priors.
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import resource
 import time
@@ -32,22 +34,22 @@ from typing import Any, Callable
 
 import numpy as np
 
-from of2 import controllers, recording, robot, wire
+from of2 import robot, wire
 from of2.errors import TrialFailed
 from of2.recording import TrialData
-from services.controller.trajectories import from_spec
+from services.controller.core import Answerer, configure
 from services.recorder.writer import TrialWriter
+from services.sim.interface import InterfaceLink, InterfaceProfile
 from services.sim.physics import BaxterSim, SimConfig
-from services.sim.service import _sim_config_params, command_array, state_message
+from services.sim.scenario import Scenario, ScenarioSpec
+from services.sim.service import SimService, _sim_config_params, command_array
 
 from . import analysis
-from .trial import (TrialSpec, control_dt, new_trial_id, nominal_model_mjcf, sim_config, trial_metadata,
+from .trial import (TrialSpec, controller_configure, interface_params, new_trial_id, sim_config, trial_metadata,
                     view_model)
 
 ENGINE = "inprocess"  # the name sweep rows carry for trials run here (the services' path: "services")
 NAMESPACE = wire.DEFAULT_NAMESPACE
-_NEG_EFFORT_LIMIT = -robot.EFFORT_LIMIT
-TELEMETRY_SIGNALS = frozenset(("e", "e_f", "r_f", "p", "tau_d_hat", "sgn"))  # as the controller service
 
 
 def engine_sim_config(spec: TrialSpec, sim_overrides: dict[str, Any] | None = None) -> SimConfig:
@@ -104,91 +106,191 @@ class EngineResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+
 def _cpu_s() -> float:
     r = resource.getrusage(resource.RUSAGE_THREAD if hasattr(resource, "RUSAGE_THREAD") else resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
 
 
-def run_inprocess(spec: TrialSpec, *, sim_overrides: dict[str, Any] | None = None, record: Path | None = None,
-                  trial_id: str | None = None, progress: Callable[[float, float], None] | None = None
-                  ) -> EngineResult:
-    """Run ``spec`` in this process; its metrics, arrays and (``record``) its MCAP.
+class _NoAbort:
+    """The loops' abort flag: an in-process trial is never stopped from outside."""
 
-    Args:
-        spec: a tracking-style trial (a trajectory the controller follows). Scenarios
-            (pushes, teaching) and realtime timing need the services: refused here.
-        sim_overrides: SimConfig changes beyond the spec (see :func:`engine_sim_config`).
-        record: write the trial's MCAP here (the recorder's format, Foxglove channels as
-            ``OF2_FOXGLOVE`` says).
-        trial_id: the id to stamp (default: a new one from the spec's name).
-        progress: ``progress(t_sim, duration)`` every ~2 % of the trial.
+    @staticmethod
+    def is_set() -> bool:
+        return False
 
-    Raises:
-        ValueError: a spec this engine cannot run, or bad overrides.
-        TrialFailed: the physics failed (non-finite state) or OF² gave a non-finite torque.
+
+class _Port(SimService):
+    """The sim service with an in-process port in place of the bus.
+
+    It inherits the service's loops and its ``_apply`` unchanged (``_lockstep``, the
+    interface loop ``run_lockstep``, ``_free_run``) and replaces only what touches the bus:
+    publishing a state hands it to the controller (``services.controller.core``) and keeps
+    the answer, which ``_await_command`` then returns at once; events go to a list. The
+    service's ``__init__`` (a bus, queryables, threads) is not run.
     """
-    if spec.scenario is not None or spec.timing != "lockstep":
-        raise ValueError("the in-process engine runs lockstep trials without a scenario; "
-                         "run pushes, teaching and realtime trials through the services (of2 trial)")
-    # A robot-interface profile other than the ideal one (issue 11: delays, hold) lives in the
-    # sim service's lockstep loop; until the engine runs it, such a trial is refused, not faked.
-    interface = getattr(spec, "interface", None)
-    if interface not in (None, "ideal") and not (isinstance(interface, dict) and interface.get("name") == "ideal"):
-        raise ValueError(f"the in-process engine runs the ideal robot interface only, not {interface!r}; "
-                         "run this trial through the services (of2 trial)")
-    cfg = engine_sim_config(spec, sim_overrides)
-    trial_id = trial_id or new_trial_id(spec.name())
-    # The sim service's reset and start
-    sim = BaxterSim(cfg)
-    sim.reset(np.array(list(spec.q0), dtype=float))
-    steps = int(round(float(spec.duration) / cfg.timestep))
-    # The controller service's configure and start
-    ctl = _Controller(spec)
 
-    n = robot.N_JOINTS
-    q = np.empty((steps, n))
-    qdot, effort, cmd_eff, grav, q_d = (np.empty((steps, n)) for _ in range(5))
-    t = np.empty(steps)
-    commands = np.empty((steps, n))
-    modes = np.empty(steps, dtype=int)
-    t0_ns = time.time_ns()
-    writer = None
-    stream = None
+    def __init__(self, sim: BaxterSim, trial: dict, answerer: Answerer | None, scenario: dict | None,
+                 link: InterfaceLink | None, n_states: int, writer: TrialWriter | None,
+                 progress: Callable[[float, float], None] | None):
+        self.sim, self.sim_config = sim, sim.config
+        self.trial = trial
+        self.summary = {"trial_id": trial["trial_id"], "done": False, "step": 0, "t": 0.0, "published": 0,
+                        "commands_applied": 0, "missed": 0, "late": 0, "stale": 0, "future": 0,
+                        "holding_steps": 0, "watchdog_trips": 0, "faults": [], "estop": False, "overspeed_steps": 0}
+        self._abort = _NoAbort()
+        self._estop = False
+        self._holding = False
+        self._hold_q = None
+        self._link = link
+        self._overspeed_seen = sim.firmware.overspeed_steps
+        self._t_pub = 0.0
+        self.events: list[dict] = []
+        self._scenario = None if scenario is None else Scenario(ScenarioSpec.from_dict(scenario), sim,
+                                                                self._scenario_event)
+        self._ctl = answerer
+        self._answer: dict | None = None
+        self._writer = writer
+        self._progress = progress
+        self._every = max(1, n_states // 50)
+        n = robot.N_JOINTS
+        self.t = np.empty(n_states)
+        self.q, self.qdot, self.effort, self.cmd_eff, self.grav = (np.empty((n_states, n)) for _ in range(5))
+        self.q_d = np.full((n_states, n), np.nan)
+        self.holding = np.zeros(n_states, dtype=bool)
+        self.commands = np.empty((n_states, n))
+        self.modes = np.empty(n_states, dtype=int)
+        self.contacts: list[dict] = []
+
+    # --- what the bus did ------------------------------------------------------------
+    def _publish_state(self, k: int) -> dict:
+        st = self._state_msg(k)
+        i = self.summary["published"]
+        self.summary["published"] = i + 1
+        tk = st["t"]
+        self.t[i] = tk
+        pos = np.asarray(st["position"], dtype=float)  # what the controller decodes: positions only
+        self.q[i] = pos
+        self.qdot[i], self.effort[i] = st["velocity"], st["effort"]
+        self.cmd_eff[i], self.grav[i] = st["commanded_effort"], st["gravity_model_effort"]
+        self.holding[i] = st["holding"]
+        w = self._writer
+        if w is not None:
+            w.write(wire.JOINT_STATES, st)
+        if self._scenario is not None and self._scenario.spec.contacts:
+            c = self._scenario.contact_message(k, tk, st["trial_id"])
+            if w is not None:
+                w.write(wire.CONTACTS, c)
+        self._answer = None
+        ctl = self._ctl
+        if ctl is not None:
+            try:
+                ref, cmd = ctl.command(tk, pos)
+            except Exception as exc:
+                raise TrialFailed(f"controller {ctl.kind!r} failed at state {k}: {type(exc).__name__}: {exc}; "
+                                  "the services would withhold the command and hold the arm") from None
+            if cmd is None:
+                raise TrialFailed(f"controller {ctl.kind!r} produced a non-finite command at state {k}; "
+                                  "the services would withhold it and hold the arm")
+            cmd_l = cmd.tolist()
+            self._answer = {"seq": k, "t": tk, "trial_id": st["trial_id"], "mode": ctl.mode, "names": st["names"],
+                            "command": cmd_l, "_rx": time.perf_counter()}
+            q_d = ref.q
+            self.q_d[i] = q_d
+            self.commands[i], self.modes[i] = cmd_l, ctl.mode
+            if w is not None:
+                base = {"seq": k, "t": tk, "trial_id": st["trial_id"]}
+                w.write(wire.JOINT_COMMAND, {k_: v for k_, v in self._answer.items() if k_ != "_rx"})
+                w.write(wire.TELEMETRY, {**base, **ctl.telemetry(pos, q_d, cmd_l)})
+                w.write(wire.REFERENCE, {**base, "q_d": q_d.tolist(),
+                                         "qd_d": None if ref.qd is None else ref.qd.tolist()})
+            ctl.prefetch(tk)
+        if self._progress is not None and i % self._every == 0:
+            self._progress(tk, float(self.trial["duration"]))
+        self._t_pub = time.perf_counter()
+        return st
+
+    def _await_command(self, seq: int, wait: float) -> dict | None:
+        ans = self._answer
+        return ans if ans is not None and ans["seq"] == seq else None
+
+    def _trip(self, k: int, t: float, why: str) -> None:  # the port always answers: a missing command is a bug
+        raise TrialFailed(f"in-process trial: {why} (step {k}, t = {t:.3f} s)")
+
+    def _resume(self, k: int, t: float) -> None:  # pragma: no cover - follows a trip, which raises
+        self._holding = False
+
+    def _event(self, level: str, text: str, code: str, t: float | None, data: dict | None = None) -> None:
+        ev = {"level": level, "source": "sim", "text": text, "t_wall": time.time(), "code": code,
+              "trial_id": self.trial["trial_id"], **({"t": float(t)} if t is not None else {}),
+              **({"data": data} if data else {})}
+        self.events.append(ev)
+        if self._writer is not None:
+            self._writer.write(wire.EVENTS, ev)
+
+    def _scenario_event(self, level: str, text: str, code: str, t: float, data: dict) -> None:
+        self._event(level, text, code, t, data)
+
+    def _overspeed(self) -> None:
+        fw = self.sim.firmware
+        first = self.summary["overspeed_steps"] == 0
+        self._overspeed_seen = fw.overspeed_steps
+        self.summary["overspeed_steps"] += 1
+        if first:
+            joints = [robot.JOINTS[j] for j in np.flatnonzero(fw.overspeed_peak > 1.0)]
+            self._event("warning", f"joint velocity over Baxter's limit on {', '.join(joints)}", "velocity_limit",
+                        self.sim.time, {"peak_ratio": fw.overspeed_peak.round(3).tolist()})
+
+    def loop(self) -> None:
+        """The loop the sim service's ``start`` picks (lockstep; teaching runs free)."""
+        if self._scenario is not None and self._scenario.free_running:
+            self._free_run()
+        else:
+            self._lockstep()
+        if self._scenario is not None:
+            self.summary["scenario"] = self._scenario.summary()
+        if self._link is not None:
+            self.summary.setdefault("interface", self._link.summary())
+        self.summary["done"] = True
+
+    def data(self, path: Path, trial: dict) -> TrialData:
+        n = self.summary["published"]
+        seq = np.arange(n)
+        return TrialData(path=path, namespace=NAMESPACE, seq=seq, t=self.t[:n], q=self.q[:n], qdot=self.qdot[:n],
+                         effort=self.effort[:n], commanded_effort=self.cmd_eff[:n], gravity=self.grav[:n],
+                         q_d=self.q_d[:n], holding=self.holding[:n], trial=trial, summary=dict(self.summary),
+                         events=list(self.events),
+                         commands={"seq": seq.copy(), "mode": self.modes[:n], "command": self.commands[:n]})
+
+
+def _run(*, cfg: SimConfig, q0, duration: float, interface: dict, scenario: dict | None,
+         controller: dict | None, trial_id: str, metadata: dict, model_mjcf: str | None, record: Path | None,
+         progress: Callable[[float, float], None] | None) -> tuple[_Port, float, float]:
+    """The sim service's reset and start, the controller's configure and start, the loop."""
+    sim = BaxterSim(cfg)
+    sim.reset(np.array(list(q0), dtype=float))
+    dt = cfg.timestep
+    steps = int(round(float(duration) / dt))
+    profile = InterfaceProfile.from_dict(interface)
+    link = None if profile.name == "ideal" else InterfaceLink(profile, dt, cfg.seed)
+    period = 1 if link is None else link.period
+    answerer = None
+    if controller is not None:
+        answerer = Answerer(configure(controller))
+        answerer.start()
+    trial = {"trial_id": trial_id, "timing": "lockstep", "duration": float(duration), "lockstep_timeout": 1.0,
+             "steps": steps, "interface": profile.to_dict()}
+    writer = stream = None
     if record is not None:
         record = Path(record)
         record.parent.mkdir(parents=True, exist_ok=True)
         stream = open(record, "wb")
-        writer = TrialWriter(stream, NAMESPACE, t0_ns, trial_metadata={**trial_metadata(spec, trial_id, t0_ns),
-                                                                        "engine": ENGINE},
-                             model_mjcf=view_model(spec))
-    every = max(1, steps // 50)
+        writer = TrialWriter(stream, NAMESPACE, metadata.get("t0_ns", time.time_ns()),
+                             trial_metadata={**metadata, "engine": ENGINE}, model_mjcf=model_mjcf)
+    port = _Port(sim, trial, answerer, scenario, link, (steps + period - 1) // period, writer, progress)
     wall0, cpu0 = time.perf_counter(), _cpu_s()
     try:
-        for k in range(steps):
-            st = state_message(sim.state(), k, trial_id, False)
-            tk = st["t"]
-            pos = np.asarray(st["position"], dtype=float)  # what the controller decodes: positions only
-            try:
-                ans = ctl.answer(tk, pos)
-            except ArithmeticError as exc:
-                raise TrialFailed(f"{exc} (step {k}); the services would withhold it and hold the arm") from None
-            cmd = {"seq": k, "t": tk, "trial_id": trial_id, "mode": ans[0], "names": st["names"], "command": ans[1]}
-            if writer is not None:
-                base = {"seq": k, "t": tk, "trial_id": trial_id}
-                writer.write(wire.JOINT_STATES, st)
-                writer.write(wire.JOINT_COMMAND, cmd)
-                writer.write(wire.TELEMETRY, {**base, **ans[4]})
-                writer.write(wire.REFERENCE, {**base, "q_d": ans[2].tolist(),
-                                              "qd_d": None if ans[3] is None else ans[3].tolist()})
-            sim.step(cmd["mode"], command_array(cmd))
-            t[k] = tk
-            q[k] = pos
-            qdot[k], effort[k] = st["velocity"], st["effort"]
-            cmd_eff[k], grav[k] = st["commanded_effort"], st["gravity_model_effort"]
-            q_d[k] = ans[2]
-            commands[k], modes[k] = ans[1], ans[0]
-            if progress is not None and k % every == 0:
-                progress(tk, float(spec.duration))
+        port.loop()
     except Exception as exc:
         if writer is not None:
             writer.finish({"aborted": True, "engine": ENGINE, "fault": f"{type(exc).__name__}: {exc}"})
@@ -198,72 +300,66 @@ def run_inprocess(spec: TrialSpec, *, sim_overrides: dict[str, Any] | None = Non
         raise TrialFailed(f"in-process trial failed at sim time {sim.time:.3f} s: {type(exc).__name__}: {exc}") from exc
     wall, cpu = time.perf_counter() - wall0, _cpu_s() - cpu0
     if writer is not None:
-        writer.finish({"engine": ENGINE, "sim": {"steps": steps, "published": steps, "commands_applied": steps,
+        writer.finish({"engine": ENGINE, "sim": {**{k: v for k, v in port.summary.items() if k != "faults"},
                                                  "wall_s": wall, "pid": os.getpid()}})
         stream.close()
-    seq = np.arange(steps)
-    data = TrialData(path=record or Path(f"<{ENGINE}:{trial_id}>"), namespace=NAMESPACE, seq=seq, t=t, q=q,
-                     qdot=qdot, effort=effort, commanded_effort=cmd_eff, gravity=grav, q_d=q_d,
-                     holding=np.zeros(steps, dtype=bool),
-                     commands={"seq": seq.copy(), "mode": modes, "command": commands})
+    return port, wall, cpu
+
+
+def run_inprocess(spec: TrialSpec, *, sim_overrides: dict[str, Any] | None = None, record: Path | None = None,
+                  trial_id: str | None = None, progress: Callable[[float, float], None] | None = None
+                  ) -> EngineResult:
+    """Run ``spec`` in this process; its metrics, arrays and (``record``) its MCAP.
+
+    Args:
+        spec: a lockstep trial: tracking, a pick-and-place replay (the scenario's grasps and
+            contacts), pushes; the ideal or the baxter-sdk interface. Realtime timing needs
+            the services: refused here.
+        sim_overrides: SimConfig changes beyond the spec (see :func:`engine_sim_config`).
+        record: write the trial's MCAP here (the recorder's format, Foxglove channels as
+            ``OF2_FOXGLOVE`` says).
+        trial_id: the id to stamp (default: a new one from the spec's name).
+        progress: ``progress(t_sim, duration)`` every ~2 % of the trial.
+
+    Raises:
+        ValueError: a spec this engine cannot run, or bad overrides.
+        TrialFailed: the physics failed (non-finite state) or the controller failed or gave
+            a non-finite command.
+    """
+    if spec.timing != "lockstep":
+        raise ValueError("the in-process engine runs lockstep trials; run realtime trials through the services "
+                         "(of2 trial --timing realtime)")
+    if spec.scenario is not None and ScenarioSpec.from_dict(spec.scenario).teach:
+        raise ValueError("a teaching scenario has no controller: use run_teach_inprocess")
+    cfg = engine_sim_config(spec, sim_overrides)
+    trial_id = trial_id or new_trial_id(spec.name())
+    t0_ns = time.time_ns()
+    port, wall, cpu = _run(cfg=cfg, q0=spec.q0, duration=spec.duration, interface=interface_params(spec),
+                           scenario=spec.scenario, controller=controller_configure(spec, trial_id), trial_id=trial_id,
+                           metadata=trial_metadata(spec, trial_id, t0_ns) if record is not None else {},
+                           model_mjcf=view_model(spec) if record is not None else None, record=record,
+                           progress=progress)
+    data = port.data(record or Path(f"<{ENGINE}:{trial_id}>"), {"spec": spec.to_dict(), "trial_id": trial_id,
+                                                                 "engine": ENGINE})
     return EngineResult(spec=spec, trial_id=trial_id, metrics=analysis.tracking_metrics(data), data=data,
-                        steps=steps, wall_s=wall, cpu_s=cpu, path=record, sim_config=cfg)
+                        steps=port.summary["step"], wall_s=wall, cpu_s=cpu, path=record, sim_config=cfg,
+                        extra={"summary": port.summary})
 
 
-class _Controller:
-    """The controller service's configure and per-state answer (services/controller/service.py
-    ``op_configure`` and ``_answer``), for one spec, without the bus: the same plug-in
-    (``of2.controllers``), the same reset at the first state, the same clip and reference
-    prefetch. tests/test_engine.py checks the commands against the service bit for bit."""
-
-    def __init__(self, spec: TrialSpec):
-        kind = spec.controller
-        cls = controllers.load(kind)
-        self.trajectory = from_spec(spec.trajectory_spec())
-        gains = spec.controller_params() or {}
-        if kind == "pid" and isinstance(gains, dict) and "mode" not in gains:
-            gains = {**gains, "mode": spec.pid_mode}
-        gains = controllers.validate_params(cls, gains)
-        ctx = controllers.ControllerContext(dt=control_dt(spec),
-                                            model_mjcf=nominal_model_mjcf() if cls.NEEDS_MODEL else None)
-        self.kind, self.law = kind, cls(gains, ctx)
-        self.mode = controllers.check_mode(self.law, kind)
-        self.torque = self.mode == wire.TORQUE_MODE
-        self.dt = ctx.dt
-        self.fresh = True
-        self.next_ref = None
-        self.tel_ok = False
-
-    def answer(self, t: float, q: np.ndarray):
-        """(mode, command list, q_d, qd_d, telemetry) for the state at ``t`` with positions ``q``."""
-        nxt = self.next_ref
-        ref = nxt[1] if nxt is not None and nxt[0] == t else self.trajectory.sample(t)
-        q_d = ref.q
-        if self.fresh:
-            self.law.reset(q, q_d)
-            self.fresh = False
-        cmd = self.law.step(t, q, ref)
-        if not math.isfinite(cmd.dot(cmd)) and not np.isfinite(cmd).all():
-            raise ArithmeticError(f"controller {self.kind!r} produced a non-finite command at t={t}")
-        if self.torque:
-            np.maximum(cmd, _NEG_EFFORT_LIMIT, out=cmd)
-            np.minimum(cmd, robot.EFFORT_LIMIT, out=cmd)
-        else:
-            cmd = np.clip(cmd, robot.POSITION_LOWER, robot.POSITION_UPPER)
-        cmd_l = cmd.tolist()
-        tel = self.law.telemetry()
-        if not self.tel_ok:
-            if tel.keys() <= TELEMETRY_SIGNALS:
-                self.tel_ok = True
-            else:
-                tel = {n: v for n, v in tel.items() if n in TELEMETRY_SIGNALS}
-        if "e" not in tel:
-            tel = {"e": (q_d - q).tolist(), **tel}
-        tel = {"controller": self.kind, **tel, **({"tau": cmd_l} if self.torque else {}), "mode": self.mode,
-               "command": cmd_l}
-        t_next = t + self.dt
-        try:
-            self.next_ref = (t_next, self.trajectory.sample(t_next))
-        except ValueError:
-            self.next_ref = None
-        return self.mode, cmd_l, q_d, ref.qd, tel
+def run_teach_inprocess(spec, *, record: Path | None = None, trial_id: str | None = None,
+                        progress: Callable[[float, float], None] | None = None) -> EngineResult:
+    """A teaching demonstration (:class:`of2tools.paper.teach.TeachSpec`) in this process: the
+    sim service's zero-G free run with the simulated operator, no controller (what
+    :func:`of2tools.paper.teach.run_teach` records through the services). ``metrics`` is
+    empty; ``data.events`` holds the grasp and release events."""
+    trial_id = trial_id or new_trial_id(spec.label)
+    cfg = SimConfig(**_sim_config_params({"config": {"actuator": spec.actuator, "payload_kg": 0.0,
+                                                      "seed": int(spec.seed), "pick_object": True}}))
+    t0_ns = time.time_ns()
+    meta = {"spec": spec.to_dict(), "trial_id": trial_id, "t0_ns": t0_ns, "scenario": spec.scenario}
+    port, wall, cpu = _run(cfg=cfg, q0=spec.q0, duration=spec.duration, interface={"name": "ideal"},
+                           scenario=spec.scenario, controller=None, trial_id=trial_id, metadata=meta,
+                           model_mjcf=None, record=record, progress=progress)
+    data = port.data(record or Path(f"<{ENGINE}:{trial_id}>"), meta)
+    return EngineResult(spec=spec, trial_id=trial_id, metrics={}, data=data, steps=port.summary["step"],
+                        wall_s=wall, cpu_s=cpu, path=record, sim_config=cfg, extra={"summary": port.summary})

@@ -1,12 +1,11 @@
 """Which prior moves a number most: one-at-a-time sensitivity of Table I cells, in-process.
 
-:func:`run_inprocess` runs a tracking :class:`~of2tools.trial.TrialSpec` with no bus: the
-sim's BaxterSim and the controller's law in one loop, doing per step what the services do
-between them (the state, the reference at its time, the controller's answer, the firmware
-and physics step), with the robot interface's delays and hold from
-services/sim/interface.py. For a lockstep trial it gives the services' numbers (checked to
-be identical by tests/test_sensitivity.py), ~10× faster, so dozens of variations fit in
-minutes. Recordings, Foxglove, replay: use ``of2 trial`` for those.
+:func:`run_inprocess` runs a tracking :class:`~of2tools.trial.TrialSpec` with no bus on the
+in-process trial engine (:func:`of2tools.engine.run_inprocess`: the sim service's own loops
+and the controller service's own answer, the robot interface's delays and hold included)
+and reports the metrics of this study. It gives the services' numbers exactly (checked by
+tests/test_sensitivity.py), so dozens of variations fit in minutes. Recordings, Foxglove,
+replay: use ``of2 trial`` for those (or the engine's ``record``).
 
 :func:`one_at_a_time` moves each named factor from the base spec to one alternative value
 and reports the change of Eq. (33) and (34) per cell.
@@ -17,20 +16,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable
 
-import numpy as np
+from of2 import metrics, robot
 
-from of2 import metrics, robot, wire
-from services.controller.of2_law import OF2Gains, OF2Law
-from services.controller.trajectories import from_spec
-from services.sim.actuator import SeaParams
-from services.sim.effects import EffectParams
-from services.sim.firmware import FirmwareOptions
-from services.sim.interface import InterfaceLink, InterfaceProfile
-from services.sim.physics import BaxterSim, SimConfig
-
-from .trial import TrialSpec, control_dt, interface_params, sim_config
-
-_NESTED = {"firmware": FirmwareOptions, "effects": EffectParams, "sea": SeaParams}
+from . import engine
+from .trial import TrialSpec
 
 # Factors of the one-at-a-time study: name → (what changes, TrialSpec overrides). Each is a
 # prior (services/sim/priors.py) or a documented setting moved to the other end of its range.
@@ -50,69 +39,29 @@ FACTORS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-def _sim_config(spec: TrialSpec) -> SimConfig:
-    cfg = dict(sim_config(spec))
-    for name, cls in _NESTED.items():
-        if name in cfg:
-            cfg[name] = cls(**cfg[name])
-    return SimConfig(**cfg)
-
-
 def run_inprocess(spec: TrialSpec, progress: Callable[[float], None] | None = None) -> dict[str, Any]:
     """One tracking trial without the bus; the metrics ``of2 trial --json`` reports.
 
     Returns:
         ``{"error_norm", "torque_controller", "torque_total", "samples", "diagnostics",
         "interface"}`` over the published states (what a recording holds), as
-        of2tools.analysis.tracking_metrics computes them.
+        of2tools.analysis.tracking_metrics computes them; the diagnostics at the
+        interface's state period.
 
     Raises:
-        ValueError: a spec this runner does not cover (realtime timing, a scenario,
+        ValueError: a spec this study does not cover (realtime timing, a scenario,
             non-tracking kinds).
     """
     if spec.timing != "lockstep" or spec.scenario is not None or spec.kind != "tracking":
         raise ValueError("run_inprocess covers lockstep tracking trials only; use of2 trial for the rest")
-    sim = BaxterSim(_sim_config(spec))
-    sim.reset(np.asarray(spec.q0, dtype=float))
-    traj = from_spec(spec.trajectory_spec())
-    law = OF2Law(OF2Gains.from_dict(spec.gains or {}), dt=control_dt(spec))
-    profile = InterfaceProfile.from_dict(interface_params(spec))
-    dt = sim.config.timestep
-    link = None if profile.name == "ideal" else InterfaceLink(profile, dt, sim.config.seed)
-    period = 1 if link is None else link.period
-    pid_mode = wire.RAW_POSITION_MODE if spec.pid_mode == "raw" else wire.POSITION_MODE
-    steps = int(round(spec.duration / dt))
-    n = (steps + period - 1) // period
-    e, tau_c, tau_t, t = (np.zeros((n, 7)), np.zeros((n, 7)), np.zeros((n, 7)), np.zeros(n))
-    lim = robot.EFFORT_LIMIT
-    hold = {"seq": -1, "mode": wire.POSITION_MODE, "command": sim.state().position.copy()}
-    cmd = None
-    i = 0
-    for k in range(steps):
-        if k % period == 0:
-            st = sim.state()
-            q_d = traj.sample(st.t).q
-            e[i], tau_c[i], tau_t[i], t[i] = q_d - st.position, st.commanded_effort, st.effort, st.t
-            if spec.controller == "of2":
-                command = np.clip(law.step(st.position, q_d), -lim, lim)
-                answer = {"seq": i, "mode": wire.TORQUE_MODE, "command": command}
-            else:
-                answer = {"seq": i, "mode": pid_mode,
-                          "command": np.clip(q_d, robot.POSITION_LOWER, robot.POSITION_UPPER)}
-            i += 1
-            if link is None:
-                cmd = answer
-            else:
-                link.submit(answer, k)
-        if link is not None:
-            cmd = link.due(k) or hold
-        sim.step(cmd["mode"], np.asarray(cmd["command"], dtype=float))
-        if progress is not None and k % 1000 == 0:
-            progress(k / steps)
-    diag = metrics.joint_diagnostics(e, tau_c, lim, period * dt)
-    return {"error_norm": metrics.total_error_norm(e), "torque_controller": metrics.total_abs_avg_torque(tau_c),
-            "torque_total": metrics.total_abs_avg_torque(tau_t), "samples": n, "diagnostics": diag,
-            "interface": None if link is None else link.summary()}
+    res = engine.run_inprocess(spec, progress=None if progress is None else
+                               (lambda t, duration: progress(t / duration)))
+    m, d = res.metrics, res.data
+    link = res.extra["summary"].get("interface")
+    period_s = res.sim_config.timestep * (1 if link is None else link["period_steps"])
+    diag = metrics.joint_diagnostics(d.q_d - d.q, d.commanded_effort, robot.EFFORT_LIMIT, period_s)
+    return {"error_norm": m["error_norm"], "torque_controller": m["torque_controller"],
+            "torque_total": m["torque_total"], "samples": m["samples"], "diagnostics": diag, "interface": link}
 
 
 def _merge(spec: TrialSpec, overrides: dict[str, Any]) -> TrialSpec:

@@ -27,6 +27,7 @@ from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import ControlError, ServiceUnavailable, TrialFailed
 from .health import HealthWatch
 from .local import LocalServices
+from services.sim.interface import InterfaceProfile
 from services.sim.model import build_mjcf
 
 # How long `--spawn auto/always` waits for the services it started: their start imports
@@ -65,6 +66,8 @@ class TrialSpec:
     # Issue 11: robot interface and realism switches; the defaults are the earlier twin's.
     interface: str = vocab.INTERFACE.default
     state_rate_hz: float = vocab.STATE_RATE.default  # used by interface baxter-sdk only
+    interface_latency_s: float | None = None  # baxter-sdk: state → command delay (s); None = the profile's
+    interface_jitter_s: float | None = None  # baxter-sdk: spread of that delay (s); None = the profile's
     pid_velocity: str = vocab.PID_VELOCITY.default
     velocity_filter_hz: float = vocab.VELOCITY_FILTER.default
     velocity_limits: str = vocab.VELOCITY_LIMITS.default
@@ -103,6 +106,18 @@ class TrialSpec:
                 bad(f"interface {self.interface} needs lockstep timing (its delays are simulated time)")
             if abs(1000.0 / self.state_rate_hz - round(1000.0 / self.state_rate_hz)) > 1e-9:
                 bad(f"state_rate_hz {self.state_rate_hz:g} must divide 1000 Hz (1000, 500, 250, 200, 125, 100, …)")
+        for name in ("interface_latency_s", "interface_jitter_s"):
+            v = getattr(self, name)
+            if v is not None:
+                if self.interface == "ideal":
+                    bad(f"{name} needs interface baxter-sdk (the ideal interface has no delay)")
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                    bad(f"{name} must be a number of seconds ≥ 0 (or None for the profile's), not {v!r}")
+        if self.interface != "ideal":
+            try:  # the sim's own check of the profile, here at the boundary
+                InterfaceProfile.from_dict(interface_params(self))
+            except ValueError as exc:
+                bad(str(exc))
         if self.gains is not None and not isinstance(self.gains, dict):
             bad(f"gains must be a map of the controller's parameters (`of2 controllers` lists them), "
                 f"not {self.gains!r}")
@@ -213,7 +228,12 @@ def interface_params(spec: TrialSpec) -> dict:
     """The sim's start ``interface`` map (services/sim/interface.py InterfaceProfile)."""
     if spec.interface == "ideal":
         return {"name": "ideal"}
-    return {"name": spec.interface, "state_rate_hz": float(spec.state_rate_hz)}
+    out = {"name": spec.interface, "state_rate_hz": float(spec.state_rate_hz)}
+    if spec.interface_latency_s is not None:
+        out["latency_s"] = float(spec.interface_latency_s)
+    if spec.interface_jitter_s is not None:
+        out["jitter_s"] = float(spec.interface_jitter_s)
+    return out
 
 
 def control_dt(spec: TrialSpec) -> float:
@@ -439,10 +459,15 @@ def plan_trial(spec: TrialSpec, record_name: str | None = None) -> TrialPlan:
         sim_start={"duration": spec.duration, "timing": spec.timing, "command_timeout": spec.command_timeout,
                    "interface": interface_params(spec),
                    **({"scenario": spec.scenario} if spec.scenario is not None else {})},
-        controller={"controller": spec.controller, "trial_id": trial_id, "trajectory": spec.trajectory_spec(),
-                    "gains": spec.controller_params(), "pid_mode": spec.pid_mode, "dt": control_dt(spec),
-                    # a model-based law gets the nominal model through the contract, never the sim's own
-                    **({"model": nominal_model_mjcf()} if controllers.load(spec.controller).NEEDS_MODEL else {})})
+        controller=controller_configure(spec, trial_id))
+
+
+def controller_configure(spec: TrialSpec, trial_id: str) -> dict:
+    """The controller's ``configure`` params for a spec (the services' and the in-process engine's)."""
+    return {"controller": spec.controller, "trial_id": trial_id, "trajectory": spec.trajectory_spec(),
+            "gains": spec.controller_params(), "pid_mode": spec.pid_mode, "dt": control_dt(spec),
+            # a model-based law gets the nominal model through the contract, never the sim's own
+            **({"model": nominal_model_mjcf()} if controllers.load(spec.controller).NEEDS_MODEL else {})}
 
 
 def run_trial(spec: TrialSpec, bus: Bus, *, progress: Callable[[float, float], None] | None = None,

@@ -16,12 +16,26 @@ from of2tools.trial import TrialLifecycle, TrialSpec, plan_trial
 DURATION = 0.3  # s: 300 steps, enough for OF²'s filter and the PID's rate limiter to act
 
 
+# A non-ideal trial: the SDK interface at 200 Hz with a latency and jitter of its own (the
+# seeded jitter stream must line up too), SEA hysteresis on every joint, the S1 spring.
+SDK_HYSTERESIS = {"interface": "baxter-sdk", "state_rate_hz": 200.0, "interface_latency_s": 0.006,
+                  "interface_jitter_s": 0.002, "s1_spring": True,
+                  "effects": {"sea_hysteresis": (0.8,) * 4 + (0.2,) * 3}}
+# A pick-and-place replay's scenario: the pick object on the table, a grasp (out of reach
+# from the start pose: a miss, reported) and a release, the contact stream on.
+PICK_PLACE = {"pick_object": True, "kind": "pick_place",
+              "scenario": {"contacts": True, "grasps": [{"t": 0.05, "action": "grasp"},
+                                                        {"t": 0.2, "action": "release"}]}}
+
+
 @pytest.mark.integration
-@pytest.mark.parametrize("controller", ["of2", "pid"])
-def test_inprocess_commands_equal_the_services_bit_for_bit(stack, controller, tmp_path):
+@pytest.mark.parametrize("controller,extra", [("of2", {}), ("pid", {}), ("of2", SDK_HYSTERESIS),
+                                              ("pid", SDK_HYSTERESIS), ("of2", PICK_PLACE)],
+                         ids=["of2", "pid", "of2-sdk-hysteresis", "pid-sdk-hysteresis", "of2-pick-place"])
+def test_inprocess_commands_equal_the_services_bit_for_bit(stack, controller, extra, tmp_path):
     _local, bus, _events, out = stack
     spec = TrialSpec(controller=controller, omega=2.0, payload_kg=1.0, duration=DURATION, seed=3,
-                     encoder_noise_std=1e-4)  # noise on: the seeded generator must line up too
+                     encoder_noise_std=1e-4, **extra)  # noise on: the seeded generator must line up too
     # The machine is shared and loaded: give lockstep room, so that no step waits out the
     # watchdog (a hold would be a different trial, not a difference of the engines).
     plan = plan_trial(spec)
@@ -32,7 +46,7 @@ def test_inprocess_commands_equal_the_services_bit_for_bit(stack, controller, tm
     svc = recording.read_trial(outcome.path)
     mine = run_inprocess(spec, record=tmp_path / "engine.mcap")
     eng = recording.read_trial(mine.path)
-    n = int(round(DURATION / 0.001))
+    n = int(round(DURATION * spec.state_rate_hz)) if spec.interface != "ideal" else int(round(DURATION / 0.001))
     for data in (svc, eng):
         assert data.commands["command"].shape == (n, 7)
     # bit for bit: equal as float64, no tolerance
@@ -46,6 +60,35 @@ def test_inprocess_commands_equal_the_services_bit_for_bit(stack, controller, tm
     assert eng.trial["engine"] == ENGINE
     # the commands move (a test that a zero trial would pass is no test)
     assert np.ptp(svc.commands["command"], axis=0).max() > 1e-3
+    if spec.interface != "ideal":  # the interface's delays were the sim's, drawn alike
+        hist = outcome.summary["interface"]["latency_steps_histogram"]
+        assert mine.extra["summary"]["interface"]["latency_steps_histogram"] == hist
+        assert set(hist) <= {"6", "7", "8"} and len(hist) > 1
+    if spec.scenario is not None:  # the same contact stream and the same grasp events
+        assert svc.contacts is not None and eng.contacts is not None
+        for name, arr in svc.contacts.items():
+            assert np.asarray(arr).tobytes() == np.asarray(eng.contacts[name]).tobytes(), name
+        codes = [e.get("code") for e in svc.events if e.get("source") == "sim" and e.get("code") in
+                 ("grasp", "grasp_missed", "release", "release_empty")]
+        assert codes == [e.get("code") for e in eng.events if e.get("code") in
+                         ("grasp", "grasp_missed", "release", "release_empty")]
+        assert codes == ["grasp_missed", "release_empty"]
+
+
+@pytest.mark.integration
+def test_teaching_inprocess_equals_the_services(stack, tmp_path):
+    """The zero-G demonstration (no controller, the operator pushing the hand) in-process
+    moves the arm exactly as the sim service does."""
+    from of2tools.engine import run_teach_inprocess
+    from of2tools.paper.teach import TeachSpec, run_teach
+
+    _local, bus, _events, out = stack
+    spec = TeachSpec(duration=0.4)
+    svc = recording.read_trial(run_teach(spec, bus, out_dir=out, service_check=lambda: None).path)
+    mine = run_teach_inprocess(spec)
+    assert svc.q.shape == mine.data.q.shape == (400, 7)
+    assert svc.q.tobytes() == mine.data.q.tobytes()
+    assert np.ptp(svc.q, axis=0).max() > 1e-4  # the operator moved the arm
 
 
 def test_overrides_reach_the_model_and_bad_ones_are_refused():

@@ -22,29 +22,24 @@ controller's internal signals go out on their own keys for recording.
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 
 import numpy as np
 
-from of2 import codec, controllers, robot, vocab, wire
+from of2 import codec, robot, wire
 from of2.bus import Bus
 from of2.errors import InvalidMessage
 from of2.service import Service, serve_until_stopped
 
-from .trajectories import from_spec
+from .core import Answerer, configure
 
 PID_MODES = {"position": wire.POSITION_MODE, "raw": wire.RAW_POSITION_MODE}  # vocab.PID_MODE → JointCommand mode
-# The law signals ControllerTelemetry carries (schemas/ControllerTelemetry.json); others are dropped.
-TELEMETRY_SIGNALS = frozenset(("e", "e_f", "r_f", "p", "tau_d_hat", "sgn"))
-MAX_MODEL_CHARS = 1 << 20  # a nominal model's MJCF text (≈ 10 kB for the arm)
 NAMES = list(robot.JOINT_NAMES)
 # JointStates the bus may hold for the controller before Zenoh pushes back on the sim.
 STATE_CHANNEL_CAPACITY = 256
 ANSWER_TIMES = 1 << 16
 log = logging.getLogger(__name__)
-_NEG_EFFORT_LIMIT = -robot.EFFORT_LIMIT
 
 
 class ControllerService(Service):
@@ -54,13 +49,10 @@ class ControllerService(Service):
         super().__init__(bus)
         self.kind: str | None = None
         self.law = None  # the configured controller (of2.controllers.Controller)
-        self._step = None  # its bound step method, looked up once per configure
+        self._core: Answerer | None = None  # the configured law's answers (services/controller/core.py)
         self._torque = True  # its mode is TORQUE_MODE (else a position mode)
-        self._fresh = False  # reset the law at the next state (the trial's first)
-        self._tel_ok = False  # the law's telemetry names have been checked against the schema
         self.dt = 0.001
         self.trajectory = None
-        self._next_ref = None  # (t, TrajectorySample) prepared for the next state
         self.trial_id = ""
         self.pid_mode = wire.POSITION_MODE
         self.armed = False
@@ -93,51 +85,23 @@ class ControllerService(Service):
 
     # --- control ops ------------------------------------------------------------
     def op_configure(self, params: dict) -> dict:
-        kind = params.get("controller", vocab.CONTROLLER.default)
-        cls = controllers.load(kind)  # UnknownController / ControllerError: a ValueError, answered as such
-        traj = from_spec(params.get("trajectory") or {"kind": "elbow_sine"})
-        pid_mode = vocab.PID_MODE.check(params.get("pid_mode", vocab.PID_MODE.default))
-        gains = params.get("gains") or {}
-        if kind == "pid" and isinstance(gains, dict) and "mode" not in gains:
-            gains = {**gains, "mode": pid_mode}  # the PID's mode as configure has always taken it
-        gains = controllers.validate_params(cls, gains)
-        model = params.get("model")
-        if cls.NEEDS_MODEL:
-            if not isinstance(model, str) or not 0 < len(model) <= MAX_MODEL_CHARS:
-                raise ValueError(f"controller {kind!r} needs the nominal model: pass its MJCF text "
-                                 f"(at most {MAX_MODEL_CHARS} characters) as 'model'")
-        else:
-            model = None
-        dt = params.get("dt", 0.001)
-        ctx = controllers.ControllerContext(dt=dt, model_mjcf=model)
-        try:
-            law = cls(gains, ctx)  # refused params change nothing
-            mode = controllers.check_mode(law, kind)
-        except controllers.ControllerError:
-            raise
-        except Exception as exc:  # a plug-in's own failure, answered with its name
-            raise controllers.ControllerError(f"controller {kind!r} could not be configured: "
-                                              f"{type(exc).__name__}: {exc}") from exc
+        cfg = configure(params)  # refused params change nothing (services/controller/core.py)
         with self._lock:
             self.armed = False
-            self.kind = kind
-            self.trajectory = traj
-            self._next_ref = None
-            self.law = law
-            self._step = law.step
-            self._torque = mode == wire.TORQUE_MODE
-            self.pid_mode = mode
-            self.dt = ctx.dt
-            self.trial_id = str(params.get("trial_id", ""))[:128]
-        return {"controller": kind, "gains": gains, "trajectory": traj.to_spec(),
-                "pid_mode": pid_mode, "mode": wire.MODE_NAMES[mode],
-                "reads_velocity": cls.READS_VELOCITY, "needs_model": cls.NEEDS_MODEL}
+            self.kind = cfg.kind
+            self.trajectory = cfg.trajectory
+            self.law = cfg.law
+            self._core = Answerer(cfg)
+            self._torque = cfg.mode == wire.TORQUE_MODE
+            self.pid_mode = cfg.mode
+            self.dt = cfg.dt
+            self.trial_id = cfg.trial_id
+        return cfg.reply
 
     def op_start(self, params: dict) -> dict:
         if self.kind is None:
             raise ValueError("configure the controller before start")
-        self._fresh = True  # the law is reset with the first state's q and q_d
-        self._tel_ok = False
+        self._core.start()  # the law is reset with the first state's q and q_d
         self.last_seq = -1
         self.published = 0
         self._answer_s[:] = 0.0
@@ -182,73 +146,29 @@ class ControllerService(Service):
     def _answer(self, st: dict) -> None:
         k, t = st["seq"], st["t"]
         q = np.asarray(st["position"], dtype=float)  # positions only: observer-free
-        nxt = self._next_ref
-        # The reference for this t was computed after the previous answer, off the critical
-        # path, if t is exactly the time predicted then; otherwise compute it now.
-        ref = nxt[1] if nxt is not None and nxt[0] == t else self.trajectory.sample(t)
-        q_d = ref.q
+        core = self._core
         base = {"seq": k, "t": t, "trial_id": self.trial_id}
-        if self._fresh:
-            self.law.reset(q, q_d)
-            self._fresh = False
         try:
-            cmd = self._step(t, q, ref)
-            # cmd·cmd is finite for any sane command (one dot product); only when it is not does
-            # the exact element-wise test decide.
-            if not math.isfinite(cmd.dot(cmd)) and not np.isfinite(cmd).all():
-                # Never send it: the sim's watchdog will hold the arm.
-                self.bus.event("error", f"controller {self.kind!r} produced a non-finite command at step {k}; "
-                               "command withheld", code="nonfinite_torque", t=t, trial_id=self.trial_id)
-                return
-            if self._torque:
-                # = np.clip for a finite command, in place (it is ours); out= also refuses any shape but (7,)
-                np.maximum(cmd, _NEG_EFFORT_LIMIT, out=cmd)
-                np.minimum(cmd, robot.EFFORT_LIMIT, out=cmd)
-            else:
-                if cmd.shape != (7,):
-                    raise ValueError(f"step() returned shape {cmd.shape}, not (7,)")
-                cmd = np.clip(cmd, robot.POSITION_LOWER, robot.POSITION_UPPER)
+            ref, cmd = core.command(t, q)
         except Exception as exc:  # a plug-in's failure: no command, the sim's watchdog holds the arm
             self.bus.event("error", f"controller {self.kind!r} failed at step {k}: {type(exc).__name__}: {exc}; "
                            "command withheld", code="controller_error", t=t, trial_id=self.trial_id)
+            return
+        if cmd is None:  # never send a non-finite command: the sim's watchdog will hold the arm
+            self.bus.event("error", f"controller {self.kind!r} produced a non-finite command at step {k}; "
+                           "command withheld", code="nonfinite_torque", t=t, trial_id=self.trial_id)
             return
         mode = self.pid_mode
         cmd_l = cmd.tolist()
         self._cmd_pub.put({**base, "mode": mode, "names": NAMES, "command": cmd_l})
         self._t_cmd = time.perf_counter()
         # Off the critical path from here: the sim is already stepping with the command.
-        try:
-            tel = self.law.telemetry()
-            if not self._tel_ok:  # checked on the first step: a law whose names all fit is trusted after
-                if tel.keys() <= TELEMETRY_SIGNALS:
-                    self._tel_ok = True
-                else:
-                    tel = {n: v for n, v in tel.items() if n in TELEMETRY_SIGNALS}
-        except Exception:  # a plug-in's telemetry is optional; its command has gone out already
-            tel = {}
-        if "e" not in tel:
-            tel = {"e": (q_d - q).tolist(), **tel}
-        if self._torque:
-            self._tel_pub.put({**base, "controller": self.kind, **tel, "tau": cmd_l, "mode": mode, "command": cmd_l})
-        else:
-            self._tel_pub.put({**base, "controller": self.kind, **tel, "mode": mode, "command": cmd_l})
+        q_d = ref.q
+        self._tel_pub.put({**base, **core.telemetry(q, q_d, cmd_l)})
         self.published += 1
         qd_d = ref.qd
         self._ref_pub.put({**base, "q_d": q_d.tolist(), "qd_d": None if qd_d is None else qd_d.tolist()})
-        self._prefetch(t)
-
-    def _prefetch(self, t: float) -> None:
-        """Evaluate the reference for the next state's time while the sim steps.
-
-        The sim's clock advances by ``t + dt`` in float64 (MuJoCo: ``time += timestep``),
-        so the prediction is exact; :meth:`_answer` uses it only when the state's t is
-        equal to it, bit for bit, so the result never differs from evaluating afresh.
-        """
-        t_next = t + self.dt
-        try:
-            self._next_ref = (t_next, self.trajectory.sample(t_next))
-        except ValueError:  # outside what the trajectory can say: leave it to the next answer
-            self._next_ref = None
+        core.prefetch(t)
 
 
 def main(config: None, bus: Bus) -> None:
