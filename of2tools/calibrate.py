@@ -18,11 +18,20 @@ every result names that hash. It says:
   parameters, and the fit runs PID trials only;
 * ``[predict]`` ``samples`` (Sobol points), ``interval`` (quantiles, e.g. [0.05, 0.95])
   and ``[[predict.param]]`` the priors the PID rows do not constrain, with ranges;
+  A predicted parameter may instead list ``values`` (a discrete prior, e.g. the SDK's
+  state rates, which must divide 1 kHz): the Sobol coordinate picks one of them evenly;
+* ``[pick_place]`` (optional) the pick-and-place prediction: ``replays`` per controller
+  and prediction sample (replays of one demonstration recorded in-process, zero-G with
+  the simulated operator, seed ``teach_seed``; the replays' own seeds as in ``of2 paper``),
+  ``samples`` (the first that many prediction samples also run them; default all). The
+  paper's pick-and-place torques (Eq. 34 averaged over ten replays) become a row
+  ``pick_place``;
 * ``[[criteria]]`` what decides, each with ``id``, ``kind`` and ``metric``
-  (``error_norm`` or ``torque``): ``sign`` — the share of predictions where PID − OF²
-  has the paper's sign is at least ``min_share`` in every row; ``ratio`` — the paper's
-  PID/OF² ratio lies in the predicted interval of the ratio in every row; ``contains`` —
-  the paper's OF² value lies in the predicted OF² interval in every row.
+  (``error_norm``, ``torque``, or ``pick_place_torque`` for the pick-and-place row):
+  ``sign`` — the share of predictions where PID − OF² has the paper's sign is at least
+  ``min_share`` in every row; ``ratio`` — the paper's PID/OF² ratio lies in the
+  predicted interval of the ratio in every row; ``contains`` — the paper's OF² value
+  lies in the predicted OF² interval in every row.
 
 Reading Eq. 33 at another trial length: Σᵢ‖eᵢ‖₂ grows as √N for a steady periodic error,
 so a trial of D simulated seconds is read at length T as error × √(T/D) (an
@@ -37,6 +46,7 @@ The objective is the sum of squared log-ratios of our eight PID numbers to the p
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -49,10 +59,12 @@ from typing import Any, Callable
 import numpy as np
 
 from . import params as P
-from .paper.setup import PAPER_TABLE_I, TABLE_I_CONDITIONS
+from .paper.setup import PAPER_PICK_PLACE_TORQUE, PAPER_TABLE_I, TABLE_I_CONDITIONS
 from .sweep import Param, Runner, SweepError, TrialJob
 
 KINDS = ("sign", "ratio", "contains")
+METRICS = ("error_norm", "torque", "pick_place_torque")
+PICK_PLACE_ROW = "pick_place"
 TORQUES = ("torque_controller", "torque_total")
 
 
@@ -75,8 +87,8 @@ class Criterion:
             raise PlanError(f"[[criteria]] {d.get('id')!r}: unknown key(s) {sorted(bad)}")
         c = cls(str(d.get("id", "")), d.get("kind", ""), d.get("metric", ""), float(d.get("min_share", 0.9)),
                 str(d.get("text", "")))
-        if not c.id or c.kind not in KINDS or c.metric not in ("error_norm", "torque"):
-            raise PlanError(f"[[criteria]] {d}: needs id, kind in {KINDS}, metric error_norm or torque")
+        if not c.id or c.kind not in KINDS or c.metric not in METRICS:
+            raise PlanError(f"[[criteria]] {d}: needs id, kind in {KINDS}, metric in {METRICS}")
         if not 0 < c.min_share <= 1:
             raise PlanError(f"[[criteria]] {c.id}: min_share must be in (0, 1]")
         return c
@@ -102,6 +114,9 @@ class Plan:
     criteria: tuple[Criterion, ...]
     base: dict = field(default_factory=dict)
     text: str = ""
+    pick_place_replays: int = 0  # 0: no pick-and-place prediction
+    pick_place_samples: int = 0
+    teach_seed: int = 0
 
     @property
     def sha256(self) -> str:
@@ -122,7 +137,7 @@ class Plan:
 
     @classmethod
     def from_dict(cls, d: dict, text: str = "") -> "Plan":
-        bad = set(d) - {"plan", "units", "fit", "predict", "criteria", "base"}
+        bad = set(d) - {"plan", "units", "fit", "predict", "criteria", "base", "pick_place"}
         if bad:
             raise PlanError(f"unknown table(s) {sorted(bad)}")
         pl, un, fi, pr = (d.get(k, {}) for k in ("plan", "units", "fit", "predict"))
@@ -139,9 +154,10 @@ class Plan:
             raise PlanError(f"units.torque must be one of {TORQUES}, not {torque!r}")
         fit_params = tuple(Param.from_dict(p) for p in fi.get("param", []))
         pred_params = tuple(Param.from_dict(p) for p in pr.get("param", []))
-        for p in fit_params + pred_params:
+        for p in fit_params:
             if p.values is not None:
-                raise PlanError(f"{p.name}: give low/high bounds, not values")
+                raise PlanError(f"{p.name}: a fitted parameter needs low/high bounds, not values")
+        for p in fit_params + pred_params:
             if P.resolve(p.name).field in ("controller", "gains", "omega", "payload_kg", "duration"):
                 raise PlanError(f"{p.name}: not a model parameter (the controllers, their gains and the "
                                 "paper's conditions are fixed)")
@@ -159,6 +175,18 @@ class Plan:
                    keep=int(fi.get("keep", 3)), predict_params=pred_params, samples=int(pr.get("samples", 16)),
                    interval=interval, criteria=tuple(Criterion.from_dict(c) for c in d.get("criteria", [])),
                    base=dict(d.get("base", {})), text=text)
+        pp = d.get("pick_place")
+        if pp is not None:
+            bad = set(pp) - {"replays", "samples", "teach_seed"}
+            if bad:
+                raise PlanError(f"[pick_place]: unknown key(s) {sorted(bad)}")
+            replays, n = int(pp.get("replays", 1)), int(pp.get("samples", plan.samples))
+            if not 1 <= replays <= 100 or not 1 <= n <= plan.samples:
+                raise PlanError("[pick_place]: 1 ≤ replays ≤ 100 and 1 ≤ samples ≤ predict.samples")
+            plan = dataclasses.replace(plan, pick_place_replays=replays, pick_place_samples=n,
+                                       teach_seed=int(pp.get("teach_seed", 0)))
+        if any(c.metric == "pick_place_torque" for c in plan.criteria) and not plan.pick_place_replays:
+            raise PlanError("a pick_place_torque criterion needs a [pick_place] table")
         if plan.sample_rate_hz != 1000.0:
             raise PlanError("units.sample_rate_hz: the twin samples at its 1 kHz loop; the paper states 1 kHz")
         if not (1 <= plan.keep <= plan.fit_trials) or plan.fit_trials < 1 or plan.samples < 1:
@@ -172,7 +200,21 @@ class Plan:
         return plan
 
     def trial_count(self) -> int:
-        return 4 * self.fit_trials + 8 * self.samples
+        return 4 * self.fit_trials + 8 * self.samples + 2 * self.pick_place_replays * self.pick_place_samples
+
+
+def sample_values(params: tuple[Param, ...], u: np.ndarray) -> dict[str, Any]:
+    """The parameter values of one unit-cube point ``u`` (a range: uniform or log-uniform;
+    ``values``: one of them, the unit interval split evenly)."""
+    out: dict[str, Any] = {}
+    for p, x in zip(params, u):
+        if p.values is not None:
+            out[p.name] = p.values[min(int(x * len(p.values)), len(p.values) - 1)]
+        elif p.log:
+            out[p.name] = math.exp(math.log(p.low) + x * (math.log(p.high) - math.log(p.low)))
+        else:
+            out[p.name] = p.low + x * (p.high - p.low)
+    return out
 
 
 def _jobs(plan: Plan, values: dict[str, Any], controllers: tuple[str, ...], sample: int) -> list[TrialJob]:
@@ -181,6 +223,30 @@ def _jobs(plan: Plan, values: dict[str, Any], controllers: tuple[str, ...], samp
         for c in controllers:
             spec, sim = P.apply({"duration": plan.duration, **plan.base}, {**values, "controller": c, "omega": w,
                                                                            "payload_kg": m})
+            jobs.append(TrialJob(sample=sample, values=dict(values), spec=spec, sim_overrides=sim))
+    return jobs
+
+
+def _pick_place_replays(plan: Plan, log: Callable[[str], None]) -> dict[str, list]:
+    """The replay specs per controller: one demonstration recorded in-process (zero-G, the
+    simulated operator, as ``of2 paper`` records it through the services), replayed."""
+    from .engine import run_teach_inprocess
+    from .paper.teach import TeachSpec, demo_from_data, pick_place_specs
+
+    res = run_teach_inprocess(TeachSpec(seed=plan.teach_seed))
+    demo = demo_from_data(res.data, res.trial_id, TeachSpec(seed=plan.teach_seed))
+    if demo.grasp_t is None or demo.release_t is None:
+        raise PlanError("the in-process demonstration did not grasp and release the object; "
+                        "see of2tools/paper/setup.py teach_scenario")
+    log(f"demonstration: {demo.duration:.1f} s, grasp at {demo.grasp_t:.2f} s, release at {demo.release_t:.2f} s")
+    return {c: pick_place_specs(demo, c, plan.pick_place_replays) for c in ("pid", "of2")}
+
+
+def _pick_place_jobs(plan: Plan, values: dict[str, Any], replays: dict[str, list], sample: int) -> list[TrialJob]:
+    jobs = []
+    for c, specs in replays.items():
+        for rep in specs:
+            spec, sim = P.apply({**rep.to_dict(), **plan.base}, {**values, "controller": c})
             jobs.append(TrialJob(sample=sample, values=dict(values), spec=spec, sim_overrides=sim))
     return jobs
 
@@ -201,6 +267,16 @@ def fit_length(plan: Plan, sim_errors: list[float]) -> float:
     return min(max(t, lo), hi)
 
 
+def at_rate(plan: Plan, row: dict) -> float:
+    """A row's Eq. 33 read at the paper's sample rate: a trial whose states came at another
+    rate (the SDK interface at 100 Hz has a tenth of the samples) is scaled by
+    √(D × rate / samples), the same √N reading; at 1 kHz the factor is exactly 1."""
+    err = float(row["error_norm"])
+    n = row.get("samples")
+    expected = plan.duration * plan.sample_rate_hz
+    return err if n is None or n == expected else err * math.sqrt(expected / float(n))
+
+
 def scale_error(plan: Plan, err: float, t_len: float) -> float:
     """Eq. 33 of a ``plan.duration`` s trial read at length ``t_len`` s (√N scaling)."""
     return err * math.sqrt(t_len / plan.duration)
@@ -208,11 +284,11 @@ def scale_error(plan: Plan, err: float, t_len: float) -> float:
 
 def residuals(plan: Plan, rows: list[dict]) -> tuple[dict, float, float]:
     """({(ω, m): {"error_norm": (ours, paper, log-ratio), "torque": …}}, T, objective)."""
-    errs = [float(r["error_norm"]) for r in rows]
+    errs = [at_rate(plan, r) for r in rows]
     t_len = fit_length(plan, errs)
     out, obj = {}, 0.0
-    for cond, r in zip(TABLE_I_CONDITIONS, rows):
-        e = scale_error(plan, float(r["error_norm"]), t_len)
+    for cond, r, err in zip(TABLE_I_CONDITIONS, rows, errs):
+        e = scale_error(plan, err, t_len)
         tq = _torque(plan, r)
         pe, pt = PAPER_TABLE_I[cond]["error_norm"]["pid"], PAPER_TABLE_I[cond]["torque"]["pid"]
         le, lt = math.log(e / pe), math.log(max(tq, 1e-9) / pt)
@@ -240,6 +316,7 @@ class Calibration:
     backend: str
     workers: int
     load_avg: tuple
+    torque_reading: str = "torque_controller"  # the plan's reading of the paper's Eq. 34
 
     def to_dict(self) -> dict:
         return self.__dict__.copy()
@@ -304,23 +381,29 @@ def calibrate(plan: Plan, out: Path, *, address: str | None = None, workers: int
         else:
             u = np.zeros((plan.samples, 0))
         jobs, meta = [], []
+        replays = _pick_place_replays(plan, log) if plan.pick_place_replays else {}
         for i in range(plan.samples):
             fit = kept[i % len(kept)]
-            vals = dict(fit["values"])
-            for p, x in zip(plan.predict_params, u[i]):
-                vals[p.name] = (math.exp(math.log(p.low) + x * (math.log(p.high) - math.log(p.low))) if p.log
-                                else p.low + x * (p.high - p.low))
+            vals = {**fit["values"], **sample_values(plan.predict_params, u[i])}
             meta.append({"sample": i, "fit": fit["number"], "trial_length_s": fit["trial_length_s"], "values": vals})
             jobs.extend(_jobs(plan, vals, ("pid", "of2"), i))
+            if i < plan.pick_place_samples:
+                jobs.extend(_pick_place_jobs(plan, vals, replays, i))
         rows = []
         for job, row in runner.run(jobs):
             rows.append((job, row))
             tick(1)
         backend, n_workers = runner.backend, runner.workers
-    by = {(j.sample, j.spec.controller, j.spec.omega, j.spec.payload_kg): r for j, r in rows}
+    by = {(j.sample, j.spec.controller, j.spec.omega, j.spec.payload_kg): r for j, r in rows
+          if j.spec.kind != "pick_place"}
+    pp: dict[tuple[int, str], list[dict]] = {}
+    for j, r in rows:
+        if j.spec.kind == "pick_place":
+            pp.setdefault((j.sample, j.spec.controller), []).append(r)
     failed[0] += sum(1 for _, r in rows if r["status"] != "ok")
-    failures = [{"stage": "predict", "sample": j.sample, "controller": j.spec.controller, "omega": j.spec.omega,
-                 "payload_kg": j.spec.payload_kg, "values": j.values, "error": r["error"]}
+    failures = [{"stage": "predict" if j.spec.kind != "pick_place" else "pick_place", "sample": j.sample,
+                 "controller": j.spec.controller, "omega": j.spec.omega, "payload_kg": j.spec.payload_kg,
+                 "values": j.values, "error": r["error"]}
                 for j, r in rows if r["status"] != "ok"]
     failures += [{"stage": "fit", "number": f["number"], "values": f["values"], "error": f["failed"]}
                  for f in fits if "failed" in f]
@@ -334,16 +417,27 @@ def calibrate(plan: Plan, out: Path, *, address: str | None = None, workers: int
                 if r is None or r["status"] != "ok":
                     cell = None
                     break
-                cell[c] = {"error_norm": scale_error(plan, float(r["error_norm"]), m["trial_length_s"]),
+                cell[c] = {"error_norm": scale_error(plan, at_rate(plan, r), m["trial_length_s"]),
                            "torque": _torque(plan, r)}
             pred["rows"][f"{w:g},{pm:g}"] = cell
+        if m["sample"] < plan.pick_place_samples:
+            cell = {}
+            for c in ("pid", "of2"):
+                rs = pp.get((m["sample"], c), [])
+                if len(rs) != plan.pick_place_replays or any(r["status"] != "ok" for r in rs):
+                    cell = None
+                    break
+                # the paper's number is Eq. 34 averaged over its replays: so is ours, per sample
+                cell[c] = {"torque": float(np.mean([_torque(plan, r) for r in rs]))}
+            pred["rows"][PICK_PLACE_ROW] = cell
         preds.append(pred)
     intervals = _intervals(plan, preds)
     crit = [_judge(plan, c, preds, intervals) for c in plan.criteria]
     cal = Calibration(plan=plan.name, plan_sha256=plan.sha256, fits=fits, best=kept[0], predictions=preds,
                       intervals=intervals, criteria=crit, trials=total, failed=failed[0], failures=failures,
                       wall_s=time.perf_counter() - t0, fit_wall_s=fit_wall, backend=backend, workers=n_workers,
-                      load_avg=tuple(round(x, 2) for x in __import__("os").getloadavg()))
+                      load_avg=tuple(round(x, 2) for x in __import__("os").getloadavg()),
+                      torque_reading=plan.torque)
     (out / "calibration.json").write_text(json.dumps(cal.to_dict(), indent=1, default=float))
     return cal
 
@@ -367,29 +461,39 @@ def _intervals(plan: Plan, preds: list[dict]) -> dict:
                                 "diff": _q([a - b for a, b in zip(pid, of2)], plan.interval),
                                 "ratio": _q([a / b for a, b in zip(pid, of2) if b > 0], plan.interval),
                                 "n": len(cells)}
+    if plan.pick_place_replays:
+        cells = [p["rows"][PICK_PLACE_ROW] for p in preds if p["rows"].get(PICK_PLACE_ROW)]
+        of2 = [c["of2"]["torque"] for c in cells]
+        pid = [c["pid"]["torque"] for c in cells]
+        out[PICK_PLACE_ROW] = {"torque": {"of2": _q(of2, plan.interval), "pid": _q(pid, plan.interval),
+                                          "diff": _q([a - b for a, b in zip(pid, of2)], plan.interval),
+                                          "ratio": _q([a / b for a, b in zip(pid, of2) if b > 0], plan.interval),
+                                          "n": len(cells)}}
     return out
 
 
 def _judge(plan: Plan, c: Criterion, preds: list[dict], iv: dict) -> dict:
     rows = []
-    for (w, m) in TABLE_I_CONDITIONS:
-        row = f"{w:g},{m:g}"
-        paper = PAPER_TABLE_I[(w, m)][c.metric]
+    if c.metric == "pick_place_torque":
+        table = [(PICK_PLACE_ROW, "torque", PAPER_PICK_PLACE_TORQUE)]
+    else:
+        table = [(f"{w:g},{m:g}", c.metric, PAPER_TABLE_I[(w, m)][c.metric]) for (w, m) in TABLE_I_CONDITIONS]
+    for row, metric, paper in table:
         cells = [p["rows"][row] for p in preds if p["rows"].get(row)]
         if not cells:
             rows.append({"row": row, "passed": False, "why": "no prediction"})
             continue
         if c.kind == "sign":
             want = math.copysign(1.0, paper["pid"] - paper["of2"])
-            share = float(np.mean([math.copysign(1.0, x["pid"][c.metric] - x["of2"][c.metric]) == want
+            share = float(np.mean([math.copysign(1.0, x["pid"][metric] - x["of2"][metric]) == want
                                    for x in cells]))
             rows.append({"row": row, "passed": share >= c.min_share, "share": share, "paper_sign": want})
         elif c.kind == "ratio":
-            lo, _, hi = iv[row][c.metric]["ratio"]
+            lo, _, hi = iv[row][metric]["ratio"]
             r = paper["pid"] / paper["of2"]
             rows.append({"row": row, "passed": lo <= r <= hi, "paper": r, "interval": [lo, hi]})
         else:
-            lo, _, hi = iv[row][c.metric]["of2"]
+            lo, _, hi = iv[row][metric]["of2"]
             rows.append({"row": row, "passed": lo <= paper["of2"] <= hi, "paper": paper["of2"], "interval": [lo, hi]})
     return {"id": c.id, "kind": c.kind, "metric": c.metric, "text": c.text,
             "passed": all(r["passed"] for r in rows), "rows": rows}
@@ -407,19 +511,25 @@ def plot(cal: dict, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
-    rows = [f"{w:g},{m:g}" for (w, m) in TABLE_I_CONDITIONS]
+    pick = cal["intervals"].get(PICK_PLACE_ROW)
+    fig, axes = plt.subplots(1, 2, figsize=(9.8 if pick else 9, 3.4))
+    table_rows = [f"{w:g},{m:g}" for (w, m) in TABLE_I_CONDITIONS]
     for ax, metric, label in zip(axes, ("error_norm", "torque"), ("Eq. 33 error (rad)", "Eq. 34 torque (N·m)")):
+        rows = table_rows + ([PICK_PLACE_ROW] if pick and metric == "torque" else [])
         for k, (c, colour, dx) in enumerate((("of2", "tab:blue", -0.12), ("pid", "tab:orange", 0.12))):
             for i, row in enumerate(rows):
                 q = cal["intervals"][row][metric][c]
                 if q:
                     ax.errorbar(i + dx, q[1], yerr=[[q[1] - q[0]], [q[2] - q[1]]], fmt="o", color=colour, capsize=3,
                                 label=f"{c.upper()} twin (interval)" if i == 0 else None)
-                w, m = (float(v) for v in row.split(","))
-                ax.plot(i + dx, PAPER_TABLE_I[(w, m)][metric if metric == "error_norm" else "torque"][c], "x",
-                        color=colour, ms=9, mew=2, label=f"{c.upper()} paper" if i == 0 else None)
-        ax.set_xticks(range(len(rows)), [f"ω={r.split(',')[0]}\nm={r.split(',')[1]} kg" for r in rows], fontsize=8)
+                if row == PICK_PLACE_ROW:
+                    paper = PAPER_PICK_PLACE_TORQUE[c]
+                else:
+                    w, m = (float(v) for v in row.split(","))
+                    paper = PAPER_TABLE_I[(w, m)][metric][c]
+                ax.plot(i + dx, paper, "x", color=colour, ms=9, mew=2, label=f"{c.upper()} paper" if i == 0 else None)
+        ax.set_xticks(range(len(rows)), [f"ω={r.split(',')[0]}\nm={r.split(',')[1]} kg" if r != PICK_PLACE_ROW
+                                         else "pick &\nplace" for r in rows], fontsize=8)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)

@@ -10,7 +10,15 @@ A parameter name is one of:
   ``<field>`` one of :class:`~services.sim.actuator.SeaParams` (``spring_stiffness``,
   ``motor_inertia``, ``torque_kp``, …), ``<joints>`` a comma list of joint names
   (``s0,s1``) or a group (``big`` = s0–e1, ``wrist`` = w0–w2, ``all``). The value
-  replaces the nominal of those joints; the others keep theirs.
+  replaces the nominal of those joints; the others keep theirs;
+* a physical effect of :class:`~services.sim.effects.EffectParams` (issue 11's switches):
+  ``effects.<field>[<joints>]`` for a per-joint field (``sea_hysteresis``,
+  ``sea_hysteresis_stiffness``, ``coulomb``, ``stiction``; joints as for ``sea``) or
+  ``effects.<field>`` for a scalar one (``s1_spring_share``, …). These go into the
+  TrialSpec's ``effects`` map, so the services run them too;
+* the robot interface's ``interface.state_rate_hz``, ``interface.latency_s``,
+  ``interface.jitter_s`` (TrialSpec ``state_rate_hz``, ``interface_latency_s``,
+  ``interface_jitter_s``; they need ``interface = "baxter-sdk"`` in the base).
 
 :func:`apply` turns {name: value} into a TrialSpec and the ``sim_overrides`` of
 :func:`of2tools.engine.run_inprocess`.
@@ -31,6 +39,7 @@ from typing import Any
 
 from of2.robot import JOINTS, N_JOINTS
 from services.sim.actuator import SeaParams
+from services.sim.effects import EffectParams
 
 from .trial import TrialSpec
 
@@ -44,6 +53,15 @@ SPEC_FIELDS = tuple(f.name for f in dataclasses.fields(TrialSpec))
 SIM_SCALARS = ("encoder_resolution", "gravity_comp", "rigid_armature")
 SEA_FIELDS = tuple(f.name for f in dataclasses.fields(SeaParams))
 _SEA_RE = re.compile(r"^sea\.(\w+)\[([\w,]+)\]$")
+_EFFECTS_RE = re.compile(r"^effects\.(\w+)(?:\[([\w,]+)\])?$")
+_EFFECT_DEFAULTS = EffectParams()
+EFFECT_FIELDS = tuple(f.name for f in dataclasses.fields(EffectParams) if f.name != "s1_spring")
+EFFECT_JOINT_FIELDS = tuple(n for n in EFFECT_FIELDS if isinstance(getattr(_EFFECT_DEFAULTS, n), tuple))
+# interface.<field> → the TrialSpec field that carries it
+INTERFACE_FIELDS = {"interface.state_rate_hz": "state_rate_hz", "interface.latency_s": "interface_latency_s",
+                    "interface.jitter_s": "interface_jitter_s"}
+# the priors table's names of the effects' fields (services/sim/priors.py)
+_EFFECT_PRIOR = {"sea_hysteresis": "sea.hysteresis", "sea_hysteresis_stiffness": "sea.hysteresis_stiffness"}
 
 
 @dataclass(frozen=True)
@@ -69,24 +87,40 @@ def resolve(name: str) -> Target:
         return Target(name, "spec", name)
     if name in SIM_SCALARS:
         return Target(name, "sim", name)
+    if name in INTERFACE_FIELDS:
+        return Target(name, "spec", INTERFACE_FIELDS[name])
     m = _SEA_RE.match(name)
     if m:
         fld, sel = m.groups()
         if fld not in SEA_FIELDS:
             raise ValueError(f"{name}: no SEA field {fld!r}; known: {', '.join(SEA_FIELDS)}")
-        joints: list[int] = []
-        for part in sel.split(","):
-            if part in GROUPS:
-                joints.extend(GROUPS[part])
-            elif part in JOINTS:
-                joints.append(JOINTS.index(part))
-            else:
-                raise ValueError(f"{name}: {part!r} is not a joint ({', '.join(JOINTS)}) or group "
-                                 f"({', '.join(GROUPS)})")
-        return Target(name, "sea", fld, tuple(sorted(set(joints))))
+        return Target(name, "sea", fld, _joints(name, sel))
+    m = _EFFECTS_RE.match(name)
+    if m:
+        fld, sel = m.groups()
+        if fld not in EFFECT_FIELDS:
+            raise ValueError(f"{name}: no effect {fld!r}; known: {', '.join(EFFECT_FIELDS)}")
+        if (fld in EFFECT_JOINT_FIELDS) != (sel is not None):
+            raise ValueError(f"{name}: per-joint effects ({', '.join(EFFECT_JOINT_FIELDS)}) need [<joints>], "
+                             "the others take none")
+        return Target(name, "effects", fld, _joints(name, sel) if sel else ())
     raise ValueError(f"unknown parameter {name!r}: use a TrialSpec field ({', '.join(SPEC_FIELDS)}), "
-                     f"a sim setting ({', '.join(SIM_SCALARS)}) or sea.<field>[<joints>] "
-                     f"with <field> in {', '.join(SEA_FIELDS)}")
+                     f"a sim setting ({', '.join(SIM_SCALARS)}), sea.<field>[<joints>] "
+                     f"with <field> in {', '.join(SEA_FIELDS)}, effects.<field>[<joints>] with <field> in "
+                     f"{', '.join(EFFECT_FIELDS)}, or {', '.join(INTERFACE_FIELDS)}")
+
+
+def _joints(name: str, sel: str) -> tuple[int, ...]:
+    joints: list[int] = []
+    for part in sel.split(","):
+        if part in GROUPS:
+            joints.extend(GROUPS[part])
+        elif part in JOINTS:
+            joints.append(JOINTS.index(part))
+        else:
+            raise ValueError(f"{name}: {part!r} is not a joint ({', '.join(JOINTS)}) or group "
+                             f"({', '.join(GROUPS)})")
+    return tuple(sorted(set(joints)))
 
 
 def apply(base: dict[str, Any], values: dict[str, Any]) -> tuple[TrialSpec, dict[str, Any]]:
@@ -99,6 +133,7 @@ def apply(base: dict[str, Any], values: dict[str, Any]) -> tuple[TrialSpec, dict
     spec_kw = dict(base)
     sim: dict[str, Any] = {}
     sea: dict[str, list[float]] = {}
+    effects: dict[str, Any] = dict(base.get("effects") or {})
     nominal = SeaParams()
     for name, value in values.items():
         tgt = resolve(name)
@@ -106,12 +141,22 @@ def apply(base: dict[str, Any], values: dict[str, Any]) -> tuple[TrialSpec, dict
             spec_kw[tgt.field] = _plain(value)
         elif tgt.kind == "sim":
             sim[tgt.field] = _plain(value)
+        elif tgt.kind == "effects":
+            if tgt.joints:
+                arr = list(effects.get(tgt.field, getattr(_EFFECT_DEFAULTS, tgt.field)))
+                for j in tgt.joints:
+                    arr[j] = float(value)
+                effects[tgt.field] = tuple(arr)
+            else:
+                effects[tgt.field] = float(value)
         else:
             arr = sea.setdefault(tgt.field, list(getattr(nominal, tgt.field)))
             for j in tgt.joints:
                 arr[j] = float(value)
     if sea:
         sim["sea"] = {k: tuple(v) for k, v in sea.items()}
+    if effects:
+        spec_kw["effects"] = effects
     return TrialSpec.from_dict(spec_kw), sim
 
 
@@ -130,7 +175,8 @@ def prior_range(name: str) -> tuple[float, float, float] | None:
     if table is None:
         return None
     tgt = resolve(name)
-    key = f"sea.{tgt.field}" if tgt.kind == "sea" else name
+    key = (f"sea.{tgt.field}" if tgt.kind == "sea" else
+           _EFFECT_PRIOR.get(tgt.field, f"effects.{tgt.field}") if tgt.kind == "effects" else name.split("[")[0])
     for p in table:
         if getattr(p, "name", None) == key:
             def pick(v):

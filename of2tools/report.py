@@ -1012,7 +1012,9 @@ def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
          f"`plan.lock.json`), {cal['trials']} in-process trials ({cal['failed']} failed) in "
          f"{_v(cal['wall_s'], 0)} s on {cal['backend']} ({cal['workers']} CPUs, load {cal['load_avg']}). "
          "Only PID-side parameters were fitted, to the paper's eight PID numbers; OF² keeps the paper's gains. "
-         "Eq. 33 is read at the fitted or fixed trial length T by √(T/D) scaling of the simulated D-second trial.", "",
+         "Eq. 33 is read at the fitted or fixed trial length T by √(T/D) scaling of the simulated D-second trial"
+         " (and at the paper's 1 kHz by √(1 kHz/rate) for a trial whose states came slower); the paper's Eq. 34 is "
+         f"read as our `{cal.get('torque_reading', 'torque_controller')}`.", "",
          f"Best fit: {', '.join(f'`{k}` = {_v(v, 4)}' for k, v in best['values'].items())}; "
          f"T = {_v(best['trial_length_s'], 1)} s; objective (Σ log² ratio) {_v(best['objective'], 3)}.", "",
          "| row (ω, m) | PID error twin | paper | log ratio | PID torque twin | paper | log ratio |",
@@ -1035,6 +1037,16 @@ def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
         L.append(f"| {row} | {q(iv['error_norm']['of2'])} | {_v(p['error_norm']['of2'], 1)} *paper* | "
                  f"{q(iv['torque']['of2'])} | {_v(p['torque']['of2'], 1)} *paper* | {q(iv['error_norm']['diff'])} | "
                  f"{q(iv['torque']['ratio'])} |")
+    pp = cal["intervals"].get(cb.PICK_PLACE_ROW)
+    if pp:
+        t = pp["torque"]
+        paper = setup.PAPER_PICK_PLACE_TORQUE
+        L += ["", f"Predicted pick-and-place torques (Eq. 34 averaged over each sample's replays, {t['n']} samples; "
+              "the paper averages ten replays):", "",
+              "| controller | twin | paper |", "|---|---|---|",
+              f"| OF² | {q(t['of2'])} | {_v(paper['of2'], 1)} *paper* |",
+              f"| PID | {q(t['pid'])} | {_v(paper['pid'], 1)} *paper* |",
+              f"| PID/OF² | {q(t['ratio'])} | {_v(paper['pid'] / paper['of2'], 2)} *paper* |"]
     L += ["", "Criteria (declared in the plan before the run):", ""]
     for c in cal["criteria"]:
         L.append(f"* **{c['id']}** ({c['kind']}, {c['metric']}): **{'passed' if c['passed'] else 'failed'}** — "

@@ -114,3 +114,101 @@ def test_cli_calibrate_refuses_a_bad_plan_before_running(tmp_path):
     assert not (tmp_path / "out").exists()  # nothing ran, nothing written
     ok = Plan.load(__import__("pathlib").Path(__file__).resolve().parents[1] / "examples/calibrate-pid.toml")
     assert ok.trial_length is None and ok.trial_count() == 4 * 30 + 8 * 24
+
+
+PICK = TINY.replace("""[[criteria]]
+id = "torque-sign\"""", """[[predict.param]]
+name = "interface.state_rate_hz"
+values = [100.0, 250.0, 1000.0]
+[[predict.param]]
+name = "effects.sea_hysteresis[wrist]"
+low = 0.0
+high = 0.5
+[pick_place]
+replays = 2
+samples = 1
+[base]
+interface = "baxter-sdk"
+state_rate_hz = 1000.0
+s1_spring = true
+[[criteria]]
+id = "pick-ratio"
+kind = "ratio"
+metric = "pick_place_torque"
+[[criteria]]
+id = "torque-sign\"""")
+
+
+def test_plan_with_pick_place_and_a_discrete_prior():
+    from of2tools.calibrate import sample_values
+
+    p = plan(PICK)
+    assert (p.pick_place_replays, p.pick_place_samples) == (2, 1)
+    assert p.trial_count() == 4 * 2 + 8 * 2 + 2 * 2 * 1
+    rate = next(q for q in p.predict_params if q.name == "interface.state_rate_hz")
+    # the unit interval split evenly over the listed values
+    assert [sample_values((rate,), [x])["interface.state_rate_hz"] for x in (0.0, 0.33, 0.34, 0.999, 1.0)] == \
+        [100.0, 100.0, 250.0, 1000.0, 1000.0]
+    with pytest.raises(PlanError, match="needs a \\[pick_place\\] table"):
+        plan(PICK.replace("[pick_place]\nreplays = 2\nsamples = 1\n", ""))
+    with pytest.raises(PlanError, match="samples"):
+        plan(PICK.replace("samples = 1\n[base]", "samples = 5\n[base]"))
+    with pytest.raises(PlanError, match="fitted parameter needs low/high"):
+        plan(PICK.replace('name = "speed_ratio"\nlow = 0.1\nhigh = 1.0', 'name = "speed_ratio"\nvalues = [0.3]'))
+
+
+def test_error_read_at_the_papers_rate():
+    from of2tools.calibrate import at_rate
+
+    p = plan()  # 0.2 s trials: 200 samples at 1 kHz
+    assert at_rate(p, {"error_norm": 2.0, "samples": 200}) == 2.0
+    assert at_rate(p, {"error_norm": 2.0, "samples": 20}) == pytest.approx(2.0 * math.sqrt(10.0), rel=1e-15)
+    assert at_rate(p, {"error_norm": 2.0}) == 2.0
+
+
+def test_pick_place_replays_take_the_sampled_priors_and_run(tmp_path):
+    """Replay jobs of a (short, synthetic) demonstration carry the plan's base and the sample's
+    values into the spec, keep the replay's own schedule, and run in-process."""
+    import numpy as np
+
+    from of2 import robot
+    from of2tools.calibrate import _pick_place_jobs
+    from of2tools.paper.teach import Demo, pick_place_specs
+    from of2tools.sweep import run_job
+
+    t = np.arange(300) * 0.001
+    q = np.tile(np.asarray(robot.PAPER_Q0, dtype=float), (300, 1))
+    q[:, 3] += 0.05 * np.sin(2 * t)
+    demo = Demo(path=tmp_path / "d.mcap", trial_id="d", t=t, q=q, grasp_t=0.05, release_t=0.2,
+                place_target=(0.6, -0.1), actuator="sea")
+    p = plan(PICK)
+    replays = {c: pick_place_specs(demo, c, p.pick_place_replays, tail=0.0) for c in ("pid", "of2")}
+    values = {"speed_ratio": 0.5, "interface.state_rate_hz": 250.0, "effects.sea_hysteresis[wrist]": 0.3}
+    jobs = _pick_place_jobs(p, values, replays, 0)
+    assert len(jobs) == 4 and [j.spec.controller for j in jobs] == ["pid", "pid", "of2", "of2"]
+    for j, rep in zip(jobs, replays["pid"] + replays["of2"]):
+        s = j.spec
+        assert s.kind == "pick_place" and s.scenario == rep.scenario and s.duration == rep.duration
+        assert (s.interface, s.state_rate_hz, s.s1_spring, s.speed_ratio) == ("baxter-sdk", 250.0, True, 0.5)
+        assert s.effects["sea_hysteresis"] == (0.0,) * 4 + (0.3,) * 3
+    assert len({j.spec.seed for j in jobs[:2]}) == 2  # each replay its own seed
+    row = run_job(jobs[2])
+    assert row["status"] == "ok", row["error"]
+    assert row["samples"] == 75 and row["torque_total"] > 1.0  # 0.3 s at 250 Hz; gravity is carried
+
+
+def test_pick_place_row_is_judged_against_the_papers_torques():
+    from of2tools.calibrate import PICK_PLACE_ROW, _intervals, _judge
+    from of2tools.paper.setup import PAPER_PICK_PLACE_TORQUE as PAPER
+
+    p = plan(PICK)
+    # OF² at the paper's value, PID at 0.5× and 2× the paper's: the paper's ratio lies inside
+    preds = [{"rows": {PICK_PLACE_ROW: {"of2": {"torque": PAPER["of2"]}, "pid": {"torque": PAPER["pid"] * f}}}}
+             for f in (0.5, 1.0, 2.0)]
+    iv = _intervals(p, preds)
+    assert iv[PICK_PLACE_ROW]["torque"]["n"] == 3
+    crit = next(c for c in p.criteria if c.id == "pick-ratio")
+    j = _judge(p, crit, preds, iv)
+    assert j["passed"] and j["rows"][0]["paper"] == pytest.approx(PAPER["pid"] / PAPER["of2"])
+    far = [{"rows": {PICK_PLACE_ROW: {"of2": {"torque": PAPER["pid"]}, "pid": {"torque": PAPER["pid"]}}}}]
+    assert not _judge(p, crit, far, _intervals(p, far))["passed"]

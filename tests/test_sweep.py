@@ -196,3 +196,29 @@ def _kill_leftovers(marker: str) -> None:
                 os.kill(int(proc.name), 9)
             except OSError:
                 pass
+
+
+def test_effect_and_interface_parameters_reach_the_spec_and_the_priors():
+    """Issue 11's effects and the SDK interface are sweep parameters: into the TrialSpec (so
+    the services run them too), their ranges from the sim's priors table."""
+    spec, sim = P.apply({"interface": "baxter-sdk", "effects": {"coulomb": (0.1,) * 7}},
+                        {"effects.sea_hysteresis[wrist]": 0.3, "effects.sea_hysteresis[s0]": 1.0,
+                         "effects.s1_spring_share": 0.25, "interface.latency_s": 0.005,
+                         "interface.jitter_s": 0.0, "interface.state_rate_hz": 200.0})
+    assert sim == {}
+    assert spec.effects == {"coulomb": (0.1,) * 7, "sea_hysteresis": (1.0, 0.0, 0.0, 0.0, 0.3, 0.3, 0.3),
+                            "s1_spring_share": 0.25}
+    assert (spec.state_rate_hz, spec.interface_latency_s, spec.interface_jitter_s) == (200.0, 0.005, 0.0)
+    assert P.prior_range("effects.sea_hysteresis[wrist]") == (0.0, 0.0, 0.5)
+    assert P.prior_range("effects.sea_hysteresis[big]") == (0.0, 0.0, 2.0)
+    assert P.prior_range("interface.latency_s") == (0.0046, 0.003, 0.008)
+    with pytest.raises(ValueError, match="need \\[<joints>\\]"):
+        P.resolve("effects.sea_hysteresis")
+    with pytest.raises(ValueError, match="no effect 'glue'"):
+        P.resolve("effects.glue[all]")
+    with pytest.raises(ValueError, match="needs interface baxter-sdk"):
+        P.apply({}, {"interface.latency_s": 0.005})
+    with pytest.raises(ValueError, match="latency_s"):
+        P.apply({"interface": "baxter-sdk"}, {"interface.latency_s": 0.5})  # the sim's own bound (0.1 s)
+    res = run_inprocess(spec.__class__.from_dict({**spec.to_dict(), "duration": 0.1}))
+    assert res.metrics["samples"] == 20  # 0.1 s at 200 Hz

@@ -180,16 +180,26 @@ def load_demo(path: str | Path) -> Demo:
     if not isinstance(spec, dict) or spec.get("kind") != TEACH_KIND:
         raise RecordingError(f"{path}: not a teaching demonstration (kind {spec.get('kind') if isinstance(spec, dict) else None!r}); "
                              "record one with `of2 teach --out FILE`")
+    return _demo(data, Path(path), str(data.trial.get("trial_id", "")),
+                 spec.get("scenario") or data.trial.get("scenario") or {}, str(spec.get("actuator", "sea")))
+
+
+def demo_from_data(data: recording.TrialData, trial_id: str, spec: TeachSpec) -> Demo:
+    """A demonstration from the arrays and events of a teaching run that was not read from a
+    file (the in-process engine's :func:`of2tools.engine.run_teach_inprocess`)."""
+    return _demo(data, Path(data.path), trial_id, spec.scenario, spec.actuator)
+
+
+def _demo(data: recording.TrialData, path: Path, trial_id: str, scenario: dict, actuator: str) -> Demo:
     grasp_t = release_t = None
     for ev in data.events:
         if ev.get("code") == "grasp" and grasp_t is None:
             grasp_t = float(ev["t"])
         elif ev.get("code") == "release" and grasp_t is not None and release_t is None:
             release_t = float(ev["t"])
-    scenario = ScenarioSpec.from_dict(spec.get("scenario") or data.trial.get("scenario") or {})
-    return Demo(path=Path(path), trial_id=str(data.trial.get("trial_id", "")), t=data.t - data.t[0], q=data.q,
-                grasp_t=grasp_t, release_t=release_t, place_target=scenario.place_target,
-                actuator=str(spec.get("actuator", "sea")))
+    sc = ScenarioSpec.from_dict(scenario)
+    return Demo(path=path, trial_id=trial_id, t=data.t - data.t[0], q=data.q, grasp_t=grasp_t, release_t=release_t,
+                place_target=sc.place_target, actuator=actuator)
 
 
 def pick_place_specs(demo: Demo, controller: str, replays: int, *, tail: float = setup.FULL.replay_tail,
