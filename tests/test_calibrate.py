@@ -100,6 +100,14 @@ def test_tiny_calibration_runs_and_judges(tmp_path):
         assert f"**{c['id']}**" in md and ("**passed**" in md or "**failed**" in md)
     assert "29.1 *paper*" in md.replace("29.10", "29.1")  # OF²'s ω=1 error, labelled as the paper's
     assert (tmp_path / "calibrated-twin.png").exists()
+    # a pick-and-place row (from a plan with [pick_place]) gets its table and its place in the figure
+    saved["intervals"]["pick_place"] = {"torque": {"of2": [2.0, 3.0, 4.0], "pid": [30.0, 31.0, 32.0],
+                                                   "diff": [26.0, 28.0, 30.0], "ratio": [7.5, 10.3, 16.0], "n": 5}}
+    saved["torque_reading"] = "torque_total"
+    (tmp_path / "calibration.json").write_text(json.dumps(saved))
+    md = "\n".join(calibrated_twin_section(tmp_path, tmp_path))
+    assert "| OF² | 3.00 [2.00, 4.00] | 3.3 *paper* |" in md and "| PID | 31.00 [30.00, 32.00] | 33.6 *paper* |" in md
+    assert "read as our `torque_total`" in md
 
 
 def test_cli_calibrate_refuses_a_bad_plan_before_running(tmp_path):
