@@ -69,6 +69,15 @@ RECORD = ("none", "failed", "all")
 ROWS_DIR = "rows"
 METRICS = ("error_norm", "torque_controller", "torque_total", "max_abs_error")
 RAY_START_ATTEMPTS = 3
+# A local Ray's GCS declares its raylet dead after health_check_failure_threshold missed
+# checks (Ray's default: 5 × 3 s). A sweep runs under `nice -n 15` on a shared machine, and
+# so does the raylet it starts: at load ≈ 25 on 2 cores it missed them and the node was
+# declared dead mid-calibration (docs/sweeps.md). A local Ray is given ~5 minutes instead.
+LOCAL_RAY_SYSTEM_CONFIG = {"health_check_period_ms": 5000, "health_check_timeout_ms": 30000,
+                           "health_check_failure_threshold": 60}
+# Failures of Ray itself, not of the trial: the job is run again once on a fresh Ray.
+RAY_INFRA_ERRORS = ("LocalRayletDiedError", "NodeDiedError", "RaySystemError", "WorkerCrashedError",
+                    "ObjectLostError", "OwnerDiedError")
 PER_JOINT = ("error_norm", "torque_controller", "torque_total", "rms_error")
 
 
@@ -493,6 +502,10 @@ def _ray_job(job: TrialJob, record_path: str | None) -> dict:
     return run_job(job, record_path)
 
 
+class _RayDown(Exception):
+    """Ray itself is gone for this batch."""
+
+
 def _failed_row(job: TrialJob, why: str) -> dict:
     return {"key": job.key, "sample": job.sample, "engine": ENGINE, "seed": int(job.spec.seed), "worker": "?",
             "status": "failed", "error": why[:2000], "recording": "", "wall_s": 0.0}
@@ -517,10 +530,15 @@ class Runner:
         self.backend, self.workers = "serial", 1
         self._started = False
         self._remote = None
+        self.restarts = 0  # times a local Ray was restarted after it failed mid-run
 
     def __enter__(self) -> "Runner":
         if self.n == 0:
             return self
+        self._start_ray()
+        return self
+
+    def _start_ray(self) -> None:
         import ray
 
         if not ray.is_initialized():
@@ -530,7 +548,7 @@ class Runner:
                     if self.address:
                         ray.init(address=self.address, **kw)
                     else:
-                        ray.init(num_cpus=self.n or os.cpu_count(), **kw)
+                        ray.init(num_cpus=self.n or os.cpu_count(), _system_config=LOCAL_RAY_SYSTEM_CONFIG, **kw)
                     break
                 except Exception as exc:  # Ray raises bare Exception for a node that did not start
                     ray.shutdown()
@@ -545,7 +563,6 @@ class Runner:
         self.backend = "ray-cluster" if self.address else "ray-local"
         self.workers = int(ray.cluster_resources().get("CPU", 1))
         self._remote = ray.remote(num_cpus=1, max_retries=0)(_ray_job)
-        return self
 
     def __exit__(self, *exc: object) -> None:
         if self._started:
@@ -563,16 +580,60 @@ class Runner:
             return
         import ray
 
+        retry: list[TrialJob] = []
+        for job, row, infra in self._submit(jobs, record_paths):
+            if infra and self._started:
+                retry.append(job)  # Ray failed, not the trial: once more, on a fresh Ray
+            else:
+                yield job, row
+        if retry:
+            self.restarts += 1
+            ray.shutdown()
+            self._started = False
+            self._start_ray()
+            for job, row, _infra in self._submit(retry, record_paths):
+                row["ray_retried"] = True
+                yield job, row
+
+    def _raylet_exited(self) -> bool:
+        """True when the local Ray this runner started has lost its raylet process."""
+        if not self._started or self.address:
+            return False
+        try:
+            import ray
+
+            procs = ray._private.worker.global_worker.node.all_processes.get("raylet") or []
+            return bool(procs) and procs[0].process.poll() is not None
+        except Exception:  # Ray's private layout changed: fall back on its own detection
+            return False
+
+    def _submit(self, jobs: list[TrialJob], record_paths: dict[str, str]):
+        """(job, row, Ray itself failed) as each finishes; after an infrastructure failure
+        the rest are not waited for on that Ray (they are returned as such at once)."""
+        import ray
+
         pending = {self._remote.remote(job, record_paths.get(job.key)): job for job in jobs}
+        dead = False
         while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+            ready = list(pending) if dead else ray.wait(list(pending), num_returns=1, timeout=1.0)[0]
+            if not ready and self._raylet_exited():
+                # Our own raylet is gone: Ray would only say so after its health checks give
+                # up (minutes, see LOCAL_RAY_SYSTEM_CONFIG); the lost trials go again now.
+                dead = True
+                ready = list(pending)
             for ref in ready:
                 job = pending.pop(ref)
                 try:
-                    row = ray.get(ref)
-                except Exception as exc:  # a worker that died: the trial failed, the sweep goes on
+                    if dead:
+                        raise _RayDown("the local raylet died in this batch")
+                    row = ray.get(ref, timeout=None)
+                    infra = False
+                except Exception as exc:  # a worker or node that died: the trial failed, the sweep goes on
+                    infra = isinstance(exc, _RayDown) or type(exc).__name__ in RAY_INFRA_ERRORS
+                    dead = dead or (infra and not isinstance(exc, _RayDown) and
+                                    type(exc).__name__ in ("LocalRayletDiedError", "NodeDiedError"))
                     row = _failed_row(job, f"ray: {type(exc).__name__}: {exc}")
-                yield job, row
+                yield job, row, infra
 
     def map(self, jobs: list[TrialJob]) -> list[dict]:
         """Every job's row, in the order of ``jobs``."""

@@ -222,3 +222,32 @@ def test_effect_and_interface_parameters_reach_the_spec_and_the_priors():
         P.apply({"interface": "baxter-sdk"}, {"interface.latency_s": 0.5})  # the sim's own bound (0.1 s)
     res = run_inprocess(spec.__class__.from_dict({**spec.to_dict(), "duration": 0.1}))
     assert res.metrics["samples"] == 20  # 0.1 s at 200 Hz
+
+
+@pytest.mark.slow
+def test_a_raylet_that_dies_mid_run_costs_no_trial():
+    """A local Ray whose raylet dies (as one did under load ≈ 25 mid-calibration) is
+    restarted once and the trials it lost run again: every row ok, none lost, none twice."""
+    import signal
+
+    from of2tools.sweep import Runner, TrialJob
+
+    jobs = []
+    for i in range(8):  # long enough that most are still running when the raylet goes
+        spec, sim = P.apply({"duration": 1.0}, {"seed": i})
+        jobs.append(TrialJob(i, {"seed": i}, spec, sim))
+    with Runner(None, 2) as runner:
+        import ray
+
+        raylet = ray._private.worker.global_worker.node.all_processes["raylet"][0].process.pid
+        rows = []
+        for _job, row in runner.run(jobs):
+            rows.append(row)
+            if len(rows) == 1:
+                os.kill(raylet, signal.SIGKILL)  # the raylet this runner started, nothing else
+        assert runner.restarts == 1
+    assert sorted(r["key"] for r in rows) == sorted(j.key for j in jobs)
+    assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
+    assert any(r.get("ray_retried") for r in rows)
+    serial = {j.key: run_inprocess(j.spec).metrics["error_norm"] for j in jobs}
+    assert {r["key"]: r["error_norm"] for r in rows} == serial
