@@ -548,7 +548,7 @@ class Runner:
                     if self.address:
                         ray.init(address=self.address, **kw)
                     else:
-                        ray.init(num_cpus=self.n or os.cpu_count(), _system_config=LOCAL_RAY_SYSTEM_CONFIG, **kw)
+                        ray.init(address="local", num_cpus=self.n or os.cpu_count(), _system_config=LOCAL_RAY_SYSTEM_CONFIG, **kw)
                     break
                 except Exception as exc:  # Ray raises bare Exception for a node that did not start
                     ray.shutdown()

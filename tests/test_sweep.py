@@ -224,30 +224,50 @@ def test_effect_and_interface_parameters_reach_the_spec_and_the_priors():
     assert res.metrics["samples"] == 20  # 0.1 s at 200 Hz
 
 
+RAYLET_KILL = """
+import json, os, signal
+from of2tools import params as P
+from of2tools.engine import run_inprocess
+from of2tools.sweep import Runner, TrialJob
+
+jobs = []
+for i in range(8):  # long enough that most are still running when the raylet goes
+    spec, sim = P.apply({"duration": 1.0}, {"seed": i})
+    jobs.append(TrialJob(i, {"seed": i}, spec, sim))
+with Runner(None, 2) as runner:
+    import ray
+
+    raylet = ray._private.worker.global_worker.node.all_processes["raylet"][0].process.pid
+    rows = []
+    for _job, row in runner.run(jobs):
+        rows.append(row)
+        if len(rows) == 1:
+            os.kill(raylet, signal.SIGKILL)  # the raylet this runner started, nothing else
+    restarts = runner.restarts
+serial = {j.key: run_inprocess(j.spec).metrics["error_norm"] for j in jobs}
+print("RESULT " + json.dumps({"restarts": restarts, "keys": sorted(j.key for j in jobs), "serial": serial,
+                              "rows": [{k: r.get(k) for k in ("key", "status", "error", "ray_retried", "error_norm")}
+                                       for r in rows]}))
+"""
+
+
 @pytest.mark.slow
 def test_a_raylet_that_dies_mid_run_costs_no_trial():
     """A local Ray whose raylet dies (as one did under load ≈ 25 mid-calibration) is
-    restarted once and the trials it lost run again: every row ok, none lost, none twice."""
-    import signal
+    restarted once and the trials it lost run again: every row ok, none lost, none twice.
+    In a process of its own (Ray keeps per-process state, e.g. the cluster test's token)."""
+    import json
 
-    from of2tools.sweep import Runner, TrialJob
-
-    jobs = []
-    for i in range(8):  # long enough that most are still running when the raylet goes
-        spec, sim = P.apply({"duration": 1.0}, {"seed": i})
-        jobs.append(TrialJob(i, {"seed": i}, spec, sim))
-    with Runner(None, 2) as runner:
-        import ray
-
-        raylet = ray._private.worker.global_worker.node.all_processes["raylet"][0].process.pid
-        rows = []
-        for _job, row in runner.run(jobs):
-            rows.append(row)
-            if len(rows) == 1:
-                os.kill(raylet, signal.SIGKILL)  # the raylet this runner started, nothing else
-        assert runner.restarts == 1
-    assert sorted(r["key"] for r in rows) == sorted(j.key for j in jobs)
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    env.pop("RAY_ADDRESS", None)
+    env.pop("RAY_AUTH_TOKEN_PATH", None)
+    done = subprocess.run([sys.executable, "-c", RAYLET_KILL], env=env, capture_output=True, text=True, timeout=600)
+    line = [ln for ln in done.stdout.splitlines() if ln.startswith("RESULT ")]
+    assert done.returncode == 0 and line, done.stdout[-2000:] + done.stderr[-2000:]
+    out = json.loads(line[-1][len("RESULT "):])
+    rows = out["rows"]
+    assert out["restarts"] == 1
+    assert sorted(r["key"] for r in rows) == out["keys"]
     assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
     assert any(r.get("ray_retried") for r in rows)
-    serial = {j.key: run_inprocess(j.spec).metrics["error_norm"] for j in jobs}
-    assert {r["key"]: r["error_norm"] for r in rows} == serial
+    assert {r["key"]: r["error_norm"] for r in rows} == out["serial"]
