@@ -139,6 +139,30 @@ def test_morris_knows_which_prior_cannot_matter(tmp_path):
     assert (tmp_path / "sensitivity-{}.png".format(tmp_path.name)).exists()
 
 
+def test_saltelli_gives_sobol_indices_and_knows_what_cannot_matter(tmp_path):
+    """The Sobol path (SALib Saltelli sampling and sobol.analyze): OF²'s indices for the
+    speed ratio (which only shapes the PID's commands) are exactly 0, the PID's are not."""
+    spec = SweepSpec.from_dict({"sweep": {"name": "s", "design": "saltelli", "samples": 4, "seed": 0},
+                                "base": {"duration": 0.1, "payload_kg": 0.0},
+                                "cross": {"controller": ["pid", "of2"], "omega": [2.0]},
+                                "param": [{"name": "speed_ratio", "low": 0.05, "high": 1.0},
+                                          {"name": "sea.spring_stiffness[wrist]", "low": 83.0, "high": 750.0}]},
+                               text="s")
+    assert len(spec.trials()) == 4 * (2 + 2) * 2
+    run_sweep(spec, tmp_path, workers=0)
+    res = analyse(spec, tmp_path)
+    assert res.method == "sobol"
+    of2 = res.indices["of2 error_norm ω=2 m=0"]
+    pid = res.indices["pid error_norm ω=2 m=0"]
+    assert of2["ST"]["speed_ratio"] == 0.0 and of2["S1"]["speed_ratio"] == 0.0
+    assert of2["ST"]["sea.spring_stiffness[wrist]"] > 0.0
+    assert pid["ST"]["speed_ratio"] > 0.0
+    from of2tools.report import sensitivity_section
+
+    md = "\n".join(sensitivity_section(tmp_path, tmp_path))
+    assert "## Sensitivity to the priors (sobol" in md and "total Sobol index ST" in md
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
