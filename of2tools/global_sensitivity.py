@@ -127,13 +127,19 @@ def plot(res: Sensitivity, path: Path, outputs: list[str] | None = None) -> Path
 
 
 def table_markdown(res: Sensitivity, fmt=lambda v: f"{v:.3g}") -> list[str]:
-    """Markdown lines: one row per output, one column per parameter (μ* or ST)."""
+    """Markdown lines: one row per output, one column per parameter (μ*; or ST ± its 95 %
+    confidence with S1 beside it)."""
     key = "mu_star" if res.method == "morris" else "ST"
     lines = ["| output | " + " | ".join(f"`{p}`" for p in res.params) + " | points |",
              "|---|" + "---|" * len(res.params) + "---|"]
+    def cell(o: str, p: str) -> str:
+        ix = res.indices[o]
+        if key == "ST" and "S1" in ix:  # Sobol: ST ± its bootstrap confidence, and the first-order S1
+            return f"{fmt(ix['ST'][p])} ± {fmt(ix['ST_conf'][p])} (S1 {fmt(ix['S1'][p])})"
+        return fmt(ix[key][p])
+
     for o in sorted(res.indices):
-        lines.append(f"| {o} | " + " | ".join(fmt(res.indices[o][key][p]) for p in res.params)
-                     + f" | {res.points[o]} |")
+        lines.append(f"| {o} | " + " | ".join(cell(o, p) for p in res.params) + f" | {res.points[o]} |")
     for o, why in sorted(res.skipped.items()):
         lines.append(f"| {o} | " + " | ".join("—" for _ in res.params) + f" | skipped: {why} |")
     return lines

@@ -985,7 +985,8 @@ def sensitivity_section(sweep_dir: Path, figdir: Path, rel=str) -> list[str]:
         return []
     res = sa.Sensitivity(d["method"], d["params"], d["indices"], d["points"], d["skipped"])
     fig = sa.plot(res, Path(figdir) / f"sensitivity-{Path(sweep_dir).name}.png")
-    key = "μ*" if res.method == "morris" else "total Sobol index ST"
+    key = "μ*" if res.method == "morris" else ("total Sobol index ST ± its 95 % bootstrap confidence, with the "
+                                               "first-order index S1 in brackets,")
     L = [f"## Sensitivity to the priors ({res.method}, sweep `{Path(sweep_dir).name}`)", "",
          f"Each cell is the {key} of an output (a Table I cell of one controller, or PID − OF²) for one prior, "
          "from the sweep's rows (SALib). Outputs whose design points were incomplete are listed as skipped.", ""]
