@@ -146,7 +146,8 @@ def calibrate_cmd(
         t.add_row(row, f"{v['error_norm'][0]:.1f}", f"{v['error_norm'][1]:.1f}", f"{v['torque'][0]:.1f}",
                   f"{v['torque'][1]:.1f}")
     console.print(t)
-    console.print(f"fitted: {json.dumps(cal.best['values'])}, T = {cal.best['trial_length_s']:.1f} s")
+    console.print(f"fitted: {json.dumps(cal.best['values'])}, T = {cal.best['trial_length_s']:.1f} s",
+                  markup=False)  # parameter names hold [joints], which rich would read as markup
     for c in cal.criteria:
         console.print(f"criterion {c['id']} ({c['kind']} {c['metric']}): "
                       + ("[green]passed[/]" if c["passed"] else "[red]failed[/]"))
