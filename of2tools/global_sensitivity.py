@@ -114,7 +114,7 @@ def plot(res: Sensitivity, path: Path, outputs: list[str] | None = None) -> Path
     mat = np.array([[res.indices[o][key][p] for p in res.params] for o in outs]) if outs else np.zeros((0, 0))
     if res.method == "morris" and mat.size:  # μ* in each output's own units: normalise per row
         mat = mat / np.maximum(mat.max(axis=1, keepdims=True), 1e-300)
-    fig, ax = plt.subplots(figsize=(1.2 + 1.1 * len(res.params), 0.9 + 0.28 * len(outs)))
+    fig, ax = plt.subplots(figsize=(max(6.5, 3.2 + 1.1 * len(res.params)), 0.9 + 0.28 * len(outs)))
     im = ax.imshow(mat, aspect="auto", cmap="viridis", vmin=0, vmax=1)
     ax.set_xticks(range(len(res.params)), res.params, rotation=30, ha="right", fontsize=7)
     ax.set_yticks(range(len(outs)), outs, fontsize=7)
