@@ -152,8 +152,10 @@ class NominalGravity:
     gravity model. g(q) is its bias force at zero velocity (``mj_kinematics``,
     ``mj_comPos``, ``mj_rne`` without acceleration), the torque that holds the arm still
     against gravity. It equals :class:`services.sim.firmware.GravityModel` (the same
-    URDF numbers, written out in Python) to ~1e-13 N·m and costs ~3.5 µs a call instead
-    of ~12 µs. The running model's payload never enters it.
+    URDF numbers, written out as scalar code) to ~1e-13 N·m, not bit for bit, and costs
+    ~3 µs a call (the scalar model cost ~12 µs in Python; compiled since issue 13's numba
+    kernels it costs ~1.3 µs, but switching would move OF²'s trials: docs/performance.md).
+    The running model's payload never enters it.
 
     """
 
@@ -365,7 +367,7 @@ class BaxterSim:
                                  payload_kg=cfg.payload_kg, spring_model=spring_model)
         if not cfg.firmware.gravity_payload:
             # The firmware's nominal gravity model, computed by MuJoCo on a payload-free second
-            # model (the same numbers as firmware.GravityModel, ~3.5× cheaper; docs/performance.md).
+            # model (the same numbers as firmware.GravityModel to ~1e-13 N·m; docs/performance.md).
             # With the payload in the robot's model (issue 11's switch) the firmware keeps its own.
             self.firmware.gravity_model = NominalGravity()
         self._fatal_mask = np.zeros(len(self._warnings), dtype=self._warnings.dtype)
