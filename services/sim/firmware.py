@@ -64,10 +64,10 @@ from of2.robot import (
     VELOCITY_LIMIT,
 )
 from of2 import vocab
+from of2.jit import BOOL, F64, I64, MAT, VEC, VOID, kernel
 from of2.wire import ACCEPTED_MODES, MODE_NAMES, POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
 
 from .actuator import joint_tuple
-from of2.jit import BOOL, F64, I64, MAT, VEC, VOID, kernel
 from .model import ARM_LINKS, GRAVITY, rpy_to_quat
 
 VELOCITY_GUARDS = vocab.VELOCITY_GUARD.values

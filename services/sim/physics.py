@@ -27,13 +27,13 @@ import mujoco
 import numpy as np
 
 from of2.errors import OF2Error
+from of2.jit import F64, I64, MAT, VEC, VOID, kernel, types
 from of2.robot import DEFAULT_SPEED_RATIO, ENCODER_RESOLUTION, JOINTS, N_JOINTS, POSITION_LOWER, POSITION_UPPER
 
 from .actuator import SeaParams, sea_motor_torque
 from .effects import EffectParams, JointEffects, S1Spring
 from .firmware import (VELOCITY_GUARDS, Firmware, FirmwareOptions, GravityModel, PidGains, frozen_record,
                        tuned_pid_gains)
-from of2.jit import F64, I64, MAT, VEC, VOID, kernel, types
 from .model import ACTUATORS, INTEGRATOR, LINK_NAMES, build_mjcf, payload_inertia
 
 
