@@ -20,8 +20,10 @@ one call of ~1 µs instead of ~20 numpy calls of 0.5–1.5 µs each on 7-element
   stores the machine code: in ``$NUMBA_CACHE_DIR`` if set, else in ``__pycache__`` beside
   the source when that is writable, else in ``~/.cache/numba``. A cold import compiles for
   ~3.5 s of CPU, once per source version and machine; afterwards the kernels load in
-  milliseconds. Any ``of2`` command imports them, so the services it starts find the cache
-  warm; the Docker image compiles at build time into ``NUMBA_CACHE_DIR=/opt/of2/numba-cache``
+  milliseconds (importing numba itself still costs ~0.6 s of CPU, so the CLI imports the
+  kernels only in the commands that run them: ``of2 --help``, ``status`` or ``estop`` do
+  not). The first start of sim and controller on a cold cache compiles, each its own
+  kernels, in parallel; the Docker image compiles at build time into ``NUMBA_CACHE_DIR=/opt/of2/numba-cache``
   (Dockerfile). With no writable cache location at all, the kernels are compiled without a
   cache (a warning says so) rather than the import failing.
 * **Exact argument types.** A call takes numba's fast dispatch only when every argument's

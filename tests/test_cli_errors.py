@@ -152,3 +152,19 @@ def test_status_and_estop_say_when_nothing_answers():
     ep = f"tcp/127.0.0.1:{_closed_port()}"
     refused(["status", "--connect", ep], "nothing answers", code=1)
     refused(["estop", "--connect", ep, "--timeout", "1"], "NOT confirmed", code=1)
+
+
+def test_the_cli_loads_no_compiled_kernels_until_a_command_needs_them():
+    """``of2 --help``, ``status``, ``estop``: the CLI module loads neither numba (≈ 0.6 s of CPU
+    even with a warm cache) nor the sim or the control laws; the commands that run them
+    import them when they run."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys, of2tools.cli; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'numba' or m in "
+            "('services.sim.physics', 'services.sim.firmware', 'services.controller.of2_law', 'mujoco'))[:3])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert out.stdout.strip() == "[]"

@@ -26,7 +26,6 @@ from of2.robot import JOINTS
 
 from ..options import Json, RecordingPaths, console, fail, print_json, recording_files
 from ..paper.analyze import controller_key, controller_label
-from ..report import FIG_JOINTS, joint_figure
 
 
 class ExportFormat(str, Enum):
@@ -133,6 +132,8 @@ def parse_joints(text: str | None) -> list[int]:
     """``"s1,e1,w1"`` → ``[1, 3, 5]`` (names as in :data:`of2.robot.JOINTS`, or ``right_`` names);
     ``all`` → every joint; None → the paper's s1, e1, w1."""
     if text is None:
+        from ..report import FIG_JOINTS  # here, not at the top: `of2 --help` stays quick
+
         return list(FIG_JOINTS)
     if text.strip().lower() == "all":
         return list(range(len(JOINTS)))
@@ -165,6 +166,7 @@ def plot_cmd(
 
     The same drawing as the paper report's Figures 2–5 (of2 paper), from the files alone.
     """
+    from ..report import joint_figure  # here: the figure code imports the engine (numba)
     paths = recording_files(files)
     idx = parse_joints(joints)
     target = out or paths[0].with_suffix(".png")

@@ -27,11 +27,8 @@ from of2.recording import read_trial
 from ..options import RecordingPaths, compact_table, one_recording, recording_files
 from ..options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Json, Mode, Namespace, Spawn,
                        ZConfig, console, fail, gains_for, print_json, trial_bus_config)
-from ..paper import gains, setup
+from ..paper import setup
 from ..paper.compare import COLUMNS, Prefetch, compare_files, flag_sentence, fmt
-from ..paper.run import PaperRun, planned_trials, run_all
-from ..paper.teach import TeachSpec, load_demo, pick_place_specs, run_teach
-from ..report import write_report
 from ..trial import Session
 from .trial import trial_app
 
@@ -144,6 +141,7 @@ def teach_cmd(
     guides the hand to the cube on the table, grasps it, carries it to the place spot, releases it and
     withdraws. The recording is the demonstration `of2 trial pick-place --demo` replays.
     """
+    from ..paper.teach import TeachSpec, run_teach  # here: `of2 --help` stays quick
 
     logging.basicConfig(level=logging.WARNING)
     if not out.name.endswith(".mcap"):
@@ -192,6 +190,7 @@ def pick_place_cmd(
     Reports Eq. (33), Eq. (34) both ways, contact peaks and impulses against the table and the cube, and
     whether the cube ended at the place spot, all computed from the MCAP files.
     """
+    from ..paper.teach import load_demo, pick_place_specs
 
     logging.basicConfig(level=logging.WARNING)
     try:
@@ -274,6 +273,8 @@ def gains_check_cmd(
     Y_d by inverse dynamics of the rigid nominal model, minus the gravity compensation the robot adds;
     prints the margin per joint.
     """
+    from ..paper import gains
+    from ..paper.teach import load_demo
     checks = []
     files = recording_files(files) if files else files
     try:
@@ -328,6 +329,8 @@ def paper_cmd(
     Runs experiments 1–4 (the pick-and-place replays ten times per controller), the sensitivity study and the
     gain check, and writes DIR/report.md (Table I beside the paper's, Figures 2–6) from the recordings alone.
     """
+    from ..paper.run import PaperRun, planned_trials, run_all
+    from ..report import write_report
 
 
     logging.basicConfig(level=logging.WARNING)

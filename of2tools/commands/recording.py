@@ -26,11 +26,8 @@ from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import OF2Error
 from ..options import (Connect, Json, Listen, Spawn, Mode, ZConfig, bus_config, connected_mode, console, fail,
                        one_recording, print_json, trial_bus_config)
-from of2tools import replay as rp
 from of2tools import analysis
 from ..trial import Session, TrialSpec
-from of2tools.recover import recover_file
-from of2tools.live import LiveView
 
 Recording = Annotated[Path, typer.Argument(exists=True, readable=True, callback=one_recording,
                                            help="An MCAP recording written by of2 (or a folder holding just one).")]
@@ -88,6 +85,7 @@ def replay_cmd(
 
     Without --connect, a router at tcp/127.0.0.1:7447 (`of2 up`) is used if one answers.
     """
+    from of2tools import replay as rp  # here, not at the top: `of2 --help` stays quick (numba kernels)
 
     logging.basicConfig(level=logging.WARNING)
     try:
@@ -167,6 +165,7 @@ def rerun_cmd(
 
     A realtime trial's metrics differ by scheduling; the differences are reported.
     """
+    from of2tools import replay as rp
 
     logging.basicConfig(level=logging.WARNING)
     try:
@@ -219,6 +218,7 @@ def recover_cmd(
 
     Keeps every message of every complete chunk, with schemas, channels and metadata, and says how many.
     """
+    from of2tools.recover import recover_file
 
     try:
         rep = recover_file(src, dst, overwrite=force)
@@ -258,6 +258,7 @@ def view_cmd(
 
     Without --connect, a router at tcp/127.0.0.1:7447 (`of2 up`) is used if one answers.
     """
+    from of2tools.live import LiveView
 
     logging.basicConfig(level=logging.WARNING)
     cfg = _client_config(mode, connect, listen, config, namespace)
