@@ -248,10 +248,22 @@ def test_of2_step_equals_its_matrix_form_to_rounding():
         law.step(PAPER_Q0[:6], PAPER_Q0[:6])
 
 
-def test_a_kernel_without_a_cache_location_is_compiled_uncached(caplog):
+def test_a_kernel_without_a_cache_location_is_compiled_uncached():
     namespace: dict = {}
     exec("def twice(x):\n    return 2.0 * x\n", namespace)  # no source file: numba cannot cache it
-    with caplog.at_level(logging.WARNING, logger="of2.jit"):
+    # A handler on of2.jit itself: in a whole-suite run the CLI's logging set-up (an earlier
+    # test) may stop "of2" records from propagating to the root logger that caplog watches.
+    seen: list[str] = []
+    handler = logging.Handler(logging.WARNING)
+    handler.emit = lambda record: seen.append(record.getMessage())
+    jit_log = logging.getLogger("of2.jit")
+    level, jit_log.disabled = jit_log.level, False
+    jit_log.addHandler(handler)
+    jit_log.setLevel(logging.WARNING)
+    try:
         twice = kernel(F64(F64))(namespace["twice"])
+    finally:
+        jit_log.removeHandler(handler)
+        jit_log.setLevel(level)
     assert twice(1.5) == 3.0
-    assert "without a cache" in caplog.text
+    assert any("without a cache" in m for m in seen), seen
