@@ -114,7 +114,7 @@ def plot(res: Sensitivity, path: Path, outputs: list[str] | None = None) -> Path
     mat = np.array([[res.indices[o][key][p] for p in res.params] for o in outs]) if outs else np.zeros((0, 0))
     if res.method == "morris" and mat.size:  # μ* in each output's own units: normalise per row
         mat = mat / np.maximum(mat.max(axis=1, keepdims=True), 1e-300)
-    fig, ax = plt.subplots(figsize=(1.2 + 1.1 * len(res.params), 0.9 + 0.28 * len(outs)))
+    fig, ax = plt.subplots(figsize=(max(6.5, 3.2 + 1.1 * len(res.params)), 0.9 + 0.28 * len(outs)))
     im = ax.imshow(mat, aspect="auto", cmap="viridis", vmin=0, vmax=1)
     ax.set_xticks(range(len(res.params)), res.params, rotation=30, ha="right", fontsize=7)
     ax.set_yticks(range(len(outs)), outs, fontsize=7)
@@ -127,13 +127,19 @@ def plot(res: Sensitivity, path: Path, outputs: list[str] | None = None) -> Path
 
 
 def table_markdown(res: Sensitivity, fmt=lambda v: f"{v:.3g}") -> list[str]:
-    """Markdown lines: one row per output, one column per parameter (μ* or ST)."""
+    """Markdown lines: one row per output, one column per parameter (μ*; or ST ± its 95 %
+    confidence with S1 beside it)."""
     key = "mu_star" if res.method == "morris" else "ST"
     lines = ["| output | " + " | ".join(f"`{p}`" for p in res.params) + " | points |",
              "|---|" + "---|" * len(res.params) + "---|"]
+    def cell(o: str, p: str) -> str:
+        ix = res.indices[o]
+        if key == "ST" and "S1" in ix:  # Sobol: ST ± its bootstrap confidence, and the first-order S1
+            return f"{fmt(ix['ST'][p])} ± {fmt(ix['ST_conf'][p])} (S1 {fmt(ix['S1'][p])})"
+        return fmt(ix[key][p])
+
     for o in sorted(res.indices):
-        lines.append(f"| {o} | " + " | ".join(fmt(res.indices[o][key][p]) for p in res.params)
-                     + f" | {res.points[o]} |")
+        lines.append(f"| {o} | " + " | ".join(cell(o, p) for p in res.params) + f" | {res.points[o]} |")
     for o, why in sorted(res.skipped.items()):
         lines.append(f"| {o} | " + " | ".join("—" for _ in res.params) + f" | skipped: {why} |")
     return lines

@@ -139,6 +139,30 @@ def test_morris_knows_which_prior_cannot_matter(tmp_path):
     assert (tmp_path / "sensitivity-{}.png".format(tmp_path.name)).exists()
 
 
+def test_saltelli_gives_sobol_indices_and_knows_what_cannot_matter(tmp_path):
+    """The Sobol path (SALib Saltelli sampling and sobol.analyze): OF²'s indices for the
+    speed ratio (which only shapes the PID's commands) are exactly 0, the PID's are not."""
+    spec = SweepSpec.from_dict({"sweep": {"name": "s", "design": "saltelli", "samples": 4, "seed": 0},
+                                "base": {"duration": 0.1, "payload_kg": 0.0},
+                                "cross": {"controller": ["pid", "of2"], "omega": [2.0]},
+                                "param": [{"name": "speed_ratio", "low": 0.05, "high": 1.0},
+                                          {"name": "sea.spring_stiffness[wrist]", "low": 83.0, "high": 750.0}]},
+                               text="s")
+    assert len(spec.trials()) == 4 * (2 + 2) * 2
+    run_sweep(spec, tmp_path, workers=0)
+    res = analyse(spec, tmp_path)
+    assert res.method == "sobol"
+    of2 = res.indices["of2 error_norm ω=2 m=0"]
+    pid = res.indices["pid error_norm ω=2 m=0"]
+    assert of2["ST"]["speed_ratio"] == 0.0 and of2["S1"]["speed_ratio"] == 0.0
+    assert of2["ST"]["sea.spring_stiffness[wrist]"] > 0.0
+    assert pid["ST"]["speed_ratio"] > 0.0
+    from of2tools.report import sensitivity_section
+
+    md = "\n".join(sensitivity_section(tmp_path, tmp_path))
+    assert "## Sensitivity to the priors (sobol" in md and "total Sobol index ST" in md
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -196,3 +220,78 @@ def _kill_leftovers(marker: str) -> None:
                 os.kill(int(proc.name), 9)
             except OSError:
                 pass
+
+
+def test_effect_and_interface_parameters_reach_the_spec_and_the_priors():
+    """Issue 11's effects and the SDK interface are sweep parameters: into the TrialSpec (so
+    the services run them too), their ranges from the sim's priors table."""
+    spec, sim = P.apply({"interface": "baxter-sdk", "effects": {"coulomb": (0.1,) * 7}},
+                        {"effects.sea_hysteresis[wrist]": 0.3, "effects.sea_hysteresis[s0]": 1.0,
+                         "effects.s1_spring_share": 0.25, "interface.latency_s": 0.005,
+                         "interface.jitter_s": 0.0, "interface.state_rate_hz": 200.0})
+    assert sim == {}
+    assert spec.effects == {"coulomb": (0.1,) * 7, "sea_hysteresis": (1.0, 0.0, 0.0, 0.0, 0.3, 0.3, 0.3),
+                            "s1_spring_share": 0.25}
+    assert (spec.state_rate_hz, spec.interface_latency_s, spec.interface_jitter_s) == (200.0, 0.005, 0.0)
+    assert P.prior_range("effects.sea_hysteresis[wrist]") == (0.0, 0.0, 0.5)
+    assert P.prior_range("effects.sea_hysteresis[big]") == (0.0, 0.0, 2.0)
+    assert P.prior_range("interface.latency_s") == (0.0046, 0.003, 0.008)
+    with pytest.raises(ValueError, match="need \\[<joints>\\]"):
+        P.resolve("effects.sea_hysteresis")
+    with pytest.raises(ValueError, match="no effect 'glue'"):
+        P.resolve("effects.glue[all]")
+    with pytest.raises(ValueError, match="needs interface baxter-sdk"):
+        P.apply({}, {"interface.latency_s": 0.005})
+    with pytest.raises(ValueError, match="latency_s"):
+        P.apply({"interface": "baxter-sdk"}, {"interface.latency_s": 0.5})  # the sim's own bound (0.1 s)
+    res = run_inprocess(spec.__class__.from_dict({**spec.to_dict(), "duration": 0.1}))
+    assert res.metrics["samples"] == 20  # 0.1 s at 200 Hz
+
+
+RAYLET_KILL = """
+import json, os, signal
+from of2tools import params as P
+from of2tools.engine import run_inprocess
+from of2tools.sweep import Runner, TrialJob
+
+jobs = []
+for i in range(8):  # long enough that most are still running when the raylet goes
+    spec, sim = P.apply({"duration": 1.0}, {"seed": i})
+    jobs.append(TrialJob(i, {"seed": i}, spec, sim))
+with Runner(None, 2) as runner:
+    import ray
+
+    raylet = ray._private.worker.global_worker.node.all_processes["raylet"][0].process.pid
+    rows = []
+    for _job, row in runner.run(jobs):
+        rows.append(row)
+        if len(rows) == 1:
+            os.kill(raylet, signal.SIGKILL)  # the raylet this runner started, nothing else
+    restarts = runner.restarts
+serial = {j.key: run_inprocess(j.spec).metrics["error_norm"] for j in jobs}
+print("RESULT " + json.dumps({"restarts": restarts, "keys": sorted(j.key for j in jobs), "serial": serial,
+                              "rows": [{k: r.get(k) for k in ("key", "status", "error", "ray_retried", "error_norm")}
+                                       for r in rows]}))
+"""
+
+
+@pytest.mark.slow
+def test_a_raylet_that_dies_mid_run_costs_no_trial():
+    """A local Ray whose raylet dies (as one did under load ≈ 25 mid-calibration) is
+    restarted once and the trials it lost run again: every row ok, none lost, none twice.
+    In a process of its own (Ray keeps per-process state, e.g. the cluster test's token)."""
+    import json
+
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    env.pop("RAY_ADDRESS", None)
+    env.pop("RAY_AUTH_TOKEN_PATH", None)
+    done = subprocess.run([sys.executable, "-c", RAYLET_KILL], env=env, capture_output=True, text=True, timeout=600)
+    line = [ln for ln in done.stdout.splitlines() if ln.startswith("RESULT ")]
+    assert done.returncode == 0 and line, done.stdout[-2000:] + done.stderr[-2000:]
+    out = json.loads(line[-1][len("RESULT "):])
+    rows = out["rows"]
+    assert out["restarts"] == 1
+    assert sorted(r["key"] for r in rows) == out["keys"]
+    assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
+    assert any(r.get("ray_retried") for r in rows)
+    assert {r["key"]: r["error_norm"] for r in rows} == out["serial"]
