@@ -110,30 +110,7 @@ def sea_motor_torque(tau_des, k_s, k_p, k_d, deflection, deflection_rate):
     """The torque-loop law τ_m = τ_des + K_p (τ_des − k_s δ) − K_d δ̇ (N·m).
 
     Plain arithmetic, so it applies to floats or to (7,) arrays alike; the sim compiles it
-    for one joint inside its step kernel (services/sim/physics.py), :class:`SeaTorqueLoop`
-    applies it to arrays. τ_des (N·m), k_s (N·m/rad), K_p (1), K_d (N·m·s/rad), δ (rad), δ̇ (rad/s).
+    for one joint inside its step kernel (services/sim/physics.py). τ_des (N·m), k_s (N·m/rad),
+    K_p (1), K_d (N·m·s/rad), δ (rad), δ̇ (rad/s).
     """
     return tau_des + k_p * (tau_des - k_s * deflection) - k_d * deflection_rate
-
-
-class SeaTorqueLoop:
-    """Motor torque that makes the spring deliver a desired joint torque.
-
-    τ_m = τ_des + K_p (τ_des − k_s δ) − K_d δ̇, with δ = θ − q the measured spring
-    deflection (motor angle minus link angle, rad) and δ̇ its rate (rad/s). Steady state
-    with the link held: k_s δ = τ_des. Stateless; arrays of shape (7,).
-    """
-
-    def __init__(self, params: SeaParams):
-        p = params.as_arrays()
-        self._k = p["spring_stiffness"]
-        self._kp = p["torque_kp"]
-        self._kd = p["torque_kd"]
-
-    def spring_torque(self, deflection: np.ndarray) -> np.ndarray:
-        """Spring torque measured from deflection, k_s δ (N·m), shape (7,)."""
-        return self._k * deflection
-
-    def step(self, tau_des: np.ndarray, deflection: np.ndarray, deflection_rate: np.ndarray) -> np.ndarray:
-        """Motor torque (N·m, shape (7,)) for desired joint torque ``tau_des`` (N·m)."""
-        return sea_motor_torque(tau_des, self._k, self._kp, self._kd, deflection, deflection_rate)
