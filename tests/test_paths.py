@@ -16,7 +16,7 @@ from of2tools import trial as trial_mod
 from of2tools.trial import TrialLifecycle, TrialPlan, TrialSpec, run_trial
 
 from .independent import raw_messages
-from .kit import read_recording, unique_ns
+from .kit import read_recording, unique_ns, wait_for
 from .messages import joint_state
 
 pytestmark = pytest.mark.integration
@@ -120,7 +120,9 @@ def test_route_probe_refusals_and_the_timeout(stack, monkeypatch):
         with pytest.raises(ControlError, match="probe must be a string"):
             bus.request("sim", "status", {"probe": bad})
     bus.request("controller", "status", {"probe": "hello-probe"})
-    assert any(e["data"]["probe"] == "hello-probe" for e in events.wait_code(wire.ROUTE_PROBE, 5.0, "controller"))
+    # the stack's event log also holds the earlier trials' probes: wait for this token
+    assert wait_for(lambda: any(e["data"]["probe"] == "hello-probe"
+                                for e in events.with_code(wire.ROUTE_PROBE, "controller")), 5.0)
     assert bus.request("recorder", "status", {})["probes"] == {}
     monkeypatch.setattr(trial_mod, "ROUTE_TIMEOUT_S", 0.3)
     plan = TrialPlan(trial_id="no-recording-open", record_name="unused.mcap", t0_ns=0, metadata={},
