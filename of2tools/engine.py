@@ -231,16 +231,6 @@ class _Port(SimService):
     def _scenario_event(self, level: str, text: str, code: str, t: float, data: dict) -> None:
         self._event(level, text, code, t, data)
 
-    def _overspeed(self) -> None:
-        fw = self.sim.firmware
-        first = self.summary["overspeed_steps"] == 0
-        self._overspeed_seen = fw.overspeed_steps
-        self.summary["overspeed_steps"] += 1
-        if first:
-            joints = [robot.JOINTS[j] for j in np.flatnonzero(fw.overspeed_peak > 1.0)]
-            self._event("warning", f"joint velocity over Baxter's limit on {', '.join(joints)}", "velocity_limit",
-                        self.sim.time, {"peak_ratio": fw.overspeed_peak.round(3).tolist()})
-
     def loop(self) -> None:
         """The loop the sim service's ``start`` picks (lockstep; teaching runs free)."""
         if self._scenario is not None and self._scenario.free_running:

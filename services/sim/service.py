@@ -366,10 +366,10 @@ class SimService(Service):
         self.summary["overspeed_steps"] += 1
         if first:
             joints = [robot.JOINTS[j] for j in np.flatnonzero(fw.overspeed_peak > 1.0)]
-            self.bus.event("warning", f"joint velocity over Baxter's limit on {', '.join(joints)} "
-                           f"(firmware velocity_guard={fw.velocity_guard}); further steps are only counted",
-                           code="velocity_limit", t=self.sim.time, trial_id=self.trial["trial_id"],
-                           data={"peak_ratio": fw.overspeed_peak.round(3).tolist()})
+            # through _scenario_event: the in-process engine (of2tools/engine.py) records it instead
+            self._scenario_event("warning", f"joint velocity over Baxter's limit on {', '.join(joints)} "
+                                 f"(firmware velocity_guard={fw.velocity_guard}); further steps are only counted",
+                                 "velocity_limit", self.sim.time, {"peak_ratio": fw.overspeed_peak.round(3).tolist()})
 
     def _run_trial(self, loop) -> None:
         self._holding = False
