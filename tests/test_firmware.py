@@ -342,3 +342,168 @@ def test_set_speed_ratio_accepts_both_ends():
     assert fw.speed_ratio == 0.0
     fw.set_speed_ratio(1.0)
     assert fw.speed_ratio == 1.0
+
+
+# ----------------------------------------------------------------------------- mutation-review cases
+# Known answers for the boundaries the mutation run of services/sim/firmware.py found
+# untested (docs/testing.md, "Surviving mutants, reviewed"). Each number below is a hand
+# computation from the documented law, not a recorded output.
+
+
+def _one_joint(j: int, value: float, base: np.ndarray | None = None) -> np.ndarray:
+    v = np.zeros(7) if base is None else base.copy()
+    v[j] += value
+    return v
+
+
+def test_the_integral_stops_at_exact_saturation_along_the_error():
+    """|P·e| equal to the effort limit is saturated (``>=``): e1, P = 200, e = 0.25 rad gives
+    P·e = 50.0 N·m exactly (both binary-exact), so nothing is integrated; the next tick at
+    e = 0 therefore has no integral torque. Just below the limit (e = 0.249) the tick
+    integrates e·dt and the next tick shows I·e·dt = 100 · 0.249 · 0.001 N·m."""
+    gains = PidGains(p=(200.0,) * 7, i=(100.0,) * 7, d=(0.0,) * 7)
+    q = np.zeros(7)  # inside every joint's limits, so a command of ±0.25 rad is not clipped
+    assert POSITION_UPPER[E1] > 0.25
+    for e, held_integral in ((0.25, 0.0), (0.249, 0.249 * DT)):
+        fw = Firmware(gains, gravity_comp=False)
+        fw.reset(q)
+        out = fw.step(RAW_POSITION_MODE, _one_joint(E1, e), q, ZERO)
+        assert out.commanded_effort[E1] == pytest.approx(min(200.0 * e + 100.0 * held_integral, 50.0), rel=1e-12)
+        out = fw.step(RAW_POSITION_MODE, q, q, ZERO)  # e = 0: only the stored integral acts
+        assert out.commanded_effort[E1] == pytest.approx(100.0 * held_integral, rel=1e-12, abs=0.0)
+
+
+def test_the_integral_stops_when_saturated_by_a_small_error():
+    """Saturation along the error stops the integration whatever the size of u·e: with
+    P = 1e6 N·m/rad an error of 1e-4 rad saturates (P·e = 100 ≥ 50) while u·e = 0.01 < 1."""
+    gains = PidGains(p=(1e6,) * 7, i=(100.0,) * 7, d=(0.0,) * 7)
+    q = np.zeros(7)
+    fw = Firmware(gains, gravity_comp=False)
+    fw.reset(q)
+    for _ in range(10):
+        out = fw.step(RAW_POSITION_MODE, _one_joint(E1, 1e-4), q, ZERO)
+    assert out.commanded_effort[E1] == EFFORT_LIMIT[E1]
+    out = fw.step(RAW_POSITION_MODE, q, q, ZERO)
+    assert out.commanded_effort[E1] == 0.0  # no integral was stored
+
+
+def test_the_integral_of_a_joint_with_a_small_integral_gain_accumulates():
+    """0 < I ≤ 1 (the factory s0, w1, w2 have 0.01 and 0.1) still integrates: P = D = 0,
+    I = 0.5, e = 0.02 rad: after k ticks u = I·k·e·dt (bound i_limit/I = 50–100 rad·s, far)."""
+    gains = PidGains(p=(0.0,) * 7, i=(0.5,) * 7, d=(0.0,) * 7)
+    fw = Firmware(gains, gravity_comp=False)
+    fw.reset(Q0)
+    for _ in range(40):
+        out = fw.step(RAW_POSITION_MODE, Q0 + 0.02, Q0, ZERO)
+    np.testing.assert_allclose(out.commanded_effort, 0.5 * 40 * 0.02 * DT, rtol=1e-9)
+
+
+def test_position_mode_feeds_the_limiter_rate_to_the_derivative_only_with_the_switch():
+    """One position tick toward a far command: the setpoint moves by s = ratio·v·dt, so
+    e = s (q at the old setpoint). u = P·s + I·s·dt + D·(s/dt − q̇) with the feed-forward,
+    u = P·s + I·s·dt − D·q̇ without it (the rate term is 0, not some other constant)."""
+    qd = np.array([0.1, -0.2, 0.05, 0.3, -0.4, 0.2, 0.0])
+    p, i, d = (np.array(v) for v in (GAINS.p, GAINS.i, GAINS.d))
+    for feedforward in (True, False):
+        fw = _fw(options=FirmwareOptions(limiter_feedforward=feedforward))
+        far = np.clip(Q0 + 1.0, None, POSITION_UPPER - 1e-3)
+        out = fw.step(POSITION_MODE, far, Q0, qd)
+        s = fw.speed_ratio * VELOCITY_LIMIT * DT
+        np.testing.assert_allclose(out.setpoint, Q0 + s, rtol=0, atol=1e-15)
+        rate = s / DT if feedforward else 0.0
+        np.testing.assert_allclose(out.commanded_effort, p * s + i * s * DT + d * (rate - qd), rtol=1e-9, atol=1e-12)
+
+
+def test_the_return_from_torque_mode_starts_with_no_integral():
+    """Bumpless entry: the first position tick after torque mode holds the measured angles
+    with a cleared integral, so its torque is the PID's of one limited step from q."""
+    fw = _fw()
+    for _ in range(20):
+        fw.step(RAW_POSITION_MODE, Q0 + 0.01, Q0, ZERO)  # an integral stored
+    fw.step(TORQUE_MODE, ZERO, Q0, ZERO)
+    out = fw.step(RAW_POSITION_MODE, Q0 + 0.001, Q0, ZERO)
+    p, i = np.array(GAINS.p), np.array(GAINS.i)
+    np.testing.assert_allclose(out.commanded_effort, (p + i * DT) * 0.001, rtol=1e-9)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_the_damp_guard_drops_even_a_small_push_along_the_motion(sign):
+    """Any torque along the motion of an overspeeding joint is dropped, however small:
+    0.5 N·m along e1 at 2 rad/s leaves the brake alone, −sign·(50/1.5)·0.5 N·m."""
+    fw = _fw(velocity_guard="damp")
+    out = fw.step(TORQUE_MODE, _one_joint(E1, sign * 0.5), Q0, _overspeed(sign * 2.0))
+    assert out.commanded_effort[E1] == pytest.approx(-sign * (EFFORT_LIMIT[E1] / VELOCITY_LIMIT[E1]) * 0.5,
+                                                     rel=1e-12)
+
+
+def _alpha(hz: float) -> float:
+    return 1.0 - math.exp(-2.0 * math.pi * hz * DT)
+
+
+@pytest.mark.parametrize("hz", [50.0, 20.0])
+def test_the_encoder_velocity_filter_by_hand(hz):
+    """pid_velocity="encoder": v ← v + α (Δq/dt − v), α = 1 − exp(−2π f dt), starting at
+    rest on the first tick after a reset (no difference yet). A ramp of δ a tick from
+    the second tick on gives v_k = (δ/dt)·(1 − (1 − α)^k) after k differences, and in raw
+    position mode at e = 0 the PID's torque is −D·v."""
+    fw = Firmware(GAINS, gravity_comp=False, options=FirmwareOptions(pid_velocity="encoder", velocity_filter_hz=hz))
+    fw.reset(Q0 + 0.3)  # a stale previous sample must not count
+    fw.step(RAW_POSITION_MODE, Q0 + 0.3, Q0 + 0.3, ZERO)
+    fw.reset(Q0)
+    out = fw.step(RAW_POSITION_MODE, Q0, Q0, ZERO)
+    np.testing.assert_array_equal(fw.velocity_estimate, ZERO)
+    np.testing.assert_array_equal(out.commanded_effort, ZERO)
+    a, delta = _alpha(hz), -0.0004  # rad a tick (−0.4 rad/s), away from e0's upper limit
+    for k in range(1, 6):
+        q = Q0 + k * delta
+        out = fw.step(RAW_POSITION_MODE, q, q, np.full(7, 9.0))  # the true q̇ is not used
+        v = delta / DT * (1.0 - (1.0 - a) ** k)
+        np.testing.assert_allclose(fw.velocity_estimate, v, rtol=1e-9)
+        np.testing.assert_allclose(out.commanded_effort, -np.array(GAINS.d) * v, rtol=1e-9)
+
+
+def test_a_fresh_firmware_starts_at_rest_with_no_counts():
+    """Before any reset: no overspeed counted, no velocity estimate, the filter unprimed
+    (its first tick has no difference), position mode, read-only velocity limits."""
+    fw = Firmware(GAINS, gravity_comp=False, options=FirmwareOptions(pid_velocity="encoder"))
+    assert fw.overspeed_steps == 0 and fw.mode == POSITION_MODE
+    np.testing.assert_array_equal(fw.overspeed_peak, ZERO)
+    fw.step(TORQUE_MODE, ZERO, Q0, _overspeed(3.0))
+    np.testing.assert_array_equal(fw.velocity_estimate, ZERO)  # q_prev was never set: no Δq yet
+    assert fw.overspeed_steps == 1
+    with pytest.raises(ValueError):
+        fw.velocity_limit[0] = 99.0
+
+
+def test_the_payload_reaches_the_firmware_model_only_with_the_switch_and_defaults_to_none():
+    from services.sim.firmware import GravityModel
+
+    plain = GravityModel().torque(Q0)
+    np.testing.assert_array_equal(Firmware(GAINS, payload_kg=2.0).gravity_compensation(Q0), plain)
+    switched = Firmware(GAINS, options=FirmwareOptions(gravity_payload=True))  # no payload given: none
+    assert switched.gravity_model.payload_kg == 0.0
+    np.testing.assert_array_equal(switched.gravity_compensation(Q0), plain)
+    loaded = Firmware(GAINS, options=FirmwareOptions(gravity_payload=True), payload_kg=0.5)
+    np.testing.assert_array_equal(loaded.gravity_compensation(Q0), GravityModel(payload_kg=0.5).torque(Q0))
+
+
+@pytest.mark.parametrize("payload", [0.0, 0.4, 2.5])
+def test_the_gravity_model_with_a_payload_matches_mujoco(payload):
+    """The robot's own model with a payload point mass at the gripper frame (below and above
+    1 kg) against MuJoCo's qfrc_bias of the MJCF with that payload body, at rest."""
+    import mujoco
+
+    from services.sim.firmware import GravityModel
+    from services.sim.model import build_mjcf
+
+    m = mujoco.MjModel.from_xml_string(build_mjcf("rigid", payload_kg=payload, table=False))
+    d = mujoco.MjData(m)
+    model = GravityModel(payload_kg=payload)
+    assert model.payload_kg == payload
+    for q in np.random.default_rng(11).uniform(-1.0, 1.0, (4, 7)):
+        d.qpos[:7] = q
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(m, d)
+        np.testing.assert_allclose(model.torque(q), d.qfrc_bias[:7], rtol=1e-9, atol=1e-10)
+    with pytest.raises(ValueError, match=r"payload_kg must be finite and >= 0, not -0\.1"):
+        GravityModel(payload_kg=-0.1)
