@@ -20,8 +20,9 @@ Every figure comes from the real code on the real transport:
   of steps whose command missed its deadline (0.9 ms after the state), and how late
   each tick started against the 1 kHz wall-clock grid.
 - ``of2_step_us`` / ``pid_step_us`` — one OF² law step (services/controller/of2_law.py)
-  and one step of the sim firmware's factory position PID (services/sim/firmware.py,
-  ``Firmware._pid``), median over batches.
+  and one step of the sim firmware's factory position PID as the sim runs it
+  (services/sim/firmware.py: ``Firmware.step`` in raw position mode, gravity compensation
+  off, so the PID without the limiter and the gravity model), median over batches.
 - ``recorder_msgs_per_s`` / ``recorder_lost`` — a recorder process sustaining a blast of
   JointStates from another process over Zenoh, timed from the first publication to the
   last message written; lost = published minus distinct sequence numbers in the MCAP.
@@ -207,7 +208,8 @@ def _median_batch_us(fn: Callable[[], Any], n: int, batches: int = 5) -> float:
 
 def step_costs(n: int = 20_000) -> dict[str, float]:
     """Cost of one control-law step, µs: ``of2_step_us`` (OF2Law.step on a moving
-    reference) and ``pid_step_us`` (the sim firmware's factory PID, ``Firmware._pid``),
+    reference) and ``pid_step_us`` (the sim firmware's factory PID on its production path:
+    ``Firmware.step`` in raw position mode with gravity compensation off),
     plus ``firmware_position_step_us`` (the whole position-mode firmware tick:
     rate limiter, PID and gravity model) for context."""
     from services.controller.of2_law import OF2Law
@@ -224,15 +226,19 @@ def step_costs(n: int = 20_000) -> dict[str, float]:
         i[0] = (i[0] + 1) & 15
         law.step(qs[i[0]], q_d)
 
+    # The PID alone as the sim runs it: one raw-position tick (setpoint = command, no
+    # limiter) without gravity compensation, through Firmware.step and the compiled tick.
+    pid = Firmware(tuned_pid_gains("sea"), gravity_comp=False)
+    pid.reset(robot.PAPER_Q0)
+    q_pid = robot.PAPER_Q0 + rng.normal(0, 0.01, robot.N_JOINTS)
+    qd_pid = rng.normal(0, 0.1, robot.N_JOINTS)
+    out = {"of2_step_us": _median_batch_us(of2_step, n),
+           "pid_step_us": _median_batch_us(
+               lambda: pid.step(wire.RAW_POSITION_MODE, robot.PAPER_Q0, q_pid, qd_pid), n)}
     fw = Firmware(tuned_pid_gains("sea"))
     fw.reset(robot.PAPER_Q0)
-    e = rng.normal(0, 0.01, robot.N_JOINTS)
-    e_dot = rng.normal(0, 0.1, robot.N_JOINTS)
     qd = np.zeros(robot.N_JOINTS)
     target = robot.PAPER_Q0 + 0.01
-    out = {"of2_step_us": _median_batch_us(of2_step, n),
-           "pid_step_us": _median_batch_us(lambda: fw._pid(e, e_dot), n)}
-    fw.reset(robot.PAPER_Q0)
     out["firmware_position_step_us"] = _median_batch_us(
         lambda: fw.step(wire.POSITION_MODE, target, robot.PAPER_Q0, qd), max(10, n // 4))
     return out

@@ -358,15 +358,6 @@ def _pid_joint(e, e_dot, j, par, st, dt):
 _pid_joint = kernel(F64(F64, F64, I64, MAT, MAT, F64))(_pid_joint)
 
 
-def _pid_into(e, e_dot, par, st, dt, out):
-    """:func:`_pid_joint` over the 7 joints: e (rad), ė (rad/s) → out (N·m), (7,) each."""
-    for j in range(e.shape[0]):
-        out[j] = _pid_joint(e[j], e_dot[j], j, par, st, dt)
-
-
-_pid_into = kernel(VOID(VEC, VEC, MAT, MAT, F64, VEC))(_pid_into)
-
-
 def _firmware_tick(mode, prev_mode, command, q, qd, grav, par, st, peak, out,
                    speed_ratio, dt, alpha, encoder_velocity, feedforward, damp, primed):
     """One firmware tick over the 7 joints (see :meth:`Firmware.step`), in place.
@@ -649,12 +640,6 @@ class Firmware:
             self.overspeed_steps += 1
         return frozen_record(FirmwareOutput, commanded_effort=out[_OUT_TAU], gravity_effort=out[_OUT_GRAV],
                              joint_torque=out[_OUT_TOTAL], setpoint=out[_OUT_SETPOINT])
-
-    def _pid(self, e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
-        """PID torque (N·m, clipped) from position error ``e`` (rad) and error rate (rad/s), (7,)."""
-        out = np.empty(N_JOINTS)
-        _pid_into(_vector("e", e), _vector("e_dot", e_dot), self._par, self._st, self.dt, out)
-        return out
 
 
 _ZEROS = np.zeros(N_JOINTS)  # the gravity compensation when switched off (never written)
