@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from of2.robot import EFFORT_LIMIT, PAPER_Q0, POSITION_UPPER, VELOCITY_LIMIT
+from of2.robot import EFFORT_LIMIT, PAPER_Q0, POSITION_LOWER, POSITION_UPPER, VELOCITY_LIMIT
 from of2.wire import POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
 from services.sim.firmware import (
     TUNED_PID_GAINS_RIGID,
@@ -136,6 +136,7 @@ def test_hold_clips_to_the_joint_limits_and_clears_the_integral():
     for _ in range(10):
         fw.step(RAW_POSITION_MODE, Q0 + 0.01, Q0, ZERO)
     fw.step(TORQUE_MODE, ZERO, Q0, ZERO)
+    np.testing.assert_array_equal(fw.hold(POSITION_LOWER - 1.0), POSITION_LOWER)
     held = fw.hold(POSITION_UPPER + 1.0)
     np.testing.assert_array_equal(held, POSITION_UPPER)
     np.testing.assert_array_equal(fw.setpoint, POSITION_UPPER)
@@ -282,8 +283,10 @@ def test_step_refusals_leave_the_state_alone():
         fw.step(POSITION_MODE, bad, Q0, ZERO)
     with pytest.raises(ValueError, match=r"command must have shape \(7,\), not \(6,\)"):
         fw.step(POSITION_MODE, Q0[:6], Q0, ZERO)
-    with pytest.raises(ValueError, match=r"q must have shape \(7,\)"):
+    with pytest.raises(ValueError, match=r"^q must have shape \(7,\), not \(5,\)$"):
         fw.step(POSITION_MODE, Q0, Q0[:5], ZERO)
+    with pytest.raises(ValueError, match=r"^qd must have shape \(7,\), not \(4,\)$"):
+        fw.step(POSITION_MODE, Q0, Q0, ZERO[:4])
     np.testing.assert_array_equal(fw.setpoint, before)
     assert fw.mode == POSITION_MODE
 
@@ -387,6 +390,22 @@ def test_the_integral_stops_when_saturated_by_a_small_error():
     assert out.commanded_effort[E1] == 0.0  # no integral was stored
 
 
+def test_the_stored_integral_counts_toward_saturation():
+    """The saturation that stops the integration is that of the whole output P·e + I·∫e:
+    e1 at e = 0.04 rad with P = 1000, I = 1000 (P·e = 40 N·m, limit 50) integrates until
+    I·∫e reaches 10 N·m (250 ticks of I·e·dt = 0.04 N·m) and then holds, although P·e alone
+    never saturates and the bound i_limit (25 N·m) is not reached."""
+    gains = PidGains(p=(1000.0,) * 7, i=(1000.0,) * 7, d=(0.0,) * 7)
+    q = np.zeros(7)
+    fw = Firmware(gains, gravity_comp=False)
+    fw.reset(q)
+    for _ in range(400):
+        out = fw.step(RAW_POSITION_MODE, _one_joint(E1, 0.04), q, ZERO)
+    assert out.commanded_effort[E1] == EFFORT_LIMIT[E1]
+    held = fw.step(RAW_POSITION_MODE, q, q, ZERO).commanded_effort[E1]  # e = 0: I·∫e alone
+    assert 10.0 <= held <= 10.0 + 1000.0 * 0.04 * DT + 1e-9, held
+
+
 def test_the_integral_of_a_joint_with_a_small_integral_gain_accumulates():
     """0 < I ≤ 1 (the factory s0, w1, w2 have 0.01 and 0.1) still integrates: P = D = 0,
     I = 0.5, e = 0.02 rad: after k ticks u = I·k·e·dt (bound i_limit/I = 50–100 rad·s, far)."""
@@ -426,6 +445,20 @@ def test_the_return_from_torque_mode_starts_with_no_integral():
     np.testing.assert_allclose(out.commanded_effort, (p + i * DT) * 0.001, rtol=1e-9)
 
 
+def test_the_return_from_torque_mode_starts_at_this_ticks_measurement():
+    """The arm moved between the last torque tick (at q_a) and the first position tick (at
+    q_b): the limiter starts from q_b, not from q_a. One step s = min(|c − q_b|, ratio·v·dt)
+    toward the command c = q_b + 0.001; the PID then sees e = s and the setpoint rate s/dt."""
+    fw = _fw()
+    q_a, q_b = Q0 + 0.05, Q0.copy()
+    fw.step(TORQUE_MODE, ZERO, q_a, ZERO)
+    out = fw.step(POSITION_MODE, q_b + 0.001, q_b, ZERO)
+    s = np.minimum(0.001, fw.speed_ratio * VELOCITY_LIMIT * DT)  # 0.45 mrad (s0–e1), 1 mrad (wrist)
+    np.testing.assert_allclose(out.setpoint, q_b + s, rtol=0, atol=1e-15)
+    p, i, d = (np.array(v) for v in (GAINS.p, GAINS.i, GAINS.d))
+    np.testing.assert_allclose(out.commanded_effort, p * s + i * s * DT + d * s / DT, rtol=1e-9)
+
+
 @pytest.mark.parametrize("sign", [1.0, -1.0])
 def test_the_damp_guard_drops_even_a_small_push_along_the_motion(sign):
     """Any torque along the motion of an overspeeding joint is dropped, however small:
@@ -440,13 +473,16 @@ def _alpha(hz: float) -> float:
     return 1.0 - math.exp(-2.0 * math.pi * hz * DT)
 
 
-@pytest.mark.parametrize("hz", [50.0, 20.0])
-def test_the_encoder_velocity_filter_by_hand(hz):
+@pytest.mark.parametrize("hz, mode", [(50.0, RAW_POSITION_MODE), (20.0, RAW_POSITION_MODE), (50.0, POSITION_MODE)])
+def test_the_encoder_velocity_filter_by_hand(hz, mode):
     """pid_velocity="encoder": v ← v + α (Δq/dt − v), α = 1 − exp(−2π f dt), starting at
     rest on the first tick after a reset (no difference yet). A ramp of δ a tick from
     the second tick on gives v_k = (δ/dt)·(1 − (1 − α)^k) after k differences, and in raw
-    position mode at e = 0 the PID's torque is −D·v."""
-    fw = Firmware(GAINS, gravity_comp=False, options=FirmwareOptions(pid_velocity="encoder", velocity_filter_hz=hz))
+    position mode at e = 0 the PID's torque is −D·v. In position mode (limiter feed-forward
+    off) the same: the ramp, 0.4 mrad a tick, is within every joint's limited step (≥ 0.45 mrad),
+    so the setpoint stays on q."""
+    options = FirmwareOptions(pid_velocity="encoder", velocity_filter_hz=hz, limiter_feedforward=False)
+    fw = Firmware(GAINS, gravity_comp=False, options=options)
     fw.reset(Q0 + 0.3)  # a stale previous sample must not count
     fw.step(RAW_POSITION_MODE, Q0 + 0.3, Q0 + 0.3, ZERO)
     fw.reset(Q0)
@@ -456,19 +492,20 @@ def test_the_encoder_velocity_filter_by_hand(hz):
     a, delta = _alpha(hz), -0.0004  # rad a tick (−0.4 rad/s), away from e0's upper limit
     for k in range(1, 6):
         q = Q0 + k * delta
-        out = fw.step(RAW_POSITION_MODE, q, q, np.full(7, 9.0))  # the true q̇ is not used
+        out = fw.step(mode, q, q, np.full(7, 0.5))  # the true q̇ is not used
         v = delta / DT * (1.0 - (1.0 - a) ** k)
         np.testing.assert_allclose(fw.velocity_estimate, v, rtol=1e-9)
-        np.testing.assert_allclose(out.commanded_effort, -np.array(GAINS.d) * v, rtol=1e-9)
+        np.testing.assert_allclose(out.commanded_effort, -np.array(GAINS.d) * v, rtol=1e-9, atol=1e-9)
 
 
 def test_a_fresh_firmware_starts_at_rest_with_no_counts():
     """Before any reset: no overspeed counted, no velocity estimate, the filter unprimed
     (its first tick has no difference), position mode, read-only velocity limits."""
-    fw = Firmware(GAINS, gravity_comp=False, options=FirmwareOptions(pid_velocity="encoder"))
+    fw = Firmware(GAINS, gravity_comp=False, velocity_guard="damp", options=FirmwareOptions(pid_velocity="encoder"))
     assert fw.overspeed_steps == 0 and fw.mode == POSITION_MODE
+    assert fw.gains is GAINS and fw.velocity_guard == "damp"  # as given (the sim service reports the guard)
     np.testing.assert_array_equal(fw.overspeed_peak, ZERO)
-    fw.step(TORQUE_MODE, ZERO, Q0, _overspeed(3.0))
+    fw.step(TORQUE_MODE, ZERO, Q0, _overspeed(-3.0))
     np.testing.assert_array_equal(fw.velocity_estimate, ZERO)  # q_prev was never set: no Δq yet
     assert fw.overspeed_steps == 1
     with pytest.raises(ValueError):
