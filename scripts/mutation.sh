@@ -2,11 +2,42 @@
 # Mutation testing of one core module against its fast unit tests (docs/testing.md).
 #
 #   scripts/mutation.sh law|metrics|analysis|firmware|actuator|codec|fastcheck [max-children]
+#   scripts/mutation.sh check "PYTEST ARGS" MUTANT...
 #
 # Writes mutants/ (git-ignored) and prints mutmut's results; the kill rate is
 # killed / (total - skipped). Needs `pip install -e '.[test,mutation]'`.
+#
+# `check` re-checks survivors of a run (mutants/ must be there) one at a time, each applied
+# (`mutmut apply`) to a fresh scratch copy of the tracked files as they are now, with the JIT
+# ON (set NUMBA_DISABLE_JIT=1 to check with it off): for the mutants a run cannot see because
+# it runs the numba kernels as plain Python, and for tests added after the run. Prints one
+# line a mutant: killed (and the first failing test) or SURVIVED.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+py=${PYTHON:-.venv/bin/python}
+if [ "${1:-}" = "check" ]; then
+  [ $# -ge 3 ] || { echo "usage: $0 check \"PYTEST ARGS\" MUTANT..." >&2; exit 2; }
+  [ -d mutants ] || { echo "no mutants/: run $0 <module> first" >&2; exit 2; }
+  targs=$2; shift 2
+  root=$(pwd); py=$(cd "$(dirname "$py")" && pwd)/$(basename "$py")
+  for name in "$@"; do
+    scratch=$(mktemp -d)
+    git ls-files -z | xargs -0 cp --parents -t "$scratch"
+    cp -r mutants "$scratch/"
+    if ! (cd "$scratch" && "$(dirname "$py")/mutmut" apply "$name" > /dev/null 2>&1); then
+      echo "$name: could not be applied"
+    # shellcheck disable=SC2086  # the pytest arguments are meant to be split
+    elif (cd "$scratch" && PYTHONPATH="$scratch" NUMBA_DISABLE_JIT="${NUMBA_DISABLE_JIT:-0}" \
+          "$py" -m pytest -x -q -p no:cacheprovider -rf $targs > "$scratch/log.txt" 2>&1); then
+      echo "$name: SURVIVED"
+    else
+      echo "$name: killed: $(grep -m1 -E '^(FAILED|ERROR)' "$scratch/log.txt" || tail -1 "$scratch/log.txt")"
+    fi
+    rm -rf "$scratch"
+  done
+  cd "$root"
+  exit 0
+fi
 case "${1:-}" in
   # The law's closed-loop and Hypothesis tests take minutes a mutant: its fast known-answer
   # tests (the filter against the ODE, observer-freeness, gains) decide.
@@ -22,7 +53,6 @@ case "${1:-}" in
   fastcheck) mod=of2/fastcheck.py;   tests="tests/test_fastcheck.py tests/test_fastcheck_reasons.py tests/test_schemas.py tests/test_codec.py" ;;
   *) echo "usage: $0 law|metrics|analysis|firmware|actuator|codec|fastcheck [max-children]" >&2; exit 2 ;;
 esac
-py=${PYTHON:-.venv/bin/python}
 # mutmut replaces each function by a trampoline numba cannot compile: the numba kernels
 # (of2/jit.py) then run as the plain Python they are written in.
 export NUMBA_DISABLE_JIT=1
