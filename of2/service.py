@@ -326,6 +326,36 @@ def scheduling_of(pid: int) -> dict:
         return {}
 
 
+# spin_until sleeps until this long before its deadline, then spins (with the timer slack
+# lowered, a sleep ends within ~20-70 µs of its target; the spin absorbs that).
+SPIN_S = 0.00015
+
+
+def spin_until(deadline: float) -> float:
+    """Sleep, then spin, until ``time.perf_counter() >= deadline`` (s); return the wake time.
+
+    The realtime loop's tick (services/sim) and the bench's bare tick loop (the floor its
+    deadline misses are judged against) both wait with this."""
+    while True:
+        now = time.perf_counter()
+        left = deadline - now
+        if left <= 0:
+            return now
+        if left > SPIN_S + 0.0001:
+            time.sleep(left - SPIN_S)
+
+
+def fine_timer_slack() -> None:
+    """Ask Linux to end this thread's sleeps within 1 µs of their target instead of the
+    default 50 µs slack (prctl PR_SET_TIMERSLACK); a no-op where that is unavailable."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK = 29, 1 ns
+    except (OSError, AttributeError):
+        pass
+
+
 def serve_until_stopped(svc: Service) -> None:
     """Run ``svc`` until SIGINT/SIGTERM (or ``svc.stop()``), then close it."""
     if threading.current_thread() is threading.main_thread():

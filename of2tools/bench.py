@@ -19,6 +19,10 @@ Every figure comes from the real code on the real transport:
   (``--quick``: 10 s) trial in realtime timing at 1 kHz with the recorder on: the share
   of steps whose command missed its deadline (0.9 ms after the state), and how late
   each tick started against the 1 kHz wall-clock grid.
+- ``realtime_floor_miss_ratio``, ``realtime_floor_jitter_us_p99/max`` — the machine's
+  floor for those, just before the realtime trial: a bare 1 kHz tick loop with the sim's
+  scheduling and wait (:func:`tick_floor`); its misses are ticks woken after the command
+  deadline, which no loop can beat.
 - ``of2_step_us`` / ``pid_step_us`` — one OF² law step (services/controller/of2_law.py)
   and one step of the sim firmware's factory position PID (services/sim/firmware.py,
   ``Firmware._pid``), median over batches.
@@ -41,6 +45,7 @@ import platform
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -57,6 +62,10 @@ KEYS = (
     "lockstep_realtime_factor", "inprocess_realtime_factor",
     "realtime_deadline_miss_ratio",
     "realtime_jitter_us_p50", "realtime_jitter_us_p99", "realtime_jitter_us_max",
+    # the machine's own floor for those: a bare tick loop with the sim's scheduling, same run
+    "realtime_floor_miss_ratio", "realtime_floor_jitter_us_p99", "realtime_floor_jitter_us_max",
+    # other real-time processes (not the bench's) seen on the loop's CPUs meanwhile
+    "realtime_rt_neighbours",
     "of2_step_us", "pid_step_us",
     "recorder_msgs_per_s", "recorder_lost",
     # issue 13: CPU per step, the lockstep floor, the in-process engine's throughput, memory, idle
@@ -126,7 +135,7 @@ class BenchConfig:
     rt_priority: int | None = None
     cpu_affinity: str | None = None
     scale_s: float = 2.0
-    idle_s: float = 3.0
+    idle_s: float = 10.0
 
     def __post_init__(self) -> None:
         if self.rt_priority is not None and not (isinstance(self.rt_priority, int) and 0 <= self.rt_priority <= 98):
@@ -149,7 +158,7 @@ class BenchConfig:
     def quick(cls, **changes: Any) -> "BenchConfig":
         """Shorter runs for a smoke test (CI): 5 s lockstep, 10 s realtime."""
         return replace(cls(lockstep_s=5.0, realtime_s=10.0, rtt_samples=2000, recorder_messages=20_000,
-                           step_samples=5000, scale_s=1.0, idle_s=2.0), **changes)
+                           step_samples=5000, scale_s=1.0, idle_s=5.0), **changes)
 
 
 Progress = Callable[[str, float], None]  # (stage description, fraction done 0..1)
@@ -411,6 +420,117 @@ def _pong(endpoint: str, ns: str) -> None:
             pub.put_bytes(item[1])
 
 
+# The realtime loop's command deadline within a tick (services/sim: tick + 0.9 dt): a bare
+# tick woken later than this leaves no time for any command, whatever the loop costs.
+FLOOR_LATE_S = 0.0009
+# The floor's tick loop runs as long as the realtime trial, at most this long (s).
+FLOOR_MAX_S = 20.0
+
+
+def tick_floor(duration: float, log: Path | None = None, pids: set[int] | None = None) -> dict[str, float]:
+    """The machine's own floor for the realtime figures: a bare 1 kHz tick loop in a helper
+    process with the sim's scheduling (``OF2_RT_PRIORITY``/``OF2_CPU_AFFINITY`` as the sim
+    takes them) and the sim's wait (:func:`of2.service.spin_until`), doing nothing else.
+
+    Returns ``miss_ratio`` (the share of ticks woken more than :data:`FLOOR_LATE_S` late:
+    a lower bound on the realtime trial's deadline misses that no cut in our code can
+    beat), ``jitter_us`` (p50, p99, max of the wake-up lateness), ``ticks`` and ``scheduling``.
+    ``pids``, when given, receives the helper's pid (so a :class:`_NeighbourWatch` leaves it out).
+    """
+    proc = _helper("ticks", str(int(round(duration * 1000))), log=log)
+    if pids is not None:
+        pids.add(proc.pid)
+    try:
+        out, _ = proc.communicate(timeout=duration + 60.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise RuntimeError("the tick-loop helper did not finish in time") from None
+    if proc.returncode != 0 or not out:
+        raise RuntimeError(f"the tick-loop helper failed (exit code {proc.returncode})")
+    return json.loads(out.decode().strip().splitlines()[-1])
+
+
+_RT_POLICIES = {1: "SCHED_FIFO", 2: "SCHED_RR", 6: "SCHED_DEADLINE"}
+
+
+def rt_neighbours(cpus: set[int], exclude: set[int]) -> dict[int, dict]:
+    """User processes other than ``exclude`` whose main thread runs under a real-time policy
+    (SCHED_FIFO/RR/DEADLINE) and may run on one of ``cpus``: ``{pid: {"comm", "policy",
+    "priority", "cpus"}}`` (Linux /proc; kernel threads, which have no command line, are
+    left out). At the same or a higher priority such a process delays the realtime loop's
+    ticks by as long as it runs, and its load counts against the CPU's real-time budget
+    (``sched_rt_runtime_us``): on a shared machine, the first thing to look at when the
+    realtime figures are far above their floor."""
+    found: dict[int, dict] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) in exclude:
+            continue
+        pid = int(entry)
+        try:
+            if not Path(f"/proc/{pid}/cmdline").read_bytes():
+                continue  # a kernel thread
+            stat = Path(f"/proc/{pid}/stat").read_text()
+            comm = stat[stat.index("(") + 1:stat.rindex(")")]
+            fields = stat.rsplit(")", 1)[1].split()
+            priority, policy = int(fields[37]), int(fields[38])  # stat fields 40 and 41
+            if policy not in _RT_POLICIES:
+                continue
+            allowed = os.sched_getaffinity(pid)
+        except (OSError, ValueError, IndexError):  # gone meanwhile, or not ours to read
+            continue
+        if allowed & cpus:
+            found[pid] = {"comm": comm, "policy": _RT_POLICIES[policy], "priority": priority,
+                          "cpus": sorted(allowed)}
+    return found
+
+
+class _NeighbourWatch:
+    """Samples :func:`rt_neighbours` every ``every_s`` on a thread while open; ``seen`` is the union."""
+
+    def __init__(self, cpus: set[int], exclude: set[int], every_s: float = 0.5):
+        self.cpus, self.exclude, self.every_s = cpus, exclude, every_s
+        self.seen: dict[int, dict] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bench-rt-watch", daemon=True)
+
+    def _run(self) -> None:
+        while True:
+            try:
+                self.seen.update(rt_neighbours(self.cpus, self.exclude))
+            except OSError:  # no /proc: nothing to say
+                return
+            if self._stop.wait(self.every_s):
+                return
+
+    def __enter__(self) -> "_NeighbourWatch":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+
+def _ticks(n: int) -> None:
+    from of2.service import cpu_affinity, fine_timer_slack, realtime_priority, scheduling_of, spin_until
+
+    realtime_priority("sim")
+    cpu_affinity("sim")
+    fine_timer_slack()
+    late = np.empty(n)
+    dt = 0.001
+    t0 = time.perf_counter() + 0.01
+    for k in range(n):
+        tick = t0 + k * dt
+        late[k] = spin_until(tick) - tick
+    us = late * 1e6
+    print(json.dumps({"miss_ratio": float(np.mean(late > FLOOR_LATE_S)), "ticks": n,
+                      "jitter_us": {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
+                                    "max": float(us.max())},
+                      "scheduling": scheduling_of(os.getpid())}), flush=True)
+
+
 def _viewer(endpoint: str, ns: str) -> None:
     """An extra subscriber on ``<ns>/**``, as a live viewer would be: pulls every sample
     through a large FIFO channel (so it never pushes back) until its stdin closes, then
@@ -461,6 +581,25 @@ def _cpu_s(pid: int) -> float | None:
         return None
 
 
+def _cpu_threads_s(pid: int) -> float | None:
+    """CPU time (s) the live threads of a process have used, summed from
+    /proc/<pid>/task/*/schedstat (Linux, ns resolution: /proc/<pid>/stat counts 10 ms
+    ticks, too coarse for an idle service over a few seconds). A thread that ends between
+    two readings takes its time with it, so this is for windows in which no thread ends
+    (idle services); trials, whose loop threads end with them, use :func:`_cpu_s`."""
+    total = 0
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return None
+    for tid in tasks:
+        try:
+            total += int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0])
+        except (OSError, IndexError, ValueError):  # the thread ended meanwhile
+            continue
+    return total / 1e9
+
+
 def _rss_peak_mb(pid: int) -> float | None:
     """Peak resident set size of a process (MB, VmHWM from /proc; Linux)."""
     try:
@@ -497,12 +636,13 @@ def _trials(cfg: BenchConfig, out: Path, progress: Progress) -> dict[str, Any]:
             # Services up, no trial: what they cost doing nothing (one core = 100 %).
             progress("idle services", 0.0)
             _settle(procs)
-            cpu0 = {n: _cpu_s(p.pid) for n, p in procs.items()}
+            cpu0 = {n: _cpu_threads_s(p.pid) for n, p in procs.items()}
             t0 = time.monotonic()
             time.sleep(cfg.idle_s)
             wall = time.monotonic() - t0
-            res["idle"] = {n: 100.0 * (_cpu_s(p.pid) - cpu0[n]) / wall for n, p in procs.items()
-                           if cpu0.get(n) is not None and _cpu_s(p.pid) is not None}
+            cpu1 = {n: _cpu_threads_s(p.pid) for n, p in procs.items()}
+            res["idle"] = {n: 100.0 * (cpu1[n] - cpu0[n]) / wall for n in procs
+                           if cpu0.get(n) is not None and cpu1.get(n) is not None}
         if "lockstep" in cfg.parts:
             spec = TrialSpec(controller="of2", duration=cfg.lockstep_s, label="bench-lockstep")
             cpu0 = {n: _cpu_s(p.pid) for n, p in procs.items()}
@@ -515,9 +655,18 @@ def _trials(cfg: BenchConfig, out: Path, progress: Progress) -> dict[str, Any]:
                                "end_to_end_factor": spec.duration / r.wall_s, "problems": r.problems,
                                "path": str(r.path)}
         if "realtime" in cfg.parts:
-            spec = TrialSpec(controller="of2", duration=cfg.realtime_s, timing="realtime", label="bench-realtime")
-            cpu0 = {n: _cpu_s(p.pid) for n, p in procs.items()}
-            r = session.run(spec, progress=lambda t, d: progress("realtime trial (1 kHz)", t / d))
+            # The machine's floor first, with the services up and idle, as they are just before the trial.
+            progress("bare tick loop (the realtime floor)", 0.0)
+            loop_cpus_ = set((res["scheduling"].get("sim") or {}).get("cpus") or os.sched_getaffinity(0))
+            ours = {os.getpid(), *(p.pid for p in procs.values())}
+            with _NeighbourWatch(loop_cpus_, ours) as watch:
+                res["realtime_floor"] = tick_floor(min(cfg.realtime_s, FLOOR_MAX_S), log=out / "bench-helpers.log",
+                                                   pids=ours)
+                spec = TrialSpec(controller="of2", duration=cfg.realtime_s, timing="realtime",
+                                 label="bench-realtime")
+                cpu0 = {n: _cpu_s(p.pid) for n, p in procs.items()}
+                r = session.run(spec, progress=lambda t, d: progress("realtime trial (1 kHz)", t / d))
+            res["realtime_rt_neighbours"] = {pid: v for pid, v in watch.seen.items() if pid not in ours}
             s = r.sim_summary
             res["realtime"] = {"deadline_miss_ratio": s["deadline_miss_ratio"], "jitter_us": s["jitter_us"],
                                "loop_rtt_us": s.get("loop_rtt_us"), "missed": s["missed"], "steps": s["step"],
@@ -534,9 +683,9 @@ def _settle(procs: dict, limit_s: float = 20.0) -> None:
     process used under 2 % of a core over the last half second."""
     deadline = time.monotonic() + limit_s
     while time.monotonic() < deadline:
-        before = {n: _cpu_s(p.pid) for n, p in procs.items()}
+        before = {n: _cpu_threads_s(p.pid) for n, p in procs.items()}
         time.sleep(0.5)
-        now = {n: _cpu_s(p.pid) for n, p in procs.items()}
+        now = {n: _cpu_threads_s(p.pid) for n, p in procs.items()}
         if all(before[n] is None or now[n] is None or now[n] - before[n] < 0.01 for n in procs):
             return
 
@@ -808,6 +957,13 @@ def _run_parts(cfg: BenchConfig, out: Path, fig: dict[str, Any], progress: Progr
             fig["realtime_deadline_miss_ratio"] = rt["deadline_miss_ratio"]
             for p in ("p50", "p99", "max"):
                 fig[f"realtime_jitter_us_{p}"] = rt["jitter_us"][p]
+        if "realtime_floor" in det:
+            fl = det["realtime_floor"]
+            fig["realtime_floor_miss_ratio"] = fl["miss_ratio"]
+            fig["realtime_floor_jitter_us_p99"] = fl["jitter_us"]["p99"]
+            fig["realtime_floor_jitter_us_max"] = fl["jitter_us"]["max"]
+        if "realtime_rt_neighbours" in det:
+            fig["realtime_rt_neighbours"] = len(det["realtime_rt_neighbours"])
     if "controllers" in cfg.parts:  # every controller's per-step CPU cost, the NN's against its size (issue #14)
         from .bench_controllers import bench_section
 
@@ -867,7 +1023,7 @@ def check_targets(fig: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
 
 def main(argv: list[str] | None = None) -> None:
     """Helper processes of the bench: ``ping ENDPOINT NS N [BYTES]``, ``pong ENDPOINT NS``,
-    ``viewer ENDPOINT NS`` and ``blast ENDPOINT NS N TRIAL_ID RATE``."""
+    ``viewer ENDPOINT NS``, ``ticks N`` and ``blast ENDPOINT NS N TRIAL_ID RATE``."""
     ap = argparse.ArgumentParser(prog="python -m of2tools.bench")
     sub = ap.add_subparsers(dest="role", required=True)
     p = sub.add_parser("pong")
@@ -881,6 +1037,8 @@ def main(argv: list[str] | None = None) -> None:
     v = sub.add_parser("viewer")
     v.add_argument("endpoint")
     v.add_argument("namespace")
+    t = sub.add_parser("ticks")
+    t.add_argument("n", type=int)
     b = sub.add_parser("blast")
     b.add_argument("endpoint")
     b.add_argument("namespace")
@@ -894,6 +1052,8 @@ def main(argv: list[str] | None = None) -> None:
         _ping(a.endpoint, a.namespace, a.n, a.size)
     elif a.role == "viewer":
         _viewer(a.endpoint, a.namespace)
+    elif a.role == "ticks":
+        _ticks(a.n)
     else:
         _blast(a.endpoint, a.namespace, a.n, a.trial_id, a.rate)
 

@@ -130,3 +130,51 @@ def test_repeat_is_bounded_on_the_command_line():
     for bad in ("0", "21"):
         res = CliRunner().invoke(app, ["bench", "--repeat", bad])
         assert res.exit_code == 2 and "--repeat" in res.output
+
+
+def test_the_tick_floor_helper_reports_every_tick_with_the_sims_scheduling():
+    """The realtime floor's helper process runs its ticks and reports their lateness: a
+    share of ticks in [0, 1] that agrees with its own jitter (no tick late by more than the
+    maximum; when the maximum is under the deadline, no miss)."""
+    r = bench.tick_floor(0.2)
+    assert r["ticks"] == 200
+    j = r["jitter_us"]
+    assert 0.0 <= j["p50"] <= j["p99"] <= j["max"]
+    assert 0.0 <= r["miss_ratio"] <= 1.0
+    if j["max"] <= bench.FLOOR_LATE_S * 1e6:
+        assert r["miss_ratio"] == 0.0
+    else:
+        assert r["miss_ratio"] >= 1 / 200
+    assert set(r["scheduling"]) >= {"policy", "cpus"}  # what it got, as for the services
+
+
+def test_rt_neighbours_finds_a_real_time_process_on_the_loops_cpus_only():
+    """A real SCHED_FIFO child process is found when it may run on the CPUs asked about,
+    and not when excluded or pinned elsewhere; an ordinary process never is."""
+    import os
+    import subprocess
+    import sys
+
+    cpus = sorted(os.sched_getaffinity(0))
+    code = "import sys, time; sys.stdout.write('up\\n'); sys.stdout.flush(); time.sleep(30)"
+    rt = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+    plain = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+    try:
+        rt.stdout.readline(), plain.stdout.readline()
+        try:
+            os.sched_setaffinity(rt.pid, {cpus[0]})
+            os.sched_setscheduler(rt.pid, os.SCHED_FIFO, os.sched_param(1))
+        except PermissionError:
+            pytest.skip("SCHED_FIFO is not permitted here (needs CAP_SYS_NICE)")
+        found = bench.rt_neighbours({cpus[0]}, exclude=set())
+        assert rt.pid in found and plain.pid not in found
+        assert found[rt.pid]["policy"] == "SCHED_FIFO" and found[rt.pid]["priority"] == 1
+        assert found[rt.pid]["cpus"] == [cpus[0]]
+        assert rt.pid not in bench.rt_neighbours({cpus[0]}, exclude={rt.pid})
+        others = set(cpus) - {cpus[0]}
+        if others:
+            assert rt.pid not in bench.rt_neighbours(others, exclude=set())
+    finally:
+        for p in (rt, plain):
+            p.kill()
+            p.wait()

@@ -20,7 +20,7 @@ def _fmt(key: str, v: Any) -> str:
     """A figure with its unit."""
     if v is None:
         return "—"
-    if key == "realtime_deadline_miss_ratio":
+    if key.endswith("miss_ratio"):  # realtime_deadline_miss_ratio, realtime_floor_miss_ratio
         return f"{100 * v:.3f} %"
     if isinstance(v, float) and key.startswith("cpu_us_per_step"):
         return f"{v:.0f} µs"
@@ -48,9 +48,11 @@ def bench_table(fig: dict, det: dict) -> Table:
     targets = {k: (text, met) for k, text, met in check_targets(fig)}
     t = Table(title=f"of2 bench: {fig['cpu_count']} × {fig['cpu_model']}", caption=fig["machine"])
     t.add_column("figure", no_wrap=True, min_width=28)
-    t.add_column("value", justify="right", no_wrap=True)
-    t.add_column("target")
-    t.add_column("", justify="center")
+    # The value column folds long detail rows, so target and mark keep their width on an
+    # 80-column terminal (or a pipe, where rich assumes 80).
+    t.add_column("value", justify="right", overflow="fold")
+    t.add_column("target", min_width=14)
+    t.add_column("", justify="center", min_width=1)
     for key in KEYS:
         if key in ("cpu_count", "cpu_model", "machine", "scheduling", "scale"):
             continue
@@ -94,6 +96,9 @@ def bench_table(fig: dict, det: dict) -> Table:
     for size, v in (scale.get("payload_bytes") or {}).items():
         extra.append((f"scale: ping-pong {size} B", f"{v['rtt_us_p50']:.0f} µs, "
                                                    f"{(v.get('cpu_us_per_rtt') or 0):.0f} µs CPU (ping side)"))
+    for pid, v in (det.get("realtime_rt_neighbours") or {}).items():
+        extra.append(("[yellow]other RT process on the loop's CPU[/]",
+                      f"{v['comm']} (pid {pid}) {v['policy']} {v['priority']} CPU {','.join(map(str, v['cpus']))}"))
     if "recorder" in det:
         extra.append(("blast publisher, gaps", f"{det['recorder']['publish_msgs_per_s']:,.0f} msg/s, "
                                                f"{det['recorder']['gaps']}"))
@@ -198,8 +203,16 @@ def bench_cmd(
     for part in ("lockstep", "realtime"):
         for problem in det.get(part, {}).get("problems", []):
             console.print(f"[yellow]{part} trial:[/] {problem}")
+    if det.get("realtime_rt_neighbours"):
+        n = len(det["realtime_rt_neighbours"])
+        console.print(f"[yellow]realtime trial:[/] {n} other real-time process(es) could run on the loop's CPU "
+                      "meanwhile (listed above): they delay its ticks and spend its CPU's real-time budget, so "
+                      "its misses and jitter say more about them than about the loop; compare with the floor "
+                      "(realtime_floor_*) and rerun on a machine without them")
     if json_out:
-        print_json({**fig, **({"controllers": det["controllers"]} if "controllers" in det else {})})
+        print_json({**fig, **({"controllers": det["controllers"]} if "controllers" in det else {}),
+                    **({"rt_neighbours": {str(k): v for k, v in det["realtime_rt_neighbours"].items()}}
+                       if det.get("realtime_rt_neighbours") else {})})
 
 
 def _print_ros(ros: dict) -> None:

@@ -32,7 +32,8 @@ import numpy as np
 from of2 import codec, robot, vocab, wire
 from of2.bus import Bus
 from of2.errors import InvalidMessage, ServiceBusy
-from of2.service import ALONGSIDE_HINT, Service, serve_until_stopped, require_vector
+from of2.service import (ALONGSIDE_HINT, Service, fine_timer_slack, require_vector, serve_until_stopped,
+                         spin_until)
 
 from .actuator import SeaParams
 from .effects import EffectParams
@@ -45,38 +46,14 @@ LOCKSTEP_TIMEOUT = vocab.LOCKSTEP_TIMEOUT.default  # s of wall time a lockstep s
 NAMES = list(robot.JOINT_NAMES)
 
 
-# JointCommands the bus may hold for the sim (a lockstep loop has at most a few in flight).
-COMMAND_CHANNEL_CAPACITY = 256
-# Between trials the command channel is emptied this often (s): well within the 256 ms a
-# 1 kHz sender needs to fill it, and 20 wake-ups a second instead of 100 when idle.
-IDLE_DRAIN_S = 0.05
-# _spin_until sleeps until this long before its deadline, then spins (with the timer
-# slack lowered, a sleep ends within ~20-70 µs of its target; the spin absorbs that).
-SPIN_S = 0.00015
-
-
-def _spin_until(deadline: float) -> float:
-    """Sleep then spin until ``time.perf_counter() >= deadline``; return the wake time."""
-    while True:
-        now = time.perf_counter()
-        left = deadline - now
-        if left <= 0:
-            return now
-        if left > SPIN_S + 0.0001:
-            time.sleep(left - SPIN_S)
-
-
-def _fine_timer_slack() -> None:
-    """Ask Linux to end this thread's sleeps within 1 µs of their target instead of the
-    default 50 µs slack (prctl PR_SET_TIMERSLACK); a no-op where that is unavailable."""
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK = 29, 1 ns
-    except (OSError, AttributeError):
-        pass
-
-
+# JointCommands the bus may hold for the sim (a lockstep loop has at most a few in flight;
+# between trials, ~1 s of a 1 kHz sender).
+COMMAND_CHANNEL_CAPACITY = 1024
+# Between trials the command channel is emptied this often (s): well within the ~1 s a
+# 1 kHz sender needs to fill it, and 5 wake-ups a second. A wake-up of an idle Python
+# thread costs ~100 µs of CPU on the 2-vCPU VM of docs/performance.md (0.21 % of a core
+# at 20 a second), so this is most of the sim's idle cost.
+IDLE_DRAIN_S = 0.2
 def _percentiles_us(seconds: np.ndarray) -> dict:
     """p50/p99/max of durations in s, in µs (zeros for an empty array)."""
     if seconds.size == 0:
@@ -480,13 +457,13 @@ class SimService(Service):
         jitter = np.zeros(steps)
         rtt = np.empty(steps)
         n_rtt = 0
-        _fine_timer_slack()
+        fine_timer_slack()
         t_start = time.perf_counter()
         for k in range(steps):
             if self._abort.is_set():
                 break
             tick = t_start + k * dt
-            wake = _spin_until(tick)
+            wake = spin_until(tick)
             jitter[k] = wake - tick
             st = self._publish_state(k)
             # The command answering state k must arrive before tick + 0.9 dt. Wait for it
