@@ -314,6 +314,15 @@ class Channel:
         except zenoh.ZError as exc:
             raise ServiceUnavailable(f"the bus closed while waiting on {self.key_expr}: {zenoh_message(exc)}") from None
 
+    def interrupt(self) -> None:
+        """End the blocking :meth:`recv` another thread is in now: it returns None, as at its
+        timeout (for a consumer that blocks long while idle and must stop at once). A call
+        with no ``recv`` waiting leaves a stray wake-up that the next ``recv`` skips."""
+        try:
+            self._fire(self._gen)
+        except zenoh.ZError:  # the session is closing: the recv() ends with it
+            pass
+
     def __iter__(self):
         """Samples until the session closes."""
         while True:

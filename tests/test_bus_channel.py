@@ -75,3 +75,24 @@ def test_one_channels_wake_ups_do_not_end_anothers_wait(bus):
     assert wild.recv(0.3) is None
     assert time.perf_counter() - t0 >= 0.28
     other.join()
+
+
+def test_interrupt_ends_a_long_wait_and_a_stray_one_is_skipped(bus):
+    """interrupt() ends the recv() in progress with None (long before its 30 s timeout: a
+    broken interrupt hangs the test until the timeout, and the result then differs in kind:
+    the recv returns None only after waiting 30 s, so the elapsed check fails); an
+    interrupt with nobody waiting does not end the next recv, which still gets its sample."""
+    ch = bus.channel("x/y")
+    pub = bus.publisher("x/y")
+    got = []
+    waiter = threading.Thread(target=lambda: got.append((ch.recv(30.0), time.perf_counter())))
+    waiter.start()
+    time.sleep(0.2)  # the waiter is in recv() by now (if not, interrupt leaves a stray: it then waits 30 s)
+    t0 = time.perf_counter()
+    ch.interrupt()
+    waiter.join(timeout=35.0)
+    assert got and got[0][0] is None
+    assert got[0][1] - t0 < 15.0  # ended by the interrupt, not by its 30 s timeout
+    ch.interrupt()  # nobody waiting: a stray wake-up
+    threading.Timer(0.1, lambda: pub.put_bytes(b"\x81")).start()
+    assert ch.recv(5.0) == (bus.key("x/y"), b"\x81")

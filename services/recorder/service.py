@@ -31,10 +31,12 @@ log = logging.getLogger(__name__)
 CHANNEL_CAPACITY = 1 << 16
 IDLE_POLL_S = 0.001
 # After this long without a message the writer stops polling and blocks in the channel's
-# recv (woken by the first message, or every IDLE_BLOCK_S to look at the stop flag): an
-# idle recorder then wakes ~10 times a second instead of 1,000.
+# recv (woken by the first message, by close() through Channel.interrupt, or every
+# IDLE_BLOCK_S to look at the stop flag): an idle recorder then wakes a few times a second
+# instead of 1,000 (each wake-up of an idle Python thread costs ~100 µs on the VM of
+# docs/performance.md).
 IDLE_AFTER_S = 0.1
-IDLE_BLOCK_S = 0.1
+IDLE_BLOCK_S = 1.0
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}\.mcap$")
 
 
@@ -263,6 +265,7 @@ class RecorderService(Service):
         super().close()
         # Let the writer thread write what is already queued (at most 2 s), then finish the file.
         self._stopping.set()
+        self._sub.interrupt()  # a writer blocked in an idle recv looks at the flag now
         self._thread.join(timeout=3.0)
         with self._wlock:
             open_now = self._writer is not None
