@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import gc
 import logging
 import math
 import os
@@ -354,6 +355,49 @@ def fine_timer_slack() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK = 29, 1 ns
     except (OSError, AttributeError):
         pass
+
+
+class GcPauses:
+    """The cyclic collector's pauses in this process, per generation, since :meth:`reset`
+    (a ``gc.callbacks`` hook: two clock reads a collection). :meth:`snapshot` gives
+    ``{"collections": [n0, n1, n2], "max_ms": [..], "total_ms": float}``.
+
+    The sim's trial summary and the controller's stop report carry it (``gc``), so a
+    realtime trial's misses can be checked against the collector: a full collection walks
+    every object of the process (51 ms in the sim, 32 ms in the controller on the VM of
+    docs/performance.md, ~50 missed ticks if one ran mid-trial). Measured: none runs
+    during a trial (the hot path frees what it makes), so gc.freeze() was not needed."""
+
+    def __init__(self) -> None:
+        self._t0 = 0.0
+        self.reset()
+        gc.callbacks.append(self._hook)
+
+    def reset(self) -> None:
+        self.count = [0, 0, 0]
+        self.max_s = [0.0, 0.0, 0.0]
+        self.total_s = 0.0
+
+    def _hook(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        g = min(int(info.get("generation", 0)), 2)
+        d = time.perf_counter() - self._t0
+        self.count[g] += 1
+        self.total_s += d
+        if d > self.max_s[g]:
+            self.max_s[g] = d
+
+    def snapshot(self) -> dict:
+        return {"collections": list(self.count), "max_ms": [round(v * 1e3, 3) for v in self.max_s],
+                "total_ms": round(self.total_s * 1e3, 3)}
+
+    def close(self) -> None:
+        try:
+            gc.callbacks.remove(self._hook)
+        except ValueError:
+            pass
 
 
 def serve_until_stopped(svc: Service) -> None:

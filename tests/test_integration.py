@@ -112,6 +112,10 @@ def test_short_trial_end_to_end(stack, baselines, controller):
     worst_ok = min(baselines.values()) / BEATS_BASELINE_BY[controller]
     assert err < worst_ok, (err, baselines)
     assert res.metrics["holding_steps"] == 0
+    # No full collection of the sim's heap ran mid-trial (one walks ~130,000 objects, tens of ms
+    # of stalled loop in realtime timing): the hot path frees what it makes.
+    gcp = res.sim_summary["gc"]
+    assert len(gcp["collections"]) == 3 and gcp["collections"][2] == 0, gcp
 
 
 def test_baselines_do_not_track(baselines):

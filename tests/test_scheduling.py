@@ -103,3 +103,24 @@ def test_a_bad_cpu_list_leaves_the_service_unpinned():
     assert res["cpus"] is None and "not a CPU list" in err
     res, err = _probe("sim", OF2_RT_PRIORITY="off", OF2_CPU_AFFINITY="4000")
     assert res["cpus"] is None and "names no CPU" in err
+
+
+def test_gc_pauses_counts_each_generations_collections_and_resets():
+    import gc
+
+    from of2.service import GcPauses
+
+    w = GcPauses()
+    try:
+        w.reset()
+        gc.collect(2)
+        gc.collect(0)
+        s = w.snapshot()
+        assert s["collections"][2] >= 1 and s["collections"][0] >= 1
+        assert s["max_ms"][2] > 0 and s["total_ms"] >= s["max_ms"][2]
+        w.reset()
+        assert w.snapshot() == {"collections": [0, 0, 0], "max_ms": [0.0, 0.0, 0.0], "total_ms": 0.0}
+    finally:
+        w.close()
+    gc.collect(2)
+    assert w.snapshot()["collections"] == [0, 0, 0]  # closed: no longer hooked

@@ -30,7 +30,7 @@ import numpy as np
 from of2 import codec, robot, wire
 from of2.bus import Bus
 from of2.errors import InvalidMessage
-from of2.service import Service, serve_until_stopped
+from of2.service import GcPauses, Service, serve_until_stopped
 
 from . import of2_law  # noqa: F401  (the default law's compiled step loads at start-up, not inside a configure)
 from .core import Answerer, configure
@@ -62,6 +62,7 @@ class ControllerService(Service):
         # State in → command handed to Zenoh, s, for the last ANSWER_TIMES states (op stop reports it).
         self._answer_s = np.zeros(ANSWER_TIMES)
         self._t_cmd = 0.0
+        self._gc = GcPauses()  # the collector's pauses during a trial (op stop reports them)
         self._cmd_pub = bus.publisher(wire.JOINT_COMMAND, express=True, realtime=True)
         self._ref_pub = bus.publisher(wire.REFERENCE, express=False, drop_when_congested=True)
         self._tel_pub = bus.publisher(wire.TELEMETRY, express=False, drop_when_congested=True)
@@ -107,6 +108,7 @@ class ControllerService(Service):
         self.published = 0
         self._answer_s[:] = 0.0
         self._rejected_mark = self.rejected.copy()
+        self._gc.reset()
         self.armed = True
         return {"armed": True}
 
@@ -116,7 +118,8 @@ class ControllerService(Service):
         answer = ({"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
                    "n": int(us.size)} if us.size else {})
         return {"published": self.published, "last_seq": self.last_seq,
-                "rejected": self.rejected_since(getattr(self, "_rejected_mark", {})), "answer_us": answer}
+                "rejected": self.rejected_since(getattr(self, "_rejected_mark", {})), "answer_us": answer,
+                "gc": self._gc.snapshot()}
 
     def op_status(self, params: dict) -> dict:
         base = super().op_status(params)

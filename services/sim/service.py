@@ -32,8 +32,8 @@ import numpy as np
 from of2 import codec, robot, vocab, wire
 from of2.bus import Bus
 from of2.errors import InvalidMessage, ServiceBusy
-from of2.service import (ALONGSIDE_HINT, Service, fine_timer_slack, require_vector, serve_until_stopped,
-                         spin_until)
+from of2.service import (ALONGSIDE_HINT, GcPauses, Service, fine_timer_slack, require_vector,
+                         serve_until_stopped, spin_until)
 
 from .actuator import SeaParams
 from .effects import EffectParams
@@ -114,6 +114,7 @@ class SimService(Service):
         self._cmd_sub = bus.channel(wire.JOINT_COMMAND, capacity=COMMAND_CHANNEL_CAPACITY)
         self._cmds = _CommandInbox(self._cmd_sub, self._decode_command)
         self._t_pub = 0.0  # perf_counter() when the latest state went out
+        self._gc = GcPauses()
         self._contacts_pub = bus.publisher(wire.CONTACTS, express=False)
         self._scenario: Scenario | None = None  # pushes, grasps, teaching operator: services/sim/scenario.py
         self._thread: threading.Thread | None = None
@@ -183,6 +184,7 @@ class SimService(Service):
                         "commands_applied": 0, "missed": 0, "late": 0, "stale": 0, "future": 0,
                         "holding_steps": 0, "watchdog_trips": 0, "faults": []}
         self.summary.update(estop=self._estop, overspeed_steps=0)
+        self._gc.reset()  # the trial's collector pauses go into its summary ("gc")
         self._stop_idle_drain()  # the loop owns the command channel from here
         self._drain()  # what came between trials is judged (and counted) before this trial's mark
         self._rejected_mark = self.rejected.copy()
@@ -360,6 +362,9 @@ class SimService(Service):
             if self._scenario is not None:
                 self.summary["scenario"] = self._scenario.summary()
             self.summary["rejected"] = self.rejected_since(self._rejected_mark)
+            gcp = getattr(self, "_gc", None)  # (the tools' in-process engine runs this loop without one)
+            if gcp is not None:
+                self.summary["gc"] = gcp.snapshot()
             self.summary["done"] = True
             self._start_idle_drain()
             self.bus.event("info", f"trial {self.trial['trial_id']} finished after {self.summary['step']} steps",
