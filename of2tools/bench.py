@@ -251,6 +251,7 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     (this process's CPU time per step: the figure a loaded machine does not inflate much)
     and ``trials_per_hour_per_core`` (20 s trials one core's CPU runs in an hour).
     """
+    from services.controller.core import clip_effort
     from services.controller.of2_law import OF2Law
     from services.controller.trajectories import from_spec
     from services.sim.physics import BaxterSim, SimConfig
@@ -263,7 +264,6 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     traj = from_spec(spec.trajectory_spec())
     law = OF2Law(dt=sim.config.timestep)
     steps = int(round(duration / sim.config.timestep))
-    lim, neg_lim = robot.EFFORT_LIMIT, -robot.EFFORT_LIMIT
     physics = 0.0
     every = max(1, steps // 50)
     c0 = time.process_time()
@@ -272,8 +272,7 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
         st = sim.state()
         q_d = traj.sample(st.t).q
         tau = law.step(st.position, q_d)
-        np.maximum(tau, neg_lim, out=tau)  # the controller service's clip (services/controller/service.py)
-        np.minimum(tau, lim, out=tau)
+        clip_effort(tau)  # the controller's clip (services/controller/core.py; OF² stays finite here)
         p0 = time.perf_counter()
         sim.step(wire.TORQUE_MODE, tau)
         physics += time.perf_counter() - p0

@@ -42,7 +42,7 @@ from services.recorder.writer import TrialWriter
 from services.sim.interface import InterfaceLink, InterfaceProfile
 from services.sim.physics import BaxterSim, SimConfig
 from services.sim.scenario import Scenario, ScenarioSpec
-from services.sim.service import SimService, _sim_config_params, command_array
+from services.sim.service import STATE_ROWS_SHAPE, SimService, _sim_config_params, state_message
 
 from . import analysis
 from .trial import (TrialSpec, controller_configure, interface_params, new_trial_id, sim_config, trial_metadata,
@@ -50,6 +50,7 @@ from .trial import (TrialSpec, controller_configure, interface_params, new_trial
 
 ENGINE = "inprocess"  # the name sweep rows carry for trials run here (the services' path: "services")
 NAMESPACE = wire.DEFAULT_NAMESPACE
+NAMES = list(robot.JOINT_NAMES)
 
 
 def engine_sim_config(spec: TrialSpec, sim_overrides: dict[str, Any] | None = None) -> SimConfig:
@@ -155,7 +156,9 @@ class _Port(SimService):
         self._every = max(1, n_states // 50)
         n = robot.N_JOINTS
         self.t = np.empty(n_states)
-        self.q, self.qdot, self.effort, self.cmd_eff, self.grav = (np.empty((n_states, n)) for _ in range(5))
+        # Every published state's rows as BaxterSim.state_into writes them (position, velocity,
+        # effort, commanded effort, gravity compensation): the sim writes into the record itself.
+        self.rows = np.empty((n_states, *STATE_ROWS_SHAPE))
         self.q_d = np.full((n_states, n), np.nan)
         self.holding = np.zeros(n_states, dtype=bool)
         self.commands = np.empty((n_states, n))
@@ -164,26 +167,36 @@ class _Port(SimService):
 
     # --- what the bus did ------------------------------------------------------------
     def _publish_state(self, k: int) -> dict:
-        st = self._state_msg(k)
+        """State k to the controller and its answer kept, as the bus would carry them.
+
+        The sim writes the state straight into this trial's arrays (``BaxterSim.state_into``)
+        and the controller's command stays the float64 array it computed: msgpack and JSON
+        carry float64 exactly, so the services' lists give the same numbers. The messages
+        themselves (JointState, JointCommand, telemetry, reference) are built only to be
+        recorded; without a recording the loops get ``{"t": t}``, the one field they read.
+        """
+        sim = self.sim
         i = self.summary["published"]
         self.summary["published"] = i + 1
-        tk = st["t"]
+        rows = self.rows[i]
+        sim.state_into(rows)
+        tk = sim.time
         self.t[i] = tk
-        pos = np.asarray(st["position"], dtype=float)  # what the controller decodes: positions only
-        self.q[i] = pos
-        self.qdot[i], self.effort[i] = st["velocity"], st["effort"]
-        self.cmd_eff[i], self.grav[i] = st["commanded_effort"], st["gravity_model_effort"]
-        self.holding[i] = st["holding"]
+        self.holding[i] = self._holding
         w = self._writer
         if w is not None:
+            st = state_message(rows, tk, sim.firmware.mode, k, self.trial["trial_id"], self._holding)
             w.write(wire.JOINT_STATES, st)
+        else:
+            st = {"t": tk}
         if self._scenario is not None and self._scenario.spec.contacts:
-            c = self._scenario.contact_message(k, tk, st["trial_id"])
+            c = self._scenario.contact_message(k, tk, self.trial["trial_id"])
             if w is not None:
                 w.write(wire.CONTACTS, c)
         self._answer = None
         ctl = self._ctl
         if ctl is not None:
+            pos = rows[0].copy()  # what the controller decodes: positions only (its own copy, as there)
             try:
                 ref, cmd = ctl.command(tk, pos)
             except Exception as exc:
@@ -192,15 +205,16 @@ class _Port(SimService):
             if cmd is None:
                 raise TrialFailed(f"controller {ctl.kind!r} produced a non-finite command at state {k}; "
                                   "the services would withhold it and hold the arm")
-            cmd_l = cmd.tolist()
-            self._answer = {"seq": k, "t": tk, "trial_id": st["trial_id"], "mode": ctl.mode, "names": st["names"],
-                            "command": cmd_l, "_rx": time.perf_counter()}
+            command = self.commands[i]
+            command[:] = cmd  # the sim steps with the recorded row, which nothing writes again
+            self.modes[i] = ctl.mode
             q_d = ref.q
             self.q_d[i] = q_d
-            self.commands[i], self.modes[i] = cmd_l, ctl.mode
+            self._answer = {"seq": k, "mode": ctl.mode, "command": command, "_rx": time.perf_counter()}
             if w is not None:
-                base = {"seq": k, "t": tk, "trial_id": st["trial_id"]}
-                w.write(wire.JOINT_COMMAND, {k_: v for k_, v in self._answer.items() if k_ != "_rx"})
+                cmd_l = command.tolist()
+                base = {"seq": k, "t": tk, "trial_id": self.trial["trial_id"]}
+                w.write(wire.JOINT_COMMAND, {**base, "mode": ctl.mode, "names": NAMES, "command": cmd_l})
                 w.write(wire.TELEMETRY, {**base, **ctl.telemetry(pos, q_d, cmd_l)})
                 w.write(wire.REFERENCE, {**base, "q_d": q_d.tolist(),
                                          "qd_d": None if ref.qd is None else ref.qd.tolist()})
@@ -246,8 +260,9 @@ class _Port(SimService):
     def data(self, path: Path, trial: dict) -> TrialData:
         n = self.summary["published"]
         seq = np.arange(n)
-        return TrialData(path=path, namespace=NAMESPACE, seq=seq, t=self.t[:n], q=self.q[:n], qdot=self.qdot[:n],
-                         effort=self.effort[:n], commanded_effort=self.cmd_eff[:n], gravity=self.grav[:n],
+        q, qdot, effort, cmd_eff, grav = (np.ascontiguousarray(self.rows[:n, j]) for j in range(5))
+        return TrialData(path=path, namespace=NAMESPACE, seq=seq, t=self.t[:n], q=q, qdot=qdot,
+                         effort=effort, commanded_effort=cmd_eff, gravity=grav,
                          q_d=self.q_d[:n], holding=self.holding[:n], trial=trial, summary=dict(self.summary),
                          events=list(self.events),
                          commands={"seq": seq.copy(), "mode": self.modes[:n], "command": self.commands[:n]})

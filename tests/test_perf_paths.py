@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from of2.jit import F64, kernel
-from of2.robot import PAPER_Q0, POSITION_LOWER, POSITION_UPPER
+from of2.robot import EFFORT_LIMIT, PAPER_Q0, POSITION_LOWER, POSITION_UPPER
 from of2.wire import POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
 from services.controller.of2_law import OF2Law
 from services.controller.trajectories import ElbowSine, Hold, StepTo, _out, _times
@@ -107,6 +107,57 @@ def test_sim_state_arrays_are_copies_not_views_of_mujoco():
         assert not np.shares_memory(a, sim.data.qpos) and not np.shares_memory(a, sim.data.qvel)
 
 
+@pytest.mark.parametrize("actuator", ["sea", "rigid"])
+def test_state_into_writes_what_state_returns_and_the_message_carries_it(actuator):
+    from services.sim.service import STATE_ROWS_SHAPE, state_message
+
+    sim = BaxterSim(SimConfig(actuator=actuator, encoder_noise_std=1e-4))
+    sim.reset(PAPER_Q0)
+    rng = np.random.default_rng(3)
+    rows = np.full(STATE_ROWS_SHAPE, np.nan)
+    for k in range(40):  # torque then position mode: every row moves
+        sim.step(TORQUE_MODE, rng.normal(0.0, 5.0, 7)) if k < 20 else sim.step(POSITION_MODE, PAPER_Q0 + 0.05)
+        sim.state_into(rows)
+        # each row against where the sim keeps it (the effort: the spring kernel, or the applied torque)
+        effort = sim.joint_effort() if actuator == "sea" else sim._last_applied
+        expected = np.array([sim._meas_q, sim.data.qvel[sim._vadr], effort, sim._last_cmd, sim._last_grav])
+        assert rows.tobytes() == expected.tobytes()
+        st = sim.state()
+        assert np.array([st.position, st.velocity, st.effort, st.commanded_effort,
+                         st.gravity_model_effort]).tobytes() == expected.tobytes()
+        msg = state_message(rows, sim.time, sim.firmware.mode, k, "t1", False)
+        assert [msg[f] for f in ("position", "velocity", "effort", "commanded_effort", "gravity_model_effort")] \
+            == expected.tolist()
+        assert (msg["t"], msg["mode"], msg["seq"], msg["holding"]) == (st.t, st.mode, k, False)
+    if actuator == "rigid":  # the applied torque: clip(commanded + gravity)
+        np.testing.assert_array_equal(rows[2], np.clip(rows[3] + rows[4], -EFFORT_LIMIT, EFFORT_LIMIT))
+    assert np.abs(rows[1]).max() > 1e-3 and np.abs(rows[3]).max() > 1e-3
+
+
+@pytest.mark.parametrize("out", [np.zeros((4, 7)), np.zeros((5, 7), dtype=np.float32), np.zeros((7, 5)).T,
+                                 np.zeros((5, 7)).tolist(), "rows"], ids=["shape", "dtype", "strided", "list", "str"])
+def test_state_into_refuses_anything_but_a_writable_5_by_7_float64_array(out):
+    sim = BaxterSim(SimConfig())
+    sim.reset(PAPER_Q0)
+    with pytest.raises(ValueError, match="5, 7"):
+        sim.state_into(out)
+    ro = np.zeros((5, 7))
+    ro.flags.writeable = False
+    with pytest.raises(ValueError, match="writable"):
+        sim.state_into(ro)
+
+
+def test_the_step_path_refuses_addresses_it_cannot_view():
+    from services.sim.physics import SimError, _view
+
+    x = np.arange(10.0)
+    v = _view(x, slice(1, 8, 2))
+    x[3] = -1.0
+    assert v[1] == -1.0  # a view follows the data
+    with pytest.raises(SimError, match="evenly spaced"):
+        _view(x, np.array([0, 1, 3]))
+
+
 @pytest.mark.parametrize("traj", [ElbowSine(omega=1.0), ElbowSine(omega=2.0), Hold(PAPER_Q0),
                                   StepTo(PAPER_Q0, PAPER_Q0 - 0.1, 1.0, 2.0)], ids=repr)
 def test_sampling_at_a_float_is_bit_identical_to_the_array_path(traj):
@@ -178,9 +229,10 @@ def test_compiled_kernels_compute_what_their_python_computes():
 
 def test_the_kernels_are_compiled_not_interpreted():
     from services.sim import firmware, physics
-    from services.controller import of2_law
+    from services.controller import core, of2_law
     for k in (firmware._firmware_tick, firmware._pid_joint, firmware._gravity_torque, physics._drive_sea,
-              physics._check_state, physics._measure_into, physics._spring_torque_into, of2_law._advance):
+              physics._check_state, physics._measure_into, physics._spring_torque_into, physics._check_and_measure,
+              physics._state_into, of2_law._advance, core._clip_finite_into):
         assert len(k.signatures) == 1, k  # compiled once, for its one signature, at import
 
 
@@ -267,3 +319,31 @@ def test_a_kernel_without_a_cache_location_is_compiled_uncached():
         jit_log.setLevel(level)
     assert twice(1.5) == 3.0
     assert any("without a cache" in m for m in seen), seen
+
+
+def test_the_compiled_effort_clip_is_np_clip_and_refuses_non_finite_commands():
+    from services.controller.core import clip_effort
+
+    rng = np.random.default_rng(5)
+    edge = np.array([0.0, -0.0, 50.0, -100.0, 50.0 + 1e-12, -50.0 - 1e-12, 15.0])
+    for cmd in [rng.normal(0.0, 60.0, 7) for _ in range(200)] + [edge]:
+        mine = cmd.copy()
+        assert clip_effort(mine) is True
+        want = np.clip(cmd, -EFFORT_LIMIT, EFFORT_LIMIT)
+        assert mine.tobytes() == want.tobytes()  # bit for bit, signed zeros too
+    for bad in (np.nan, np.inf, -np.inf):
+        cmd = np.full(7, 200.0)
+        cmd[3] = bad
+        before = cmd.tobytes()
+        assert clip_effort(cmd) is False and cmd.tobytes() == before  # refused, left alone
+    # what the kernel does not take goes the numpy way, with the same answer or refusal
+    strided = np.full(14, 80.0)[::2]
+    assert clip_effort(strided) is True and strided.tolist() == np.minimum(80.0, EFFORT_LIMIT).tolist()
+    single = np.full(7, -80.0, dtype=np.float32)
+    assert clip_effort(single) is True and single.tolist() == (-np.minimum(80.0, EFFORT_LIMIT)).tolist()
+    with pytest.raises(ValueError):
+        clip_effort(np.zeros(3))
+    ro = np.zeros(7)
+    ro.flags.writeable = False
+    with pytest.raises(ValueError):
+        clip_effort(ro)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from of2 import controllers, robot, vocab, wire
+from of2.jit import BOOL, VEC, kernel
 
 from .trajectories import from_spec
 
@@ -24,6 +25,50 @@ from .trajectories import from_spec
 TELEMETRY_SIGNALS = frozenset(("e", "e_f", "r_f", "p", "tau_d_hat", "sgn"))
 MAX_MODEL_CHARS = 1 << 20  # a nominal model's MJCF text (≈ 10 kB for the arm)
 _NEG_EFFORT_LIMIT = -robot.EFFORT_LIMIT
+_SHAPE = (robot.N_JOINTS,)
+
+
+def _clip_finite_into(x, lo, hi):
+    """False, with ``x`` unchanged, if any element of ``x`` is not finite; else clip ``x`` to
+    [``lo``, ``hi``] element-wise in place (np.minimum(np.maximum(x, lo), hi) for finite x)
+    and True. All (7,) float64."""
+    n = x.shape[0]
+    for j in range(n):
+        if not math.isfinite(x[j]):
+            return False
+    for j in range(n):
+        v = x[j]
+        if v < lo[j]:
+            v = lo[j]
+        if v > hi[j]:
+            v = hi[j]
+        x[j] = v
+    return True
+
+
+_clip_finite_into = kernel(BOOL(VEC, VEC, VEC))(_clip_finite_into)
+
+
+def clip_effort(cmd: np.ndarray) -> bool:
+    """A torque command clipped to ±of2.robot.EFFORT_LIMIT (N·m) in place, if it is finite.
+
+    Returns False, leaving ``cmd`` alone, when any element is NaN or infinite (never send it),
+    else True. A (7,) float64 C-contiguous writable array takes one compiled call; anything
+    else the numpy path (which refuses any shape but (7,) with a ValueError).
+    """
+    if type(cmd) is np.ndarray and cmd.shape == _SHAPE:
+        try:
+            return _clip_finite_into(cmd, _NEG_EFFORT_LIMIT, robot.EFFORT_LIMIT)
+        except TypeError:  # another dtype or layout, or read-only: the numpy path below
+            pass
+    # cmd·cmd is finite for any sane command (one dot product); only when it is not does
+    # the exact element-wise test decide.
+    if not math.isfinite(cmd.dot(cmd)) and not np.isfinite(cmd).all():
+        return False
+    # = np.clip for a finite command, in place (it is ours); out= also refuses any shape but (7,)
+    np.maximum(cmd, _NEG_EFFORT_LIMIT, out=cmd)
+    np.minimum(cmd, robot.EFFORT_LIMIT, out=cmd)
+    return True
 
 
 @dataclass(frozen=True)
@@ -128,19 +173,15 @@ class Answerer:
             self.law.reset(q, ref.q)
             self._fresh = False
         cmd = self._step(t, q, ref)
+        if self.torque:
+            return (ref, cmd) if clip_effort(cmd) else (ref, None)
         # cmd·cmd is finite for any sane command (one dot product); only when it is not does
         # the exact element-wise test decide.
         if not math.isfinite(cmd.dot(cmd)) and not np.isfinite(cmd).all():
             return ref, None
-        if self.torque:
-            # = np.clip for a finite command, in place (it is ours); out= also refuses any shape but (7,)
-            np.maximum(cmd, _NEG_EFFORT_LIMIT, out=cmd)
-            np.minimum(cmd, robot.EFFORT_LIMIT, out=cmd)
-        else:
-            if cmd.shape != (7,):
-                raise ValueError(f"step() returned shape {cmd.shape}, not (7,)")
-            cmd = np.clip(cmd, robot.POSITION_LOWER, robot.POSITION_UPPER)
-        return ref, cmd
+        if cmd.shape != (7,):
+            raise ValueError(f"step() returned shape {cmd.shape}, not (7,)")
+        return ref, np.clip(cmd, robot.POSITION_LOWER, robot.POSITION_UPPER)
 
     def telemetry(self, q: np.ndarray, q_d: np.ndarray, cmd_l: list) -> dict:
         """The ControllerTelemetry fields of the answer just given (without seq, t, trial_id)."""

@@ -69,6 +69,7 @@ _ADR = types.Array(types.int64, 2, "C")
 _CHECK_OK, _CHECK_WARNING, _CHECK_NONFINITE = 0, 1, 2
 
 _NO_NOISE = np.zeros(N_JOINTS)  # never written
+_STATE_SHAPE = (5, N_JOINTS)  # BaxterSim.state_into: position, velocity, effort, commanded, gravity
 _sea_torque = kernel(F64(F64, F64, F64, F64, F64, F64))(sea_motor_torque)
 
 
@@ -128,9 +129,54 @@ def _measure_into(q, noise, add_noise, quantum, out):
 _measure_into = kernel(VOID(_STRIDED, VEC, types.boolean, F64, VEC))(_measure_into)
 
 
+def _check_and_measure(warnings, fatal, qpos, qvel, q, noise, add_noise, quantum, out):
+    """The end of a step in one call: :func:`_check_state` of the new state, and only when
+    it is _CHECK_OK the encoder reading of the link angles ``q`` into ``out``
+    (:func:`_measure_into`). Returns the check's code."""
+    code = _check_state(warnings, fatal, qpos, qvel)
+    if code == _CHECK_OK:
+        _measure_into(q, noise, add_noise, quantum, out)
+    return code
+
+
+_check_and_measure = kernel(I64(_WARNINGS, _MASK, VEC, VEC, _STRIDED, VEC, types.boolean, F64, VEC)
+                            )(_check_and_measure)
+
+
+def _state_into(meas_q, link_v, qpos, qvel, adr, sea, is_sea, applied, cmd, grav, out):
+    """The joint state's rows into ``out`` (5, 7): measured angles ``meas_q``, link velocities
+    ``link_v`` (a strided MjData view), the actual joint torque (the SEA spring torque of
+    :func:`_spring_torque_into` when ``is_sea``, else the applied torque ``applied``), the
+    commanded effort ``cmd`` and the gravity compensation ``grav``."""
+    n = out.shape[1]
+    for j in range(n):
+        out[0, j] = meas_q[j]
+        out[1, j] = link_v[j]
+        out[3, j] = cmd[j]
+        out[4, j] = grav[j]
+    if is_sea:
+        for j in range(n):
+            out[2, j] = (sea[_K_S, j] * (qpos[adr[_MOTOR_Q, j]] - qpos[adr[_LINK_Q, j]])
+                         + sea[_B_S, j] * (qvel[adr[_MOTOR_V, j]] - qvel[adr[_LINK_V, j]]))
+    else:
+        for j in range(n):
+            out[2, j] = applied[j]
+
+
+_state_into = kernel(VOID(VEC, _STRIDED, VEC, VEC, _ADR, MAT, types.boolean, VEC, VEC, VEC, MAT))(_state_into)
+
+
 def _addresses(m: mujoco.MjModel, prefix: str, kind: str) -> np.ndarray:
     """``qposadr`` or ``dofadr`` of the joints ``{prefix}_{s0 … w2}``, (7,) int."""
     return np.array([getattr(m.joint(f"{prefix}_{j}"), kind)[0] for j in JOINTS])
+
+
+def _view(a: np.ndarray, index: slice | np.ndarray) -> np.ndarray:
+    """``a[index]`` as a view that follows ``a`` (``index`` must be a slice: our MJCF's
+    joints always sit at evenly spaced addresses, :func:`_as_index`)."""
+    if not isinstance(index, slice):
+        raise SimError(f"joint addresses {index.tolist()} are not evenly spaced; the step path needs views")
+    return a[index]
 
 
 def _as_index(adr: np.ndarray) -> slice | np.ndarray:
@@ -166,11 +212,12 @@ class NominalGravity:
         self.data = mujoco.MjData(self.model)
         if self.model.nq != N_JOINTS or self.model.nv != N_JOINTS:
             raise SimError(f"the nominal gravity model has nq={self.model.nq}, nv={self.model.nv}; expected {N_JOINTS}")
+        self._qpos = self.data.qpos  # MjData's buffer, fixed for the data's life: one view, not one per call
 
     def torque(self, q: np.ndarray) -> np.ndarray:
         """Holding torque g(q) (N·m, new (7,) array) at joint angles ``q`` (rad, (7,))."""
         m, d = self.model, self.data
-        d.qpos[:] = q
+        self._qpos[:] = q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         out = np.empty(N_JOINTS)
@@ -340,7 +387,16 @@ class BaxterSim:
             self._k_s = sp["spring_stiffness"]
             self._b_s = sp["spring_damping"]
             self._sea_par = np.array([sp["spring_stiffness"], sp["torque_kp"], sp["torque_kd"], sp["spring_damping"]])
+        else:
+            self._sea_par = np.zeros((4, N_JOINTS))  # never read: the kernels' SEA rows run for SEA only
         self._act = _as_index([m.actuator(f"act_{j}").id for j in JOINTS])
+        # MjData's arrays are numpy views of buffers fixed for the data's life (mj_resetData and
+        # mj_step write into them): taken once here, as attributes they cost ~0.15 µs per access
+        # and a sliced view ~0.3 µs, a dozen times a step (docs/performance.md, issue 13).
+        d = self.data
+        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        self._link_q = _view(d.qpos, self._qadr)  # true link angles (strided view)
+        self._link_v = _view(d.qvel, self._vadr)  # link velocities (strided view)
         # The same addresses as integer rows for the kernels (motor rows repeat the link rows
         # for rigid actuators; the kernels that read them run for SEA only).
         rows = [_addresses(m, "right", "qposadr"), _addresses(m, "motor" if self._sea else "right", "qposadr"),
@@ -439,25 +495,32 @@ class BaxterSim:
             ValueError: unknown mode, wrong shape or non-finite command (state unchanged).
             InvalidPhysicsState: MuJoCo warned or the new state is not finite.
         """
-        d = self.data
-        qd = d.qvel[self._vadr].copy()
+        qd = self._link_v.copy()
         # Firmware.step validates mode, shape and finiteness before it changes any state.
         out = self.firmware.step(mode, command, self._meas_q, qd)
         tau = out.joint_torque
         if self._sea:
-            _drive_sea(tau, d.qpos, d.qvel, qd, self._adr, self._sea_par, d.ctrl)
+            _drive_sea(tau, self._qpos, self._qvel, qd, self._adr, self._sea_par, self._ctrl)
         else:
-            d.ctrl[self._act] = tau
+            self._ctrl[self._act] = tau
         if self._effects is not None:
             self._apply_effects(qd)
         if self._external:
             self._apply_external()
-        mujoco.mj_step(self.model, d)
-        self.check_invalid_state()
+        mujoco.mj_step(self.model, self.data)
+        # check_invalid_state and _measure in one kernel call (the noise is drawn first: the
+        # same draws in the same order as long as the state is valid; an invalid one raises)
+        noisy = self._noise > 0.0
+        noise = self._rng.normal(0.0, self._noise, N_JOINTS) if noisy else _NO_NOISE
+        meas = np.empty(N_JOINTS)
+        code = _check_and_measure(self._warnings, self._fatal_mask, self._qpos, self._qvel, self._link_q, noise,
+                                  noisy, self._quantum, meas)
+        if code != _CHECK_OK:
+            self._raise_invalid(code)
         self._last_cmd = out.commanded_effort
         self._last_grav = out.gravity_effort
         self._last_applied = tau
-        self._meas_q = self._measure(d.qpos[self._qadr])
+        self._meas_q = meas
 
     def _apply_effects(self, qd: np.ndarray) -> None:
         """Friction, hysteresis and S1-spring torques of this tick (services/sim/effects.py)."""
@@ -471,16 +534,20 @@ class BaxterSim:
 
     def check_invalid_state(self) -> None:
         """Raise :class:`InvalidPhysicsState` on MuJoCo warnings or non-finite qpos/qvel."""
+        code = _check_state(self._warnings, self._fatal_mask, self._qpos, self._qvel)
+        if code != _CHECK_OK:
+            self._raise_invalid(code)
+
+    def _raise_invalid(self, code: int) -> None:
+        """Raise the :class:`InvalidPhysicsState` that a _check_state ``code`` other than _CHECK_OK means."""
         d = self.data
-        code = _check_state(self._warnings, self._fatal_mask, d.qpos, d.qvel)
         if code == _CHECK_WARNING:
             for w in _FATAL_WARNINGS:
                 if d.warning[w].number > 0:
                     raise InvalidPhysicsState(
                         f"MuJoCo warning {mujoco.mjtWarning(w).name} at t={d.time:.4f} s "
                         f"(info {d.warning[w].lastinfo}); the state is no longer valid, reset the sim")
-        if code == _CHECK_NONFINITE:
-            raise InvalidPhysicsState(f"non-finite qpos/qvel at t={d.time:.4f} s")
+        raise InvalidPhysicsState(f"non-finite qpos/qvel at t={d.time:.4f} s")
 
     def _measure(self, q: np.ndarray) -> np.ndarray:
         """Encoder angles (rad, new (7,) array) for true link angles ``q`` (rad, (7,), may be a
@@ -501,21 +568,39 @@ class BaxterSim:
         """Actual joint torque (N·m, (7,) copy): spring torque (SEA) or applied torque (rigid)."""
         if self._sea:
             out = np.empty(N_JOINTS)
-            _spring_torque_into(self.data.qpos, self.data.qvel, self._adr, self._sea_par, out)
+            _spring_torque_into(self._qpos, self._qvel, self._adr, self._sea_par, out)
             return out
         return np.array(self._last_applied, dtype=float)
 
+    def state_into(self, out: np.ndarray) -> None:
+        """Write the joint state after the latest step into ``out``, a writable C-contiguous
+        float64 (5, 7) array: rows position, velocity, effort, commanded_effort and
+        gravity_model_effort as in :class:`SimState` (t and mode: :attr:`time`, ``firmware.mode``).
+        One compiled call and no record: the services' state message and the in-process
+        engine's arrays are built from it.
+
+        Raises:
+            ValueError: ``out`` is not such an array.
+        """
+        if type(out) is not np.ndarray or out.shape != _STATE_SHAPE or out.dtype != np.float64 \
+                or not out.flags.c_contiguous or not out.flags.writeable:
+            raise ValueError(f"out must be a writable C-contiguous float64 array of shape {_STATE_SHAPE}")
+        _state_into(self._meas_q, self._link_v, self._qpos, self._qvel, self._adr, self._sea_par, self._sea,
+                    self._last_applied, self._last_cmd, self._last_grav, out)
+
     def state(self) -> SimState:
-        """The joint state after the latest step (copies)."""
-        d = self.data
+        """The joint state after the latest step (copies: rows of one fresh (5, 7) array)."""
+        rows = np.empty(_STATE_SHAPE)
+        _state_into(self._meas_q, self._link_v, self._qpos, self._qvel, self._adr, self._sea_par, self._sea,
+                    self._last_applied, self._last_cmd, self._last_grav, rows)
         return frozen_record(
             SimState,
-            t=float(d.time),
-            position=self._meas_q.copy(),
-            velocity=d.qvel[self._vadr].copy(),
-            effort=self.joint_effort(),
-            commanded_effort=self._last_cmd.copy(),
-            gravity_model_effort=self._last_grav.copy(),
+            t=float(self.data.time),
+            position=rows[0],
+            velocity=rows[1],
+            effort=rows[2],
+            commanded_effort=rows[3],
+            gravity_model_effort=rows[4],
             mode=int(self.firmware.mode),
         )
 

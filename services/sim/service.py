@@ -318,7 +318,10 @@ class SimService(Service):
 
     # --- the loop --------------------------------------------------------------
     def _state_msg(self, k: int) -> dict:
-        return state_message(self.sim.state(), k, self.trial["trial_id"], self._holding)
+        sim = self.sim
+        rows = np.empty(STATE_ROWS_SHAPE)
+        sim.state_into(rows)
+        return state_message(rows, sim.time, sim.firmware.mode, k, self.trial["trial_id"], self._holding)
 
     def _publish_state(self, k: int) -> dict:
         msg = self._state_msg(k)
@@ -544,15 +547,20 @@ class SimService(Service):
         self.summary["wall_s"] = time.perf_counter() - t_start
 
 
-def state_message(st, k: int, trial_id: str, holding: bool) -> dict:
-    """The JointState message of step ``k`` from a :class:`~services.sim.physics.SimState`
-    (also used by the tools' in-process engine, so both publish the same values)."""
+STATE_ROWS_SHAPE = (5, robot.N_JOINTS)  # what BaxterSim.state_into fills
+
+
+def state_message(rows: np.ndarray, t: float, mode: int, k: int, trial_id: str, holding: bool) -> dict:
+    """The JointState message of step ``k`` from :meth:`BaxterSim.state_into`'s (5, 7) rows
+    (position, velocity, effort, commanded effort, gravity compensation) at time ``t`` (s) in
+    firmware ``mode`` (one ``tolist`` for all five: the values of :meth:`BaxterSim.state`
+    without its five copies). The sim loop publishes it and the tools' in-process engine
+    records it, so both carry the same values."""
+    position, velocity, effort, commanded, gravity = rows.tolist()
     return {
-        "seq": k, "t": float(st.t), "trial_id": trial_id, "names": NAMES,
-        "position": st.position.tolist(), "velocity": st.velocity.tolist(), "effort": st.effort.tolist(),
-        "commanded_effort": st.commanded_effort.tolist(),
-        "gravity_model_effort": st.gravity_model_effort.tolist(),
-        "mode": int(st.mode), "holding": bool(holding),
+        "seq": k, "t": float(t), "trial_id": trial_id, "names": NAMES,
+        "position": position, "velocity": velocity, "effort": effort, "commanded_effort": commanded,
+        "gravity_model_effort": gravity, "mode": int(mode), "holding": bool(holding),
     }
 
 
