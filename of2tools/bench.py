@@ -244,9 +244,9 @@ def step_costs(n: int = 20_000) -> dict[str, float]:
 def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, float]:
     """The lockstep trial's work with no bus: BaxterSim + OF2Law + trajectory, one loop.
 
-    Per step exactly what sim and controller do between them: the sim's state, the
-    reference at its time, one OF² step on the measured positions, the clip, one
-    firmware + physics step. Returns ``realtime_factor`` (sim s / wall s), ``step_us``
+    Per step exactly what sim and controller do between them: the sim's state (its rows,
+    as the sim service takes them for its message), the reference at its time, one OF²
+    step on the measured positions, the clip, one firmware + physics step. Returns ``realtime_factor`` (sim s / wall s), ``step_us``
     (wall µs per step), the share of time in physics (``physics_share``), ``cpu_us_per_step``
     (this process's CPU time per step: the figure a loaded machine does not inflate much)
     and ``trials_per_hour_per_core`` (20 s trials one core's CPU runs in an hour).
@@ -268,10 +268,11 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     every = max(1, steps // 50)
     c0 = time.process_time()
     t0 = time.perf_counter()
+    rows = np.empty((5, robot.N_JOINTS))  # the state as the sim service takes it (BaxterSim.state_into)
     for k in range(steps):
-        st = sim.state()
-        q_d = traj.sample(st.t).q
-        tau = law.step(st.position, q_d)
+        sim.state_into(rows)
+        q_d = traj.sample(sim.time).q
+        tau = law.step(rows[0], q_d)
         clip_effort(tau)  # the controller's clip (services/controller/core.py; OF² stays finite here)
         p0 = time.perf_counter()
         sim.step(wire.TORQUE_MODE, tau)
