@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import gc
 import logging
 import math
 import os
@@ -324,6 +325,79 @@ def scheduling_of(pid: int) -> dict:
                 "cpus": sorted(os.sched_getaffinity(pid))}
     except (AttributeError, OSError):
         return {}
+
+
+# spin_until sleeps until this long before its deadline, then spins (with the timer slack
+# lowered, a sleep ends within ~20-70 µs of its target; the spin absorbs that).
+SPIN_S = 0.00015
+
+
+def spin_until(deadline: float) -> float:
+    """Sleep, then spin, until ``time.perf_counter() >= deadline`` (s); return the wake time.
+
+    The realtime loop's tick (services/sim) and the bench's bare tick loop (the floor its
+    deadline misses are judged against) both wait with this."""
+    while True:
+        now = time.perf_counter()
+        left = deadline - now
+        if left <= 0:
+            return now
+        if left > SPIN_S + 0.0001:
+            time.sleep(left - SPIN_S)
+
+
+def fine_timer_slack() -> None:
+    """Ask Linux to end this thread's sleeps within 1 µs of their target instead of the
+    default 50 µs slack (prctl PR_SET_TIMERSLACK); a no-op where that is unavailable."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK = 29, 1 ns
+    except (OSError, AttributeError):
+        pass
+
+
+class GcPauses:
+    """The cyclic collector's pauses in this process, per generation, since :meth:`reset`
+    (a ``gc.callbacks`` hook: two clock reads a collection). :meth:`snapshot` gives
+    ``{"collections": [n0, n1, n2], "max_ms": [..], "total_ms": float}``.
+
+    The sim's trial summary and the controller's stop report carry it (``gc``), so a
+    realtime trial's misses can be checked against the collector: a full collection walks
+    every object of the process (51 ms in the sim, 32 ms in the controller on the VM of
+    docs/performance.md, ~50 missed ticks if one ran mid-trial). Measured: none runs
+    during a trial (the hot path frees what it makes), so gc.freeze() was not needed."""
+
+    def __init__(self) -> None:
+        self._t0 = 0.0
+        self.reset()
+        gc.callbacks.append(self._hook)
+
+    def reset(self) -> None:
+        self.count = [0, 0, 0]
+        self.max_s = [0.0, 0.0, 0.0]
+        self.total_s = 0.0
+
+    def _hook(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        g = min(int(info.get("generation", 0)), 2)
+        d = time.perf_counter() - self._t0
+        self.count[g] += 1
+        self.total_s += d
+        if d > self.max_s[g]:
+            self.max_s[g] = d
+
+    def snapshot(self) -> dict:
+        return {"collections": list(self.count), "max_ms": [round(v * 1e3, 3) for v in self.max_s],
+                "total_ms": round(self.total_s * 1e3, 3)}
+
+    def close(self) -> None:
+        try:
+            gc.callbacks.remove(self._hook)
+        except ValueError:
+            pass
 
 
 def serve_until_stopped(svc: Service) -> None:
