@@ -255,8 +255,9 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
 
     Per step exactly what sim and controller do between them: the sim's state (its rows,
     as the sim service takes them for its message), the reference at its time, one OF²
-    step on the measured positions, the clip, one firmware + physics step. Returns ``realtime_factor`` (sim s / wall s), ``step_us``
-    (wall µs per step), the share of time in physics (``physics_share``), ``cpu_us_per_step``
+    step on the measured positions, the clip, one firmware + physics step. Returns
+    ``realtime_factor`` (sim s / wall s), ``step_us`` (wall µs per step), the share of time
+    in physics (``physics_share``), ``cpu_us_per_step``
     (this process's CPU time per step: the figure a loaded machine does not inflate much)
     and ``trials_per_hour_per_core`` (20 s trials one core's CPU runs in an hour).
     """
@@ -275,9 +276,9 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     steps = int(round(duration / sim.config.timestep))
     physics = 0.0
     every = max(1, steps // 50)
+    rows = np.empty((5, robot.N_JOINTS))  # the state as the sim service takes it (BaxterSim.state_into)
     c0 = time.process_time()
     t0 = time.perf_counter()
-    rows = np.empty((5, robot.N_JOINTS))  # the state as the sim service takes it (BaxterSim.state_into)
     for k in range(steps):
         sim.state_into(rows)
         q_d = traj.sample(sim.time).q
