@@ -111,3 +111,19 @@ def test_same_spec_same_trial():
     a, b = run_inprocess(spec), run_inprocess(spec)
     assert a.data.commands["command"].tobytes() == b.data.commands["command"].tobytes()
     assert a.metrics == b.metrics
+
+
+def test_the_engines_arrays_are_what_its_recording_holds(tmp_path):
+    """Every array of the engine's TrialData (written by the sim straight into the engine's
+    rows) equals the same field read back from its MCAP (built from the messages), bit for bit."""
+    spec = TrialSpec(controller="of2", duration=0.2, payload_kg=1.0, encoder_noise_std=1e-4, seed=2)
+    mine = run_inprocess(spec, record=tmp_path / "engine.mcap")
+    back = recording.read_trial(mine.path)
+    for name in ("t", "q", "qdot", "effort", "commanded_effort", "gravity", "q_d", "holding"):
+        a, b = getattr(mine.data, name), getattr(back, name)
+        assert a.shape == b.shape and np.asarray(a).tobytes() == np.asarray(b).tobytes(), name
+    assert mine.data.commands["command"].tobytes() == back.commands["command"].tobytes()
+    # the five state fields are five different signals (a swapped row would show here)
+    fields = [mine.data.q, mine.data.qdot, mine.data.effort, mine.data.commanded_effort, mine.data.gravity]
+    assert all(not np.array_equal(x, y) for i, x in enumerate(fields) for y in fields[i + 1:])
+    assert np.abs(mine.data.qdot).max() > 1e-3 and np.abs(mine.data.gravity).max() > 1.0
