@@ -14,7 +14,8 @@ Every figure comes from the real code on the real transport:
 - ``lockstep_realtime_factor`` — simulated s per wall s of that trial's loop (a 20 s
   OF² trial; ``--quick``: 5 s), recorder on; the trial must record every message.
 - ``inprocess_realtime_factor`` — the same trial with BaxterSim, OF2Law and the
-  trajectory in one loop in this process, no bus and no recorder: the ceiling.
+  trajectory in one loop in this process, no bus and no recorder: the ceiling (median of
+  :data:`INPROCESS_TRIALS` such trials, as are the other ``inprocess_*`` figures).
 - ``realtime_deadline_miss_ratio`` and ``realtime_jitter_us_p50/p99/max`` — a 60 s
   (``--quick``: 10 s) trial in realtime timing at 1 kHz with the recorder on: the share
   of steps whose command missed its deadline (0.9 ms after the state), and how late
@@ -295,6 +296,26 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     return {"realtime_factor": duration / wall, "step_us": wall / steps * 1e6, "physics_share": physics / wall,
             "cpu_us_per_step": cpu_step * 1e6,
             "trials_per_hour_per_core": 3600.0 / (cpu_step * TRIAL_S / sim.config.timestep)}
+
+
+# The in-process figures are the median of this many trials: one trial (0.15 s of CPU with
+# --quick) is as short as a burst of other load on a shared machine, which moved single-trial
+# figures by up to 2× between minutes (docs/performance.md, issue 13).
+INPROCESS_TRIALS = 5
+
+
+def inprocess_trials(duration: float, n: int = INPROCESS_TRIALS, progress: Progress = _quiet) -> dict:
+    """:func:`inprocess_trial` ``n`` times (odd ``n``): each figure the median over the trials
+    (the same trial's for the CPU per step and the trials per hour, which fall as it rises),
+    and every trial's figures under ``"trials"``."""
+    if n < 1 or n % 2 == 0:
+        raise ValueError(f"the number of in-process trials must be odd and >= 1, not {n}")
+    runs = []
+    for i in range(n):
+        runs.append(inprocess_trial(duration, lambda stage, f, i=i: progress(stage, (i + f) / n)))
+    out: dict = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+    out["trials"] = runs
+    return out
 
 
 # --------------------------------------------------------------------------- bare Zenoh
@@ -927,7 +948,7 @@ def _run_parts(cfg: BenchConfig, out: Path, fig: dict[str, Any], progress: Progr
         det["steps"] = s = step_costs(cfg.step_samples)
         fig["of2_step_us"], fig["pid_step_us"] = s["of2_step_us"], s["pid_step_us"]
     if "inprocess" in cfg.parts:
-        det["inprocess"] = r = inprocess_trial(cfg.lockstep_s, progress)
+        det["inprocess"] = r = inprocess_trials(cfg.lockstep_s, INPROCESS_TRIALS, progress)
         fig["inprocess_realtime_factor"] = r["realtime_factor"]
         fig["inprocess_step_us"] = r["step_us"]
         fig["inprocess_cpu_us_per_step"] = r["cpu_us_per_step"]

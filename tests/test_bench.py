@@ -24,6 +24,17 @@ def test_inprocess_trial_runs_the_loop():
     assert math.isclose(r["trials_per_hour_per_core"], 3600.0 / (20_000 * r["cpu_us_per_step"] * 1e-6), rel_tol=1e-9)
 
 
+def test_inprocess_figures_are_the_median_of_an_odd_number_of_trials():
+    r = bench.inprocess_trials(0.02, 3)
+    assert len(r["trials"]) == 3
+    for key in ("realtime_factor", "step_us", "physics_share", "cpu_us_per_step", "trials_per_hour_per_core"):
+        assert r[key] == sorted(t[key] for t in r["trials"])[1], key
+    # the CPU per step and the trials per hour come from the same (median) trial
+    assert math.isclose(r["trials_per_hour_per_core"], 3600.0 / (20_000 * r["cpu_us_per_step"] * 1e-6), rel_tol=1e-9)
+    with pytest.raises(ValueError, match="odd"):
+        bench.inprocess_trials(0.02, 2)
+
+
 def test_run_bench_reports_exactly_the_documented_keys(tmp_path):
     cfg = bench.BenchConfig(lockstep_s=0.05, step_samples=20, parts=("steps", "inprocess"), out_dir=tmp_path)
     stages = []
