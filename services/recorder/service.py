@@ -35,6 +35,10 @@ IDLE_POLL_S = 0.001
 # idle recorder then wakes ~10 times a second instead of 1,000.
 IDLE_AFTER_S = 0.1
 IDLE_BLOCK_S = 0.1
+# Samples the writer thread takes from the FIFO at once (all that are waiting, up to this):
+# the lock, the loop and the Python calls around each message are paid once per batch.
+# 256 JointStates are ~5 ms of work, the longest a status or close request waits for the lock.
+BATCH_MAX = 256
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}\.mcap$")
 
 
@@ -94,7 +98,9 @@ class RecorderService(Service):
         return item
 
     def _drain(self) -> None:
+        # full key → (suffix, message type): one lookup per message for the key's route
         prefix = self.bus.namespace + "/"
+        routes = {prefix + suffix: (suffix, msg_type) for suffix, msg_type in wire.MESSAGE_TYPE.items()}
         stop_by: list = []
         while True:
             try:
@@ -109,39 +115,60 @@ class RecorderService(Service):
                         except OSError as exc:
                             self._writing_failed(exc)
                 continue
-            full_key, payload = item
-            suffix = full_key[len(prefix):] if full_key.startswith(prefix) else None
-            msg_type = wire.MESSAGE_TYPE.get(suffix) if suffix else None
-            if msg_type is None:
-                self.counters["unknown_key"] += 1
-                continue
-            try:
-                msg = codec.decode(msg_type, payload)
-                data = codec.to_json(msg)
-            except InvalidMessage as exc:
-                self.reject(suffix, exc)
-                continue
-            except (TypeError, ValueError) as exc:  # binary or extension values: valid msgpack, not JSON
-                self.reject(suffix, f"not representable as JSON ({type(exc).__name__}: {exc})")
-                continue
-            with self._wlock:
-                if self._writer is None:
-                    self.counters["unrecorded"] += 1
+            batch = self._take_waiting(item)
+            ready = []
+            for full_key, payload in batch:
+                route = routes.get(full_key)
+                if route is None:
+                    self.counters["unknown_key"] += 1
                     continue
-                if self.write_failed is not None:  # the file cannot take more: count what is lost
-                    self.counters["lost_after_write_failure"] += 1
-                    continue
-                if suffix == wire.EVENTS and msg.get("code") == wire.ROUTE_PROBE:
-                    self._note_probe(msg)
+                suffix, msg_type = route
                 try:
-                    self._writer.write(suffix, msg, json_bytes=data)
-                except OSError as exc:  # the disk is full, gone or read-only: data is being lost
-                    self._writing_failed(exc)
-                except Exception as exc:  # the writer thread must outlive any one message
-                    self.counters["write_errors"] += 1
-                    log.exception("could not record a message on %s", suffix)
-                    self.bus.event("error", f"recorder could not write a message on {suffix}: {exc}",
-                                   code="write_error")
+                    msg = codec.decode(msg_type, payload)
+                    ready.append((suffix, msg, codec.to_json(msg)))
+                except InvalidMessage as exc:
+                    self.reject(suffix, exc)
+                except (TypeError, ValueError) as exc:  # binary or extension values: valid msgpack, not JSON
+                    self.reject(suffix, f"not representable as JSON ({type(exc).__name__}: {exc})")
+            if ready:
+                with self._wlock:  # once per batch: op status/close wait at most one batch
+                    for suffix, msg, data in ready:
+                        self._store(suffix, msg, data)
+
+    def _take_waiting(self, item: tuple[str, bytes]) -> list[tuple[str, bytes]]:
+        """``item`` and up to ``BATCH_MAX - 1`` samples already waiting in the channel
+        (never waits): decode and writing then take the lock once per batch."""
+        batch = [item]
+        try_recv = self._sub.try_recv
+        try:
+            while len(batch) < BATCH_MAX:
+                nxt = try_recv()
+                if nxt is None:
+                    break
+                batch.append(nxt)
+        except ServiceUnavailable:  # the session closed: record what was taken; _next then stops
+            pass
+        return batch
+
+    def _store(self, suffix: str, msg: dict, data: bytes) -> None:
+        """Write one validated message and its JSON (called with ``_wlock`` held)."""
+        if self._writer is None:
+            self.counters["unrecorded"] += 1
+            return
+        if self.write_failed is not None:  # the file cannot take more: count what is lost
+            self.counters["lost_after_write_failure"] += 1
+            return
+        if suffix == wire.EVENTS and msg.get("code") == wire.ROUTE_PROBE:
+            self._note_probe(msg)
+        try:
+            self._writer.write(suffix, msg, json_bytes=data)
+        except OSError as exc:  # the disk is full, gone or read-only: data is being lost
+            self._writing_failed(exc)
+        except Exception as exc:  # the writer thread must outlive any one message
+            self.counters["write_errors"] += 1
+            log.exception("could not record a message on %s", suffix)
+            self.bus.event("error", f"recorder could not write a message on {suffix}: {exc}",
+                           code="write_error")
 
     def _note_probe(self, msg: dict) -> None:
         """Remember a route probe (called with ``_wlock`` held): its source's messages reach us."""

@@ -27,7 +27,8 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from of2 import wire
+
+from of2 import codec, wire
 
 from . import foxglove as fx
 from .kinematics import ArmKinematics, compile_model
@@ -153,6 +154,20 @@ class FoxgloveDeriver:
             mp = kin.moving_poses()
             out.append((fx.VIZ_TRANSFORMS, fx.frame_transforms_json(
                 lt, mp.parents, mp.children, mp.position.tolist(), mp.quat_wxyz.tolist())))
-        out.append((fx.VIZ_JOINT_STATES, fx.to_json(fx.joint_states(
+        # The message was validated (every number finite): orjson writes the same JSON values
+        # (shortest round-trip floats) as fx.to_json in a tenth of the time.
+        out.append((fx.VIZ_JOINT_STATES, codec.to_json(fx.joint_states(
             lt, names, q, msg.get("velocity"), msg.get("effort")))))
         return out
+
+    def quiet(self, msg: dict) -> bool:
+        """True when the validated joint state ``msg`` gives no Foxglove message (its frame
+        at ``rate_hz`` was already emitted): what :meth:`derive` would return for it is
+        ``[]``, and this updates the same state. The recorder asks this first for each of
+        its 1,000 joint states a second, of which ``derive`` is needed for 50."""
+        t = msg["t"]
+        if t < self._last_t or msg.get("trial_id") != self._trial or \
+                math.floor(t * self.rate_hz + 1e-9) > self._frame_k:
+            return False
+        self._last_t = t
+        return True

@@ -29,12 +29,12 @@ import time
 from dataclasses import dataclass, field
 from typing import IO, Any
 
-from mcap.writer import CompressionType, Writer
 
 import of2
 from of2 import codec, recording, wire
 
 from . import foxglove as fx
+from .lean_mcap import LeanWriter
 from .viz import FoxgloveDeriver
 
 log = logging.getLogger(__name__)
@@ -96,7 +96,7 @@ class TrialWriter:
         # never flushes it in finish(): the footer would stay in that buffer when the
         # caller closes the raw file. Own the buffer, so finish() and flushes reach the OS.
         self._out: IO[bytes] = io.BufferedWriter(self.stream) if isinstance(self.stream, io.RawIOBase) else self.stream
-        self._w = Writer(self._out, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
+        self._w = LeanWriter(self._out, chunk_size=self.chunk_size)
         self._w.start(profile=recording.PROFILE, library=LIBRARY)
         self._channels: dict[str, int] = {}
         self.stats: dict[str, ChannelStats] = {}
@@ -155,19 +155,30 @@ class TrialWriter:
         return self.t0_ns + int(round(self._last_t * 1e9))
 
     def write(self, suffix: str, msg: dict, *, json_bytes: bytes | None = None) -> None:
-        """Write one validated message of stream ``suffix``."""
+        """Write one validated message of stream ``suffix``.
+
+        The recorder's hot path (tens of thousands of calls a second): the arithmetic of
+        :meth:`log_time_ns` and :meth:`maybe_flush` is written out here."""
         cid = self._channels[suffix]
         t = msg.get("t")
-        lt = self.log_time_ns(t)
+        if t is None:
+            lt = self.t0_ns + round(self._last_t * 1e9)
+        else:
+            if t > self._last_t:
+                self._last_t = t
+            lt = self.t0_ns + round(t * 1e9)
         seq = msg.get("seq")
         st = self.stats[suffix]
         st.see(seq)
-        self._w.add_message(channel_id=cid, log_time=lt, publish_time=lt,
-                            data=json_bytes if json_bytes is not None else codec.to_json(msg),
-                            sequence=(seq if isinstance(seq, int) else st.count) & 0xFFFFFFFF)
-        if self._viz is not None and suffix in _DERIVED_FROM:
+        self._w.add_message(cid, lt, json_bytes if json_bytes is not None else codec.to_json(msg), lt,
+                            (seq if isinstance(seq, int) else st.count) & 0xFFFFFFFF)
+        viz = self._viz
+        if viz is not None and suffix in _DERIVED_FROM and not (suffix == wire.JOINT_STATES and viz.quiet(msg)):
             self._derive(suffix, msg, lt)
-        self.maybe_flush()
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_interval:
+            self._w.flush()
+            self._last_flush = now
 
     def _derive(self, suffix: str, msg: dict, lt: int) -> None:
         try:
