@@ -59,6 +59,7 @@ KEYS = (
     "realtime_jitter_us_p50", "realtime_jitter_us_p99", "realtime_jitter_us_max",
     "of2_step_us", "pid_step_us",
     "recorder_msgs_per_s", "recorder_lost",
+    "recorder_cpu_us_per_msg",  # issue 13: the recorder's CPU per message of the blast (robust on a shared machine)
     # issue 13: CPU per step, the lockstep floor, the in-process engine's throughput, memory, idle
     "cpu_us_per_step_sim", "cpu_us_per_step_controller", "cpu_us_per_step_recorder", "cpu_us_per_step_total",
     "loop_rtt_ratio", "lockstep_floor_factor", "lockstep_floor_ratio",
@@ -461,6 +462,27 @@ def _cpu_s(pid: int) -> float | None:
         return None
 
 
+def _thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU time (user + system, s) per thread name of a process so far, from
+    /proc/<pid>/task/*/stat (Linux; {} elsewhere). Threads of one name are summed;
+    threads that ended are not counted."""
+    out: dict[str, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return out
+    for task in tasks:
+        try:
+            text = (task / "stat").read_text()
+            name = text[text.index("(") + 1:text.rindex(")")]
+            fields = text.rsplit(")", 1)[1].split()
+            out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
 def _rss_peak_mb(pid: int) -> float | None:
     """Peak resident set size of a process (MB, VmHWM from /proc; Linux)."""
     try:
@@ -630,6 +652,8 @@ def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Pro
                 raise RuntimeError(f"the recorder did not come up:\n{local.log_tail('recorder')}")
             bus.request("recorder", "open", {"name": name, "t0_ns": time.time_ns(), "trial_id": trial_id,
                                              "metadata": {"bench": "recorder throughput", "messages": n}})
+            rec_pid = local.procs["recorder"].pid if "recorder" in local.procs else None
+            cpu0 = _thread_cpu_s(rec_pid) if rec_pid else {}
             blaster = _helper("blast", local.endpoint, ns, str(n), trial_id, str(rate),
                               log=out / "logs" / "blast.log")
             t_done = None
@@ -647,6 +671,7 @@ def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Pro
                     break  # nothing more is coming
                 progress("recorder blast", count / n)
                 time.sleep(0.02)
+            cpu1 = _thread_cpu_s(rec_pid) if rec_pid else {}
             report, _ = blaster.communicate(timeout=60)
             closed = bus.request("recorder", "close", {"expected": {wire.JOINT_STATES: n}, "wait_s": 5.0},
                                  timeout=60.0)
@@ -657,9 +682,17 @@ def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Pro
             seqs.add(json.loads(message.data)["seq"])
     end = t_done if t_done is not None else time.time()
     recorded = len(seqs)
+    # CPU of the recorder process from just before the blast to its last message recorded (all
+    # threads: the writer thread's decode, validation and writing, Zenoh's receive threads, the
+    # bench's status polls), per message recorded; per thread name beside it.
+    threads = {name: cpu1[name] - cpu0.get(name, 0.0) for name in cpu1}
+    cpu_us = 1e6 * sum(threads.values()) / recorded if recorded and threads else None
     return {"msgs_per_s": recorded / (end - sent["t_first"]), "lost": sent["sent"] - recorded,
             "publish_msgs_per_s": sent["sent"] / (sent["t_last"] - sent["t_first"]),
-            "gaps": closed["channels"][wire.JOINT_STATES]["gaps"], "path": closed["path"]}
+            "gaps": closed["channels"][wire.JOINT_STATES]["gaps"], "path": closed["path"],
+            "cpu_us_per_msg": cpu_us,
+            "cpu_us_per_msg_by_thread": {k: 1e6 * v / recorded for k, v in sorted(threads.items()) if v > 0}
+            if recorded else {}}
 
 
 def _blast(endpoint: str, ns: str, n: int, trial_id: str, rate: float) -> None:
@@ -817,6 +850,7 @@ def _run_parts(cfg: BenchConfig, out: Path, fig: dict[str, Any], progress: Progr
     if "recorder" in cfg.parts:
         det["recorder"] = rec = recorder_throughput(cfg.recorder_messages, out, progress)
         fig["recorder_msgs_per_s"], fig["recorder_lost"] = rec["msgs_per_s"], rec["lost"]
+        fig["recorder_cpu_us_per_msg"] = rec["cpu_us_per_msg"]
     if "scale" in cfg.parts:
         det["scale_payloads"] = _scale_payloads(cfg, out, progress)
         fig["scale"] = {"viewers": {k: {kk: v[kk] for kk in ("cpu_us_per_step", "cpu_us_per_step_total",

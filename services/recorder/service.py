@@ -36,8 +36,7 @@ IDLE_POLL_S = 0.001
 IDLE_AFTER_S = 0.1
 IDLE_BLOCK_S = 0.1
 # Samples the writer thread takes from the FIFO at once (all that are waiting, up to this):
-# the lock, the loop and the Python calls around each message are paid once per batch.
-# 256 JointStates are ~5 ms of work, the longest a status or close request waits for the lock.
+# the idle checks and calls around each message are paid once per batch.
 BATCH_MAX = 256
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}\.mcap$")
 
@@ -115,9 +114,10 @@ class RecorderService(Service):
                         except OSError as exc:
                             self._writing_failed(exc)
                 continue
-            batch = self._take_waiting(item)
-            ready = []
-            for full_key, payload in batch:
+            # Everything already waiting, taken at once; each message is decoded, written and
+            # dropped before the next (a batch of decoded messages kept alive would be promoted
+            # by the cyclic GC and make its full collections more frequent).
+            for full_key, payload in self._take_waiting(item):
                 route = routes.get(full_key)
                 if route is None:
                     self.counters["unknown_key"] += 1
@@ -125,19 +125,18 @@ class RecorderService(Service):
                 suffix, msg_type = route
                 try:
                     msg = codec.decode(msg_type, payload)
-                    ready.append((suffix, msg, codec.to_json(msg)))
+                    data = codec.to_json(msg)
                 except InvalidMessage as exc:
                     self.reject(suffix, exc)
+                    continue
                 except (TypeError, ValueError) as exc:  # binary or extension values: valid msgpack, not JSON
                     self.reject(suffix, f"not representable as JSON ({type(exc).__name__}: {exc})")
-            if ready:
-                with self._wlock:  # once per batch: op status/close wait at most one batch
-                    for suffix, msg, data in ready:
-                        self._store(suffix, msg, data)
+                    continue
+                with self._wlock:
+                    self._store(suffix, msg, data)
 
     def _take_waiting(self, item: tuple[str, bytes]) -> list[tuple[str, bytes]]:
-        """``item`` and up to ``BATCH_MAX - 1`` samples already waiting in the channel
-        (never waits): decode and writing then take the lock once per batch."""
+        """``item`` and up to ``BATCH_MAX - 1`` samples already waiting in the channel (never waits)."""
         batch = [item]
         try_recv = self._sub.try_recv
         try:
