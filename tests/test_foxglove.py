@@ -228,6 +228,30 @@ def test_deriver_rates_follow_simulated_time():
     assert d.derive(wire.JOINT_COMMAND, {"seq": 0}, 0) == []
 
 
+def test_quiet_says_exactly_when_derive_gives_nothing():
+    """The recorder asks ``quiet`` before ``derive`` for each joint state: the two
+    derivers (one asked first, one not) must emit the same bytes at the same messages,
+    through a new trial, time going back within a trial, repeated and integer times."""
+    times = ([k * 0.001 for k in range(130)] + [0.125] + [0.05, 0.05, 0.0501, 0.07]
+             + [0.0702, 0.0702, 0.0705, 0.09, 2, 2])
+    trials = ["a"] * 135 + ["b"] * 6  # b starts inside a's last frame: only its new id makes it due
+    asked, plain = (FoxgloveDeriver({}, model_mjcf=ARM, rate_hz=50.0) for _ in range(2))
+    emitted = quiet_seen = 0
+    for k, (t, trial) in enumerate(zip(times, trials)):
+        msg = joint_state(k, t, trial_id=trial)
+        want = plain.derive(wire.JOINT_STATES, msg, k)
+        if asked.quiet(msg):
+            quiet_seen += 1
+            assert want == [], f"quiet at message {k} (t = {t}) but derive gives {[s for s, _ in want]}"
+        else:
+            assert asked.derive(wire.JOINT_STATES, msg, k) == want
+            assert want, f"not quiet at message {k} (t = {t}) but derive gives nothing"
+            emitted += 1
+    # frames at 50 Hz: t = 0 … 0.12 (7); back to 0.125, a quiet time's past (1); back to 0.05 and
+    # on to 0.07 (2); trial b at 0.0702, 0.09, 2 (3)
+    assert emitted == 7 + 1 + 2 + 3 and quiet_seen == len(times) - emitted
+
+
 def test_contact_states_place_the_pick_object():
     from services.recorder.viz import CONTACTS, OBJECT_FRAME
 
