@@ -92,9 +92,10 @@ class TrialWriter:
     model_mjcf: str | None = None  # the arm's MJCF (from the open request): 3D channels, and kept as an attachment
 
     def __post_init__(self) -> None:
-        # mcap's Writer wraps a raw (unbuffered) stream in a BufferedWriter of its own and
-        # never flushes it in finish(): the footer would stay in that buffer when the
-        # caller closes the raw file. Own the buffer, so finish() and flushes reach the OS.
+        # A raw (unbuffered) stream gets a buffer that this writer owns and flushes in
+        # finish() (mcap's Writer, like LeanWriter, would wrap it in one of its own that
+        # finish() never flushes). The file is what mcap's Writer writes, with chunks
+        # compressed at zstd level 1: services/recorder/lean_mcap.py.
         self._out: IO[bytes] = io.BufferedWriter(self.stream) if isinstance(self.stream, io.RawIOBase) else self.stream
         self._w = LeanWriter(self._out, chunk_size=self.chunk_size)
         self._w.start(profile=recording.PROFILE, library=LIBRARY)
@@ -114,7 +115,8 @@ class TrialWriter:
         if self.model_mjcf:
             self._w.add_attachment(create_time=self.t0_ns, log_time=self.t0_ns, name=recording.ATTACHMENT_MODEL,
                                    media_type=recording.MODEL_MEDIA_TYPE, data=self.model_mjcf.encode())
-        # Channels and schemas reach the disk at once, so even an early crash leaves a readable file.
+        # The header, the trial metadata and the model reach the disk at once; schemas and channels
+        # go out with the first chunk, in front of its messages (as mcap's Writer does).
         self._w.flush()
 
     def _register(self, suffix: str, msg_type: str, schema_encoding: str = wire.MCAP_SCHEMA_ENCODING,
