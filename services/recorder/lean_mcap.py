@@ -10,7 +10,8 @@ the mcap library's own record classes (:mod:`mcap.records`).
 
 What differs is the per-message work, which is the recorder's hot path: the mcap
 library builds a ``Message`` dataclass, updates its statistics and writes each record
-field by field into a ``BytesIO`` (≈ 6 µs a message on a 2-core Xeon). Here a message
+field by field into a ``BytesIO`` (≈ 5 µs a message on a 2-core Xeon, beside ≈ 6 µs of
+zstd at level 3 with a new context per chunk; docs/performance.md). Here a message
 record is one ``struct`` pack of its 31-byte head plus the data, kept in a list until
 the chunk is full; the chunk's time range, the statistics and the message index records
 (one ``struct`` pack per channel) are computed once per chunk. The zstd compressor is
