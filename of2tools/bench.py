@@ -69,6 +69,7 @@ KEYS = (
     "realtime_rt_neighbours",
     "of2_step_us", "pid_step_us",
     "recorder_msgs_per_s", "recorder_lost",
+    "recorder_cpu_us_per_msg",  # issue 13: the recorder's CPU per message of the blast (robust on a shared machine)
     # issue 13: CPU per step, the lockstep floor, the in-process engine's throughput, memory, idle
     "cpu_us_per_step_sim", "cpu_us_per_step_controller", "cpu_us_per_step_recorder", "cpu_us_per_step_total",
     "loop_rtt_ratio", "lockstep_floor_factor", "lockstep_floor_ratio",
@@ -603,6 +604,25 @@ def _cpu_s(pid: int) -> float | None:
         return None
 
 
+def _thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU time (s) per thread name of a process so far, from /proc/<pid>/task/*/schedstat
+    (ns) and .../comm (Linux; {} elsewhere). Threads of one name are summed; a thread that
+    ends takes its time with it (the recorder's threads all live through its blast)."""
+    out: dict[str, float] = {}
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tasks:
+        try:
+            name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+            ns = int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0])
+        except (OSError, IndexError, ValueError):  # the thread ended meanwhile
+            continue
+        out[name] = out.get(name, 0.0) + ns / 1e9
+    return out
+
+
 def _cpu_threads_s(pid: int) -> float | None:
     """CPU time (s) the live threads of a process have used, summed from
     /proc/<pid>/task/*/schedstat (Linux, ns resolution: /proc/<pid>/stat counts 10 ms
@@ -801,6 +821,8 @@ def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Pro
                 raise RuntimeError(f"the recorder did not come up:\n{local.log_tail('recorder')}")
             bus.request("recorder", "open", {"name": name, "t0_ns": time.time_ns(), "trial_id": trial_id,
                                              "metadata": {"bench": "recorder throughput", "messages": n}})
+            rec_pid = local.procs["recorder"].pid if "recorder" in local.procs else None
+            cpu0 = _thread_cpu_s(rec_pid) if rec_pid else {}
             blaster = _helper("blast", local.endpoint, ns, str(n), trial_id, str(rate),
                               log=out / "logs" / "blast.log")
             t_done = None
@@ -818,6 +840,7 @@ def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Pro
                     break  # nothing more is coming
                 progress("recorder blast", count / n)
                 time.sleep(0.02)
+            cpu1 = _thread_cpu_s(rec_pid) if rec_pid else {}
             report, _ = blaster.communicate(timeout=60)
             closed = bus.request("recorder", "close", {"expected": {wire.JOINT_STATES: n}, "wait_s": 5.0},
                                  timeout=60.0)
@@ -828,9 +851,17 @@ def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Pro
             seqs.add(json.loads(message.data)["seq"])
     end = t_done if t_done is not None else time.time()
     recorded = len(seqs)
+    # CPU of the recorder process from just before the blast to its last message recorded (all
+    # threads: the writer thread's decode, validation and writing, Zenoh's receive threads, the
+    # bench's status polls), per message recorded; per thread name beside it.
+    threads = {name: cpu1[name] - cpu0.get(name, 0.0) for name in cpu1}
+    cpu_us = 1e6 * sum(threads.values()) / recorded if recorded and threads else None
     return {"msgs_per_s": recorded / (end - sent["t_first"]), "lost": sent["sent"] - recorded,
             "publish_msgs_per_s": sent["sent"] / (sent["t_last"] - sent["t_first"]),
-            "gaps": closed["channels"][wire.JOINT_STATES]["gaps"], "path": closed["path"]}
+            "gaps": closed["channels"][wire.JOINT_STATES]["gaps"], "path": closed["path"],
+            "cpu_us_per_msg": cpu_us,
+            "cpu_us_per_msg_by_thread": {k: 1e6 * v / recorded for k, v in sorted(threads.items()) if v > 0}
+            if recorded else {}}
 
 
 def _blast(endpoint: str, ns: str, n: int, trial_id: str, rate: float) -> None:
@@ -995,6 +1026,7 @@ def _run_parts(cfg: BenchConfig, out: Path, fig: dict[str, Any], progress: Progr
     if "recorder" in cfg.parts:
         det["recorder"] = rec = recorder_throughput(cfg.recorder_messages, out, progress)
         fig["recorder_msgs_per_s"], fig["recorder_lost"] = rec["msgs_per_s"], rec["lost"]
+        fig["recorder_cpu_us_per_msg"] = rec["cpu_us_per_msg"]
     if "scale" in cfg.parts:
         det["scale_payloads"] = _scale_payloads(cfg, out, progress)
         fig["scale"] = {"viewers": {k: {kk: v[kk] for kk in ("cpu_us_per_step", "cpu_us_per_step_total",

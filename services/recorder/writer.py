@@ -29,12 +29,12 @@ import time
 from dataclasses import dataclass, field
 from typing import IO, Any
 
-from mcap.writer import CompressionType, Writer
 
 import of2
 from of2 import codec, recording, wire
 
 from . import foxglove as fx
+from .lean_mcap import LeanWriter
 from .viz import FoxgloveDeriver
 
 log = logging.getLogger(__name__)
@@ -92,11 +92,12 @@ class TrialWriter:
     model_mjcf: str | None = None  # the arm's MJCF (from the open request): 3D channels, and kept as an attachment
 
     def __post_init__(self) -> None:
-        # mcap's Writer wraps a raw (unbuffered) stream in a BufferedWriter of its own and
-        # never flushes it in finish(): the footer would stay in that buffer when the
-        # caller closes the raw file. Own the buffer, so finish() and flushes reach the OS.
+        # A raw (unbuffered) stream gets a buffer that this writer owns and flushes in
+        # finish() (mcap's Writer, like LeanWriter, would wrap it in one of its own that
+        # finish() never flushes). The file is what mcap's Writer writes, with chunks
+        # compressed at zstd level 1: services/recorder/lean_mcap.py.
         self._out: IO[bytes] = io.BufferedWriter(self.stream) if isinstance(self.stream, io.RawIOBase) else self.stream
-        self._w = Writer(self._out, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
+        self._w = LeanWriter(self._out, chunk_size=self.chunk_size)
         self._w.start(profile=recording.PROFILE, library=LIBRARY)
         self._channels: dict[str, int] = {}
         self.stats: dict[str, ChannelStats] = {}
@@ -114,7 +115,8 @@ class TrialWriter:
         if self.model_mjcf:
             self._w.add_attachment(create_time=self.t0_ns, log_time=self.t0_ns, name=recording.ATTACHMENT_MODEL,
                                    media_type=recording.MODEL_MEDIA_TYPE, data=self.model_mjcf.encode())
-        # Channels and schemas reach the disk at once, so even an early crash leaves a readable file.
+        # The header, the trial metadata and the model reach the disk at once; schemas and channels
+        # go out with the first chunk, in front of its messages (as mcap's Writer does).
         self._w.flush()
 
     def _register(self, suffix: str, msg_type: str, schema_encoding: str = wire.MCAP_SCHEMA_ENCODING,
@@ -155,19 +157,30 @@ class TrialWriter:
         return self.t0_ns + int(round(self._last_t * 1e9))
 
     def write(self, suffix: str, msg: dict, *, json_bytes: bytes | None = None) -> None:
-        """Write one validated message of stream ``suffix``."""
+        """Write one validated message of stream ``suffix``.
+
+        The recorder's hot path (tens of thousands of calls a second): the arithmetic of
+        :meth:`log_time_ns` and :meth:`maybe_flush` is written out here."""
         cid = self._channels[suffix]
         t = msg.get("t")
-        lt = self.log_time_ns(t)
+        if t is None:
+            lt = self.t0_ns + round(self._last_t * 1e9)
+        else:
+            if t > self._last_t:
+                self._last_t = t
+            lt = self.t0_ns + round(t * 1e9)
         seq = msg.get("seq")
         st = self.stats[suffix]
         st.see(seq)
-        self._w.add_message(channel_id=cid, log_time=lt, publish_time=lt,
-                            data=json_bytes if json_bytes is not None else codec.to_json(msg),
-                            sequence=(seq if isinstance(seq, int) else st.count) & 0xFFFFFFFF)
-        if self._viz is not None and suffix in _DERIVED_FROM:
+        self._w.add_message(cid, lt, json_bytes if json_bytes is not None else codec.to_json(msg), lt,
+                            (seq if isinstance(seq, int) else st.count) & 0xFFFFFFFF)
+        viz = self._viz
+        if viz is not None and suffix in _DERIVED_FROM and not (suffix == wire.JOINT_STATES and viz.quiet(msg)):
             self._derive(suffix, msg, lt)
-        self.maybe_flush()
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_interval:
+            self._w.flush()
+            self._last_flush = now
 
     def _derive(self, suffix: str, msg: dict, lt: int) -> None:
         try:
