@@ -14,7 +14,8 @@ Every figure comes from the real code on the real transport:
 - ``lockstep_realtime_factor`` — simulated s per wall s of that trial's loop (a 20 s
   OF² trial; ``--quick``: 5 s), recorder on; the trial must record every message.
 - ``inprocess_realtime_factor`` — the same trial with BaxterSim, OF2Law and the
-  trajectory in one loop in this process, no bus and no recorder: the ceiling.
+  trajectory in one loop in this process, no bus and no recorder: the ceiling (median of
+  :data:`INPROCESS_TRIALS` such trials, as are the other ``inprocess_*`` figures).
 - ``realtime_deadline_miss_ratio`` and ``realtime_jitter_us_p50/p99/max`` — a 60 s
   (``--quick``: 10 s) trial in realtime timing at 1 kHz with the recorder on: the share
   of steps whose command missed its deadline (0.9 ms after the state), and how late
@@ -254,13 +255,15 @@ def step_costs(n: int = 20_000) -> dict[str, float]:
 def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, float]:
     """The lockstep trial's work with no bus: BaxterSim + OF2Law + trajectory, one loop.
 
-    Per step exactly what sim and controller do between them: the sim's state, the
-    reference at its time, one OF² step on the measured positions, the clip, one
-    firmware + physics step. Returns ``realtime_factor`` (sim s / wall s), ``step_us``
-    (wall µs per step), the share of time in physics (``physics_share``), ``cpu_us_per_step``
+    Per step exactly what sim and controller do between them: the sim's state (its rows,
+    as the sim service takes them for its message), the reference at its time, one OF²
+    step on the measured positions, the clip, one firmware + physics step. Returns
+    ``realtime_factor`` (sim s / wall s), ``step_us`` (wall µs per step), the share of time
+    in physics (``physics_share``), ``cpu_us_per_step``
     (this process's CPU time per step: the figure a loaded machine does not inflate much)
     and ``trials_per_hour_per_core`` (20 s trials one core's CPU runs in an hour).
     """
+    from services.controller.core import clip_effort
     from services.controller.of2_law import OF2Law
     from services.controller.trajectories import from_spec
     from services.sim.physics import BaxterSim, SimConfig
@@ -273,17 +276,16 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     traj = from_spec(spec.trajectory_spec())
     law = OF2Law(dt=sim.config.timestep)
     steps = int(round(duration / sim.config.timestep))
-    lim, neg_lim = robot.EFFORT_LIMIT, -robot.EFFORT_LIMIT
     physics = 0.0
     every = max(1, steps // 50)
+    rows = np.empty((5, robot.N_JOINTS))  # the state as the sim service takes it (BaxterSim.state_into)
     c0 = time.process_time()
     t0 = time.perf_counter()
     for k in range(steps):
-        st = sim.state()
-        q_d = traj.sample(st.t).q
-        tau = law.step(st.position, q_d)
-        np.maximum(tau, neg_lim, out=tau)  # the controller service's clip (services/controller/service.py)
-        np.minimum(tau, lim, out=tau)
+        sim.state_into(rows)
+        q_d = traj.sample(sim.time).q
+        tau = law.step(rows[0], q_d)
+        clip_effort(tau)  # the controller's clip (services/controller/core.py; OF² stays finite here)
         p0 = time.perf_counter()
         sim.step(wire.TORQUE_MODE, tau)
         physics += time.perf_counter() - p0
@@ -295,6 +297,26 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     return {"realtime_factor": duration / wall, "step_us": wall / steps * 1e6, "physics_share": physics / wall,
             "cpu_us_per_step": cpu_step * 1e6,
             "trials_per_hour_per_core": 3600.0 / (cpu_step * TRIAL_S / sim.config.timestep)}
+
+
+# The in-process figures are the median of this many trials: one trial (0.15 s of CPU with
+# --quick) is as short as a burst of other load on a shared machine, which moved single-trial
+# figures by up to 2× between minutes (docs/performance.md, issue 13).
+INPROCESS_TRIALS = 5
+
+
+def inprocess_trials(duration: float, n: int = INPROCESS_TRIALS, progress: Progress = _quiet) -> dict:
+    """:func:`inprocess_trial` ``n`` times (odd ``n``): each figure the median over the trials
+    (the same trial's for the CPU per step and the trials per hour, which fall as it rises),
+    and every trial's figures under ``"trials"``."""
+    if n < 1 or n % 2 == 0:
+        raise ValueError(f"the number of in-process trials must be odd and >= 1, not {n}")
+    runs = []
+    for i in range(n):
+        runs.append(inprocess_trial(duration, lambda stage, f, i=i: progress(stage, (i + f) / n)))
+    out: dict = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+    out["trials"] = runs
+    return out
 
 
 # --------------------------------------------------------------------------- bare Zenoh
@@ -957,7 +979,7 @@ def _run_parts(cfg: BenchConfig, out: Path, fig: dict[str, Any], progress: Progr
         det["steps"] = s = step_costs(cfg.step_samples)
         fig["of2_step_us"], fig["pid_step_us"] = s["of2_step_us"], s["pid_step_us"]
     if "inprocess" in cfg.parts:
-        det["inprocess"] = r = inprocess_trial(cfg.lockstep_s, progress)
+        det["inprocess"] = r = inprocess_trials(cfg.lockstep_s, INPROCESS_TRIALS, progress)
         fig["inprocess_realtime_factor"] = r["realtime_factor"]
         fig["inprocess_step_us"] = r["step_us"]
         fig["inprocess_cpu_us_per_step"] = r["cpu_us_per_step"]
