@@ -14,7 +14,8 @@ Every figure comes from the real code on the real transport:
 - ``lockstep_realtime_factor`` — simulated s per wall s of that trial's loop (a 20 s
   OF² trial; ``--quick``: 5 s), recorder on; the trial must record every message.
 - ``inprocess_realtime_factor`` — the same trial with BaxterSim, OF2Law and the
-  trajectory in one loop in this process, no bus and no recorder: the ceiling.
+  trajectory in one loop in this process, no bus and no recorder: the ceiling (median of
+  :data:`INPROCESS_TRIALS` such trials, as are the other ``inprocess_*`` figures).
 - ``realtime_deadline_miss_ratio`` and ``realtime_jitter_us_p50/p99/max`` — a 60 s
   (``--quick``: 10 s) trial in realtime timing at 1 kHz with the recorder on: the share
   of steps whose command missed its deadline (0.9 ms after the state), and how late
@@ -69,6 +70,7 @@ KEYS = (
     "realtime_rt_neighbours",
     "of2_step_us", "pid_step_us",
     "recorder_msgs_per_s", "recorder_lost",
+    "recorder_cpu_us_per_msg",  # issue 13: the recorder's CPU per message of the blast (robust on a shared machine)
     # issue 13: CPU per step, the lockstep floor, the in-process engine's throughput, memory, idle
     "cpu_us_per_step_sim", "cpu_us_per_step_controller", "cpu_us_per_step_recorder", "cpu_us_per_step_total",
     "loop_rtt_ratio", "lockstep_floor_factor", "lockstep_floor_ratio",
@@ -259,13 +261,15 @@ def step_costs(n: int = 20_000) -> dict[str, float]:
 def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, float]:
     """The lockstep trial's work with no bus: BaxterSim + OF2Law + trajectory, one loop.
 
-    Per step exactly what sim and controller do between them: the sim's state, the
-    reference at its time, one OF² step on the measured positions, the clip, one
-    firmware + physics step. Returns ``realtime_factor`` (sim s / wall s), ``step_us``
-    (wall µs per step), the share of time in physics (``physics_share``), ``cpu_us_per_step``
+    Per step exactly what sim and controller do between them: the sim's state (its rows,
+    as the sim service takes them for its message), the reference at its time, one OF²
+    step on the measured positions, the clip, one firmware + physics step. Returns
+    ``realtime_factor`` (sim s / wall s), ``step_us`` (wall µs per step), the share of time
+    in physics (``physics_share``), ``cpu_us_per_step``
     (this process's CPU time per step: the figure a loaded machine does not inflate much)
     and ``trials_per_hour_per_core`` (20 s trials one core's CPU runs in an hour).
     """
+    from services.controller.core import clip_effort
     from services.controller.of2_law import OF2Law
     from services.controller.trajectories import from_spec
     from services.sim.physics import BaxterSim, SimConfig
@@ -278,17 +282,16 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     traj = from_spec(spec.trajectory_spec())
     law = OF2Law(dt=sim.config.timestep)
     steps = int(round(duration / sim.config.timestep))
-    lim, neg_lim = robot.EFFORT_LIMIT, -robot.EFFORT_LIMIT
     physics = 0.0
     every = max(1, steps // 50)
+    rows = np.empty((5, robot.N_JOINTS))  # the state as the sim service takes it (BaxterSim.state_into)
     c0 = time.process_time()
     t0 = time.perf_counter()
     for k in range(steps):
-        st = sim.state()
-        q_d = traj.sample(st.t).q
-        tau = law.step(st.position, q_d)
-        np.maximum(tau, neg_lim, out=tau)  # the controller service's clip (services/controller/service.py)
-        np.minimum(tau, lim, out=tau)
+        sim.state_into(rows)
+        q_d = traj.sample(sim.time).q
+        tau = law.step(rows[0], q_d)
+        clip_effort(tau)  # the controller's clip (services/controller/core.py; OF² stays finite here)
         p0 = time.perf_counter()
         sim.step(wire.TORQUE_MODE, tau)
         physics += time.perf_counter() - p0
@@ -300,6 +303,26 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     return {"realtime_factor": duration / wall, "step_us": wall / steps * 1e6, "physics_share": physics / wall,
             "cpu_us_per_step": cpu_step * 1e6,
             "trials_per_hour_per_core": 3600.0 / (cpu_step * TRIAL_S / sim.config.timestep)}
+
+
+# The in-process figures are the median of this many trials: one trial (0.15 s of CPU with
+# --quick) is as short as a burst of other load on a shared machine, which moved single-trial
+# figures by up to 2× between minutes (docs/performance.md, issue 13).
+INPROCESS_TRIALS = 5
+
+
+def inprocess_trials(duration: float, n: int = INPROCESS_TRIALS, progress: Progress = _quiet) -> dict:
+    """:func:`inprocess_trial` ``n`` times (odd ``n``): each figure the median over the trials
+    (the same trial's for the CPU per step and the trials per hour, which fall as it rises),
+    and every trial's figures under ``"trials"``."""
+    if n < 1 or n % 2 == 0:
+        raise ValueError(f"the number of in-process trials must be odd and >= 1, not {n}")
+    runs = []
+    for i in range(n):
+        runs.append(inprocess_trial(duration, lambda stage, f, i=i: progress(stage, (i + f) / n)))
+    out: dict = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+    out["trials"] = runs
+    return out
 
 
 # --------------------------------------------------------------------------- bare Zenoh
@@ -587,6 +610,25 @@ def _cpu_s(pid: int) -> float | None:
         return None
 
 
+def _thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU time (s) per thread name of a process so far, from /proc/<pid>/task/*/schedstat
+    (ns) and .../comm (Linux; {} elsewhere). Threads of one name are summed; a thread that
+    ends takes its time with it (the recorder's threads all live through its blast)."""
+    out: dict[str, float] = {}
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tasks:
+        try:
+            name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+            ns = int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0])
+        except (OSError, IndexError, ValueError):  # the thread ended meanwhile
+            continue
+        out[name] = out.get(name, 0.0) + ns / 1e9
+    return out
+
+
 def _cpu_threads_s(pid: int) -> float | None:
     """CPU time (s) the live threads of a process have used, summed from
     /proc/<pid>/task/*/schedstat (Linux, ns resolution: /proc/<pid>/stat counts 10 ms
@@ -785,6 +827,8 @@ def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Pro
                 raise RuntimeError(f"the recorder did not come up:\n{local.log_tail('recorder')}")
             bus.request("recorder", "open", {"name": name, "t0_ns": time.time_ns(), "trial_id": trial_id,
                                              "metadata": {"bench": "recorder throughput", "messages": n}})
+            rec_pid = local.procs["recorder"].pid if "recorder" in local.procs else None
+            cpu0 = _thread_cpu_s(rec_pid) if rec_pid else {}
             blaster = _helper("blast", local.endpoint, ns, str(n), trial_id, str(rate),
                               log=out / "logs" / "blast.log")
             t_done = None
@@ -802,6 +846,7 @@ def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Pro
                     break  # nothing more is coming
                 progress("recorder blast", count / n)
                 time.sleep(0.02)
+            cpu1 = _thread_cpu_s(rec_pid) if rec_pid else {}
             report, _ = blaster.communicate(timeout=60)
             closed = bus.request("recorder", "close", {"expected": {wire.JOINT_STATES: n}, "wait_s": 5.0},
                                  timeout=60.0)
@@ -812,9 +857,17 @@ def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Pro
             seqs.add(json.loads(message.data)["seq"])
     end = t_done if t_done is not None else time.time()
     recorded = len(seqs)
+    # CPU of the recorder process from just before the blast to its last message recorded (all
+    # threads: the writer thread's decode, validation and writing, Zenoh's receive threads, the
+    # bench's status polls), per message recorded; per thread name beside it.
+    threads = {name: cpu1[name] - cpu0.get(name, 0.0) for name in cpu1}
+    cpu_us = 1e6 * sum(threads.values()) / recorded if recorded and threads else None
     return {"msgs_per_s": recorded / (end - sent["t_first"]), "lost": sent["sent"] - recorded,
             "publish_msgs_per_s": sent["sent"] / (sent["t_last"] - sent["t_first"]),
-            "gaps": closed["channels"][wire.JOINT_STATES]["gaps"], "path": closed["path"]}
+            "gaps": closed["channels"][wire.JOINT_STATES]["gaps"], "path": closed["path"],
+            "cpu_us_per_msg": cpu_us,
+            "cpu_us_per_msg_by_thread": {k: 1e6 * v / recorded for k, v in sorted(threads.items()) if v > 0}
+            if recorded else {}}
 
 
 def _blast(endpoint: str, ns: str, n: int, trial_id: str, rate: float) -> None:
@@ -932,7 +985,7 @@ def _run_parts(cfg: BenchConfig, out: Path, fig: dict[str, Any], progress: Progr
         det["steps"] = s = step_costs(cfg.step_samples)
         fig["of2_step_us"], fig["pid_step_us"] = s["of2_step_us"], s["pid_step_us"]
     if "inprocess" in cfg.parts:
-        det["inprocess"] = r = inprocess_trial(cfg.lockstep_s, progress)
+        det["inprocess"] = r = inprocess_trials(cfg.lockstep_s, INPROCESS_TRIALS, progress)
         fig["inprocess_realtime_factor"] = r["realtime_factor"]
         fig["inprocess_step_us"] = r["step_us"]
         fig["inprocess_cpu_us_per_step"] = r["cpu_us_per_step"]
@@ -979,6 +1032,7 @@ def _run_parts(cfg: BenchConfig, out: Path, fig: dict[str, Any], progress: Progr
     if "recorder" in cfg.parts:
         det["recorder"] = rec = recorder_throughput(cfg.recorder_messages, out, progress)
         fig["recorder_msgs_per_s"], fig["recorder_lost"] = rec["msgs_per_s"], rec["lost"]
+        fig["recorder_cpu_us_per_msg"] = rec["cpu_us_per_msg"]
     if "scale" in cfg.parts:
         det["scale_payloads"] = _scale_payloads(cfg, out, progress)
         fig["scale"] = {"viewers": {k: {kk: v[kk] for kk in ("cpu_us_per_step", "cpu_us_per_step_total",
