@@ -57,6 +57,7 @@ import numpy as np
 
 from of2 import codec, robot, wire
 from of2.bus import Bus, BusConfig, free_tcp_port
+from of2.errors import ServiceUnavailable
 
 KEYS = (
     "zenoh_rtt_us_p50", "zenoh_rtt_us_p99",
@@ -367,7 +368,29 @@ def zenoh_rtt(n: int = 5000, progress: Progress = _quiet, log: Path | None = Non
     CPU time per round trip: its Python thread and its Zenoh threads).
     """
     ns = f"bench-rtt-{os.getpid()}"
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    for attempt in range(PORT_ATTEMPTS):
+        try:
+            return _ping_pong(f"tcp/127.0.0.1:{free_tcp_port()}", ns, n, payload_bytes, progress, log)
+        except _PortTaken:
+            # free_tcp_port's port was free a moment ago; someone else on the machine took it first
+            if attempt == PORT_ATTEMPTS - 1:
+                raise RuntimeError(f"the ping helper found {PORT_ATTEMPTS} free ports taken before it could "
+                                   "listen on them; is something opening many ports on 127.0.0.1?") from None
+    raise AssertionError("unreachable")
+
+
+# zenoh_rtt tries this many free ports (a port free a moment ago can be taken before the helper listens).
+PORT_ATTEMPTS = 3
+# The ping helper's exit code when its listening port was taken meanwhile (EX_TEMPFAIL).
+_EXIT_PORT_TAKEN = 75
+
+
+class _PortTaken(Exception):
+    pass
+
+
+def _ping_pong(endpoint: str, ns: str, n: int, payload_bytes: int, progress: Progress,
+               log: Path | None) -> dict[str, float]:
     ping = _helper("ping", endpoint, ns, str(n), str(payload_bytes), log=log)
     pong = _helper("pong", endpoint, ns, log=log)
     try:
@@ -376,7 +399,10 @@ def zenoh_rtt(n: int = 5000, progress: Progress = _quiet, log: Path | None = Non
         while result is None:
             line = ping.stdout.readline()
             if not line:
-                raise RuntimeError(f"the ping helper ended without a result (exit code {ping.wait()})")
+                code = ping.wait()
+                if code == _EXIT_PORT_TAKEN:
+                    raise _PortTaken()
+                raise RuntimeError(f"the ping helper ended without a result (exit code {code})")
             msg = json.loads(line)
             if "progress" in msg:
                 progress("Zenoh ping-pong", msg["progress"])
@@ -402,7 +428,13 @@ def _ping(endpoint: str, ns: str, n: int, size: int = 0) -> None:
     payload = codec.encode(sample_state())
     if size > len(payload):
         payload += b"\x01" * (size - len(payload))  # padding: the bytes are only echoed
-    with Bus(BusConfig(mode="peer", listen=(endpoint,), namespace=ns), source="bench-ping") as bus:
+    try:
+        bus = Bus(BusConfig(mode="peer", listen=(endpoint,), namespace=ns), source="bench-ping")
+    except ServiceUnavailable as exc:
+        if "Address already in use" in str(exc):
+            raise SystemExit(_EXIT_PORT_TAKEN) from None
+        raise
+    with bus:
         pub = bus.publisher(PING, express=True, realtime=True)
         ch = bus.channel(PONG, capacity=64)
         deadline = time.monotonic() + 60.0

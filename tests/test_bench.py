@@ -189,3 +189,32 @@ def test_rt_neighbours_finds_a_real_time_process_on_the_loops_cpus_only():
         for p in (rt, plain):
             p.kill()
             p.wait()
+
+
+def test_the_ping_pong_takes_another_port_when_its_free_port_was_taken(monkeypatch):
+    """free_tcp_port's port can be taken by someone else before the ping helper listens on
+    it (a bench run lost its whole result that way on the shared machine): the helper then
+    exits with its own code and zenoh_rtt tries a fresh port. Here the first port offered is
+    held by a real listening socket."""
+    import socket
+
+    from of2.bus import free_tcp_port
+
+    held = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    held.bind(("127.0.0.1", 0))
+    held.listen()
+    ports = [held.getsockname()[1]]
+    offered = []
+
+    def next_port():
+        p = ports.pop(0) if ports else free_tcp_port()
+        offered.append(p)
+        return p
+
+    monkeypatch.setattr(bench, "free_tcp_port", next_port)
+    try:
+        r = bench.zenoh_rtt(n=20)
+    finally:
+        held.close()
+    assert len(offered) == 2 and offered[0] != offered[1]
+    assert r["p50"] > 0 and r["payload_bytes"] > 0
