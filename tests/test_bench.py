@@ -218,3 +218,39 @@ def test_the_ping_pong_takes_another_port_when_its_free_port_was_taken(monkeypat
         held.close()
     assert len(offered) == 2 and offered[0] != offered[1]
     assert r["p50"] > 0 and r["payload_bytes"] > 0
+
+
+def test_a_repeat_keeps_the_runs_that_finished_and_names_the_lost_one(monkeypatch):
+    """--repeat 3 with the second run failing (as a port race once made it): the command
+    still reports the median of the two that finished, names the lost run in the output and
+    under failed_runs in the JSON; all runs failing is an error that says why."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from of2tools.cli import app
+
+    calls = []
+
+    def fake_run(cfg, progress):
+        calls.append(cfg)
+        if len(calls) == 2:
+            raise RuntimeError("the ping helper ended without a result (exit code 1)")
+        fig = {k: None for k in bench.KEYS}
+        fig.update(bench.machine_info(), of2_step_us=float(len(calls)))
+        return fig, {}
+
+    monkeypatch.setattr(bench, "run_bench", fake_run)
+    res = CliRunner().invoke(app, ["bench", "--quick", "--repeat", "3", "--json"])
+    assert res.exit_code == 0, res.output
+    assert "run 2 of 3 could not finish" in res.output
+    out = json.loads(res.stdout[res.stdout.index("{"):])
+    assert out["repeat"] == 2 and out["of2_step_us"] == 2.0  # median of runs 1 and 3
+    assert out["failed_runs"] == ["run 2 of 3: the ping helper ended without a result (exit code 1)"]
+
+    def always_fail(cfg, progress):
+        raise RuntimeError("no port")
+
+    monkeypatch.setattr(bench, "run_bench", always_fail)
+    res = CliRunner().invoke(app, ["bench", "--quick", "--repeat", "2"])
+    assert res.exit_code != 0 and "no bench run could finish" in res.output

@@ -176,18 +176,28 @@ def bench_cmd(
                 tasks[stage] = prog.add_task(stage, total=1.0)
             prog.update(tasks[stage], completed=max(0.0, min(1.0, fraction)))
 
-        runs = []
+        runs, failed = [], []
         for i in range(repeat):
             def stage_progress(stage: str, fraction: float, i: int = i) -> None:
                 progress(f"run {i + 1}/{repeat}: {stage}" if repeat > 1 else stage, fraction)
 
             try:
-                fig, det = run_bench(cfg, progress=stage_progress)
+                fig_i, det_i = run_bench(cfg, progress=stage_progress)
             except (OF2Error, RuntimeError, OSError) as exc:
-                raise fail(f"the bench could not finish{f' (run {i + 1} of {repeat})' if repeat > 1 else ''}: {exc}")
+                if repeat == 1:
+                    raise fail(f"the bench could not finish: {exc}")
+                # One run of several lost (a shared machine): say so, keep the others' figures.
+                failed.append(f"run {i + 1} of {repeat}: {exc}")
+                console.print(f"[yellow]bench run {i + 1} of {repeat} could not finish:[/] {exc}")
+                continue
+            fig, det = fig_i, det_i
             runs.append(fig)
+        if not runs:
+            raise fail(f"no bench run could finish: {'; '.join(failed)}")
         if repeat > 1:
             fig = median_figures(runs)
+            if failed:
+                fig["failed_runs"] = failed
         if ros:  # an optional section of its own: of2tools/bench_ros.py
             from ..bench_ros import ros_bridge_bench
 
