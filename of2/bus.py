@@ -147,8 +147,12 @@ class Publisher:
 # Real messages are never empty (a msgpack map is at least one byte).
 _WAKE_PREFIX = b"of2/wake/"
 # Channel.recv waits at most this long by polling try_recv (every _SHORT_POLL_S); longer
-# waits block in recv() and the waker ends them.
-_SHORT_WAIT_S = 0.004
+# waits block in recv() and the waker ends them. Was 4 ms: the realtime sim's wait for each
+# command (~0.9 ms) then polled, ~15 wake-ups a step at real-time priority on the loop's CPU,
+# which with the controller there too pushed the CPU past its real-time budget
+# (sched_rt_runtime_us): ~50 % of deadlines missed in 5 s realtime trials, against 0.7-3 %
+# blocking (docs/performance.md). The waker's lateness (tens of µs) only delays a missed step.
+_SHORT_WAIT_S = 0.0002
 _SHORT_POLL_S = 0.00005
 
 

@@ -22,7 +22,7 @@ def test_recv_returns_samples_in_order_and_none_at_the_timeout(bus):
     ch = bus.channel("x/y")
     pub = bus.publisher("x/y")
     assert ch.try_recv() is None
-    for timeout in (0.002, 0.03, 0.03):  # polled (short) and waker-ended waits
+    for timeout in (0.0001, 0.002, 0.03, 0.03):  # polled (under 0.2 ms) and waker-ended waits
         t0 = time.perf_counter()
         assert ch.recv(timeout) is None
         # Not before the timeout (a load on the machine can only lengthen the wait, so this
