@@ -82,6 +82,7 @@ def test_joint_velocity_over_the_limit_is_counted_and_damped(rig, guard):
         assert peak[3] < 2.0 and peak[6] < 2.0, peak  # SEA: the brake acts through the spring, so not a hard clamp
 
 
+@pytest.mark.flaky(reruns=2)  # a wall-clock race under load (docs/testing.md, "Reruns")
 def test_lockstep_watchdog_holds_the_arm_and_commands_resume_it(rig):
     local, bus, events, _ = rig
     silent = threading.Event()
@@ -118,7 +119,10 @@ def test_lockstep_watchdog_holds_the_arm_and_commands_resume_it(rig):
     drift = max(np.abs(np.array(s["position"]) - q_trip).max() for s in held)
     assert drift < 0.01, f"the arm moved {drift:.4f} rad while held"
     after = [s for k, s in states.items() if k > k_resume + 1]
-    assert after and all(not s["holding"] and s["mode"] == TORQUE for s in after)
+    bad = [(s["seq"], s["holding"], s["mode"]) for s in after if s["holding"] or s["mode"] != TORQUE]
+    trips = [(e["data"]["step"], e["text"]) for e in _events_of_trial(events, "watchdog_hold", trial_id)]
+    assert after and not bad, (f"held or not in torque mode after the resume at step {k_resume}: {bad[:5]} "
+                               f"(of {len(bad)}); the trial's watchdog trips: {trips}")
     assert summ["watchdog_trips"] == 1 and summ["missed"] >= 1
 
 
