@@ -662,22 +662,13 @@ def _thread_cpu_s(pid: int) -> dict[str, float]:
 
 
 def _cpu_threads_s(pid: int) -> float | None:
-    """CPU time (s) the live threads of a process have used, summed from
-    /proc/<pid>/task/*/schedstat (Linux, ns resolution: /proc/<pid>/stat counts 10 ms
-    ticks, too coarse for an idle service over a few seconds). A thread that ends between
-    two readings takes its time with it, so this is for windows in which no thread ends
-    (idle services); trials, whose loop threads end with them, use :func:`_cpu_s`."""
-    total = 0
-    try:
-        tasks = os.listdir(f"/proc/{pid}/task")
-    except OSError:
-        return None
-    for tid in tasks:
-        try:
-            total += int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0])
-        except (OSError, IndexError, ValueError):  # the thread ended meanwhile
-            continue
-    return total / 1e9
+    """CPU time (s) the live threads of a process have used (:func:`_thread_cpu_s` summed;
+    ns resolution, where /proc/<pid>/stat counts 10 ms ticks, too coarse for an idle service
+    over a few seconds); None when the process is gone. A thread that ends between two
+    readings takes its time with it, so this is for windows in which no thread ends (idle
+    services); trials, whose loop threads end with them, use :func:`_cpu_s`."""
+    threads = _thread_cpu_s(pid)
+    return sum(threads.values()) if threads else None  # a live process has at least one thread
 
 
 def _rss_peak_mb(pid: int) -> float | None:
@@ -737,9 +728,9 @@ def _trials(cfg: BenchConfig, out: Path, progress: Progress) -> dict[str, Any]:
         if "realtime" in cfg.parts:
             # The machine's floor first, with the services up and idle, as they are just before the trial.
             progress("bare tick loop (the realtime floor)", 0.0)
-            loop_cpus_ = set((res["scheduling"].get("sim") or {}).get("cpus") or os.sched_getaffinity(0))
+            loop_cpu_set = set((res["scheduling"].get("sim") or {}).get("cpus") or os.sched_getaffinity(0))
             ours = {os.getpid(), *(p.pid for p in procs.values())}
-            with _NeighbourWatch(loop_cpus_, ours) as watch:
+            with _NeighbourWatch(loop_cpu_set, ours) as watch:
                 res["realtime_floor"] = tick_floor(min(cfg.realtime_s, FLOOR_MAX_S), log=out / "bench-helpers.log",
                                                    pids=ours)
                 spec = TrialSpec(controller="of2", duration=cfg.realtime_s, timing="realtime",
