@@ -115,14 +115,20 @@ def test_cli_sweep_and_its_refusals(tmp_path):
     assert r.exit_code == 2
 
 
-def test_morris_knows_which_prior_cannot_matter(tmp_path):
-    """speed_ratio only shapes the PID's position commands: OF²'s μ* for it is exactly 0."""
-    spec = SweepSpec.from_dict({"sweep": {"name": "m", "design": "morris", "samples": 2, "seed": 0},
-                                "base": {"duration": 0.2, "payload_kg": 0.0},
+def _speed_ratio_and_wrist_spring(name: str, design: str, *, samples: int, duration: float) -> SweepSpec:
+    """A sensitivity sweep of PID and OF² at ω = 2 over two priors: the speed ratio (which
+    only shapes the PID's position commands) and the wrist springs' stiffness."""
+    return SweepSpec.from_dict({"sweep": {"name": name, "design": design, "samples": samples, "seed": 0},
+                                "base": {"duration": duration, "payload_kg": 0.0},
                                 "cross": {"controller": ["pid", "of2"], "omega": [2.0]},
                                 "param": [{"name": "speed_ratio", "low": 0.05, "high": 1.0},
                                           {"name": "sea.spring_stiffness[wrist]", "low": 83.0, "high": 750.0}]},
-                               text="m")
+                               text=name)
+
+
+def test_morris_knows_which_prior_cannot_matter(tmp_path):
+    """speed_ratio only shapes the PID's position commands: OF²'s μ* for it is exactly 0."""
+    spec = _speed_ratio_and_wrist_spring("m", "morris", samples=2, duration=0.2)
     run_sweep(spec, tmp_path, workers=0)
     res = analyse(spec, tmp_path)
     of2 = res.indices["of2 error_norm ω=2 m=0"]["mu_star"]
@@ -142,12 +148,7 @@ def test_morris_knows_which_prior_cannot_matter(tmp_path):
 def test_saltelli_gives_sobol_indices_and_knows_what_cannot_matter(tmp_path):
     """The Sobol path (SALib Saltelli sampling and sobol.analyze): OF²'s indices for the
     speed ratio (which only shapes the PID's commands) are exactly 0, the PID's are not."""
-    spec = SweepSpec.from_dict({"sweep": {"name": "s", "design": "saltelli", "samples": 4, "seed": 0},
-                                "base": {"duration": 0.1, "payload_kg": 0.0},
-                                "cross": {"controller": ["pid", "of2"], "omega": [2.0]},
-                                "param": [{"name": "speed_ratio", "low": 0.05, "high": 1.0},
-                                          {"name": "sea.spring_stiffness[wrist]", "low": 83.0, "high": 750.0}]},
-                               text="s")
+    spec = _speed_ratio_and_wrist_spring("s", "saltelli", samples=4, duration=0.1)
     assert len(spec.trials()) == 4 * (2 + 2) * 2
     run_sweep(spec, tmp_path, workers=0)
     res = analyse(spec, tmp_path)
