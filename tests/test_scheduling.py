@@ -124,3 +124,22 @@ def test_gc_pauses_counts_each_generations_collections_and_resets():
         w.close()
     gc.collect(2)
     assert w.snapshot()["collections"] == [0, 0, 0]  # closed: no longer hooked
+
+
+def test_sim_and_controller_unhook_their_gc_pause_counter_when_closed():
+    """Each service hooks a GcPauses into gc.callbacks; closing it takes the hook out, so
+    services made and closed in one process (the suite, the tools) do not pile hooks up."""
+    import gc
+    import time
+
+    from of2.bus import Bus, BusConfig
+    from services.controller.service import ControllerService
+    from services.sim.service import SimService
+
+    n0 = len(gc.callbacks)
+    with Bus(BusConfig(namespace=f"gc-hooks-{time.monotonic_ns()}")) as bus:
+        for cls in (ControllerService, SimService):
+            svc = cls(bus)
+            assert len(gc.callbacks) == n0 + 1
+            svc.close()
+            assert len(gc.callbacks) == n0, cls.__name__

@@ -127,6 +127,10 @@ class ControllerService(Service):
                      "published": self.published, "last_seq": self.last_seq})
         return base
 
+    def close(self) -> None:
+        self._gc.close()  # unhook the collector's pause counter from this process
+        super().close()
+
     # --- the hot path -------------------------------------------------------------
     def _on_state(self, key: str, payload: bytes) -> None:
         try:

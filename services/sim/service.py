@@ -353,6 +353,12 @@ class SimService(Service):
                                  f"(firmware velocity_guard={fw.velocity_guard}); further steps are only counted",
                                  "velocity_limit", self.sim.time, {"peak_ratio": fw.overspeed_peak.round(3).tolist()})
 
+    def close(self) -> None:
+        gcp = getattr(self, "_gc", None)  # (the tools' in-process engine's port has none)
+        if gcp is not None:
+            gcp.close()  # unhook the collector's pause counter from this process
+        super().close()
+
     def _run_trial(self, loop) -> None:
         self._holding = False
         self._hold_q = None
