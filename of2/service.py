@@ -346,6 +346,44 @@ def spin_until(deadline: float) -> float:
             time.sleep(left - SPIN_S)
 
 
+class TickGrid:
+    """The realtime loop's schedule: tick ``k`` is due at ``t0 + k·dt`` (``time.perf_counter``
+    seconds), until the loop wakes more than one whole period late (an *overrun*: the process
+    was descheduled, a page fault, a burst of other load). The grid is then restarted at
+    that wake-up, so the next tick is due one period later, instead of the lost ticks being
+    run back to back: a burst of states faster than 1 kHz that no controller could answer in
+    time, which on a loaded CPU kept the loop behind for the rest of the trial (seconds of
+    lateness after one 50 ms stall, docs/performance.md). This is what periodic control loops
+    do (ros2_control's, Orocos'): skip the lost periods, count them.
+
+    :attr:`overruns` counts the restarts and :attr:`overrun_s` the lateness they absorbed
+    (the trial's wall time is longer than its simulated time by about that much). The
+    lateness of every tick, an overrun's included, is what :meth:`woke` returns: the loop's
+    jitter.
+    """
+
+    def __init__(self, t0: float, dt: float) -> None:
+        if not (math.isfinite(t0) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"a tick grid needs a finite start and a period > 0, not t0={t0!r}, dt={dt!r}")
+        self.t0 = t0
+        self.dt = dt
+        self.overruns = 0
+        self.overrun_s = 0.0
+
+    def due(self, k: int) -> float:
+        """When tick ``k`` is due."""
+        return self.t0 + k * self.dt
+
+    def woke(self, k: int, wake: float) -> float:
+        """Tick ``k`` started at ``wake``: its lateness (s; restarts the grid after an overrun)."""
+        late = wake - self.due(k)
+        if late > self.dt:
+            self.t0 += late
+            self.overruns += 1
+            self.overrun_s += late
+        return late
+
+
 def fine_timer_slack() -> None:
     """Ask Linux to end this thread's sleeps within 1 µs of their target instead of the
     default 50 µs slack (prctl PR_SET_TIMERSLACK); a no-op where that is unavailable."""

@@ -40,6 +40,9 @@ def test_realtime_timing_with_the_real_controller_accounts_for_every_step(stack)
     on_time = s["loop_rtt_us"]["n"]
     assert on_time + s["missed"] == n
     assert s["deadline_miss_ratio"] == pytest.approx(s["missed"] / n)
+    # overruns (ticks more than 1 ms late) restart the grid; each absorbed more than a period
+    assert s["overruns"] >= 0 and s["overrun_s"] >= s["overruns"] * 0.001
+    assert (s["overruns"] == 0) == (s["overrun_s"] == 0.0)
     sent = res.recorder["channels"][wire.JOINT_COMMAND]["count"]
     assert on_time + s["late"] <= sent <= n  # the controller answers each state once
     _msgs, meta = read_recording(res.path, bus.namespace)

@@ -143,3 +143,28 @@ def test_sim_and_controller_unhook_their_gc_pause_counter_when_closed():
             assert len(gc.callbacks) == n0 + 1
             svc.close()
             assert len(gc.callbacks) == n0, cls.__name__
+
+
+def test_tick_grid_is_on_time_until_an_overrun_then_restarts_at_the_wake_up():
+    """Known answers: lateness under a period keeps the grid (the next tick is still due at
+    t0 + k·dt, so the loop catches up within a tick); more than a period restarts it at the
+    late wake-up, so the next tick is due one period after it, not at once."""
+    g = sched.TickGrid(10.0, 0.001)
+    assert g.due(0) == 10.0 and g.due(3) == pytest.approx(10.003)
+    assert g.woke(0, 10.0000_2) == pytest.approx(2e-5)
+    assert g.woke(1, 10.0019) == pytest.approx(0.0009)  # 0.9 ms late: kept (caught up next tick)
+    assert g.overruns == 0 and g.due(2) == pytest.approx(10.002)
+    assert g.woke(2, 10.007) == pytest.approx(0.005)  # a 5 ms stall: an overrun
+    assert g.overruns == 1 and g.overrun_s == pytest.approx(0.005)
+    assert g.due(2) == pytest.approx(10.007) and g.due(3) == pytest.approx(10.008)
+    assert g.woke(3, 10.008_01) == pytest.approx(1e-5)  # on time against the restarted grid
+    assert g.woke(4, 10.009 + 0.00099) == pytest.approx(0.00099)  # just under a period: not an overrun
+    assert g.overruns == 1
+    assert g.woke(5, 10.010 + 0.00101) == pytest.approx(0.00101)  # just over: the second
+    assert g.overruns == 2 and g.overrun_s == pytest.approx(0.00601)
+
+
+def test_tick_grid_refuses_a_bad_period():
+    for t0, dt in ((0.0, 0.0), (0.0, -1e-3), (float("nan"), 1e-3), (0.0, float("inf"))):
+        with pytest.raises(ValueError, match="period"):
+            sched.TickGrid(t0, dt)

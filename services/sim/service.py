@@ -32,7 +32,7 @@ import numpy as np
 from of2 import codec, robot, vocab, wire
 from of2.bus import Bus
 from of2.errors import InvalidMessage, ServiceBusy
-from of2.service import (ALONGSIDE_HINT, GcPauses, Service, fine_timer_slack, require_vector,
+from of2.service import (ALONGSIDE_HINT, GcPauses, Service, TickGrid, fine_timer_slack, require_vector,
                          serve_until_stopped, spin_until)
 
 from .actuator import SeaParams
@@ -473,12 +473,13 @@ class SimService(Service):
         n_rtt = 0
         fine_timer_slack()
         t_start = time.perf_counter()
+        grid = TickGrid(t_start, dt)  # restarted after an overrun: lost ticks are not run back to back
         for k in range(steps):
             if self._abort.is_set():
                 break
-            tick = t_start + k * dt
-            wake = spin_until(tick)
-            jitter[k] = wake - tick
+            wake = spin_until(grid.due(k))
+            jitter[k] = grid.woke(k, wake)
+            tick = grid.due(k)
             st = self._publish_state(k)
             # The command answering state k must arrive before tick + 0.9 dt. Wait for it
             # (sleeping, not spinning: the controller needs the CPU) and step as soon as it
@@ -531,6 +532,8 @@ class SimService(Service):
         self.summary["jitter_us"] = {"p50": float(np.percentile(j, 50)), "p99": float(np.percentile(j, 99)),
                                      "max": float(j.max())}
         self.summary["deadline_miss_ratio"] = self.summary["missed"] / n
+        self.summary["overruns"] = grid.overruns
+        self.summary["overrun_s"] = grid.overrun_s
         self.summary["loop_rtt_us"] = _percentiles_us(rtt[:n_rtt])
         self.summary["wall_s"] = time.perf_counter() - t_start
 
