@@ -1,8 +1,8 @@
 """The fast paths of issue 13 give the answers of the paths they replace.
 
-* The sim's gravity compensation comes from a second, payload-free MuJoCo model
-  (services.sim.physics.NominalGravity) instead of the Python GravityModel: the same
-  URDF numbers, equal to ~1e-13 N·m (not bit for bit: a different summation order).
+* The sim's gravity compensation is the firmware's own GravityModel, compiled (since
+  2026-12-16; a second, payload-free MuJoCo model before): it is MuJoCo's bias force of the
+  rigid arm to ~1e-13 N·m (not bit for bit: a different summation order).
 * Evenly spaced MuJoCo addresses become slices (views) on the step path.
 * A trajectory sampled at a Python float skips the array checks: bit-identical output.
 * The per-joint arithmetic of firmware, SEA loop, encoder, state checks and the OF² law is
@@ -32,38 +32,34 @@ from services.controller.of2_law import OF2Law
 from services.controller.trajectories import ElbowSine, Hold, StepTo, _out, _times
 from services.sim.firmware import TUNED_PID_GAINS_SEA, Firmware, FirmwareOptions, GravityModel
 from services.sim.model import build_mjcf
-from services.sim.physics import BaxterSim, NominalGravity, SimConfig, _as_index
+from services.sim.physics import BaxterSim, SimConfig, _as_index
 
 
 def _random_poses(n: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(POSITION_LOWER, POSITION_UPPER, (n, 7))
 
 
-def test_nominal_gravity_matches_the_python_gravity_model():
-    mj, py = NominalGravity(), GravityModel()
+def test_gravity_model_is_the_bias_force_of_the_rigid_model():
+    """The firmware's nominal g(q) (URDF arm, no payload) against MuJoCo's qfrc_bias at zero
+    velocity of our rigid MJCF without table or payload, over 200 random poses."""
+    m = mujoco.MjModel.from_xml_string(build_mjcf("rigid", payload_kg=0.0, table=False))
+    d = mujoco.MjData(m)
+    g = GravityModel()
     worst = 0.0
     for q in _random_poses(200, 3):
-        a, b = mj.torque(q), py.torque(q)
+        d.qpos[:] = q
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(m, d)
+        a = g.torque(q)
         assert a.shape == (7,) and np.all(np.isfinite(a))
-        worst = max(worst, float(np.max(np.abs(a - b))))
+        worst = max(worst, float(np.max(np.abs(a - d.qfrc_bias))))
     # measured worst case 4.6e-14 N·m over 200 poses; 1e-11 leaves two decades of margin
     # and still fails on any modelling difference (a missing link mass moves it by > 1e-3)
     assert worst < 1e-11
 
 
-def test_nominal_gravity_is_the_bias_force_of_the_rigid_model():
-    m = mujoco.MjModel.from_xml_string(build_mjcf("rigid", table=False))
-    d = mujoco.MjData(m)
-    g = NominalGravity()
-    for q in _random_poses(20, 4):
-        d.qpos[:] = q
-        d.qvel[:] = 0.0
-        mujoco.mj_forward(m, d)
-        np.testing.assert_array_equal(g.torque(q), d.qfrc_bias)
-
-
-def test_nominal_gravity_returns_fresh_arrays():
-    g = NominalGravity()
+def test_gravity_model_returns_fresh_arrays():
+    g = GravityModel()
     a = g.torque(PAPER_Q0)
     b = g.torque(PAPER_Q0 + 0.1)
     assert not np.shares_memory(a, b)
@@ -74,15 +70,15 @@ def test_nominal_gravity_returns_fresh_arrays():
 def test_sim_reports_the_nominal_gravity_at_the_measured_angles(actuator):
     sim = BaxterSim(SimConfig(actuator=actuator, payload_kg=1.0))
     sim.reset(PAPER_Q0)
-    ref = NominalGravity()
+    ref = GravityModel()
     for k in range(50):
         sim.step(TORQUE_MODE, np.full(7, 0.5 if k % 2 else -0.5))
     # the reported gravity effort of the latest step was computed at the measured angles before it
     q_before = sim.state().position
     sim.step(TORQUE_MODE, np.zeros(7))
-    np.testing.assert_array_equal(sim.state().gravity_model_effort, ref.torque(q_before))
     # the payload is outside the firmware's model: nominal, not the 1 kg arm
-    np.testing.assert_allclose(sim.state().gravity_model_effort, GravityModel().torque(q_before), atol=1e-11)
+    np.testing.assert_array_equal(sim.state().gravity_model_effort, ref.torque(q_before))
+    assert sim.firmware.gravity_model.payload_kg == 0.0
 
 
 def test_addresses_become_slices_only_when_evenly_spaced():

@@ -190,41 +190,6 @@ def _as_index(adr: np.ndarray) -> slice | np.ndarray:
     return adr
 
 
-class NominalGravity:
-    """The firmware's nominal gravity model g(q) computed by MuJoCo on a second model.
-
-    The second model is the same MJCF (:func:`services.sim.model.build_mjcf`) with rigid
-    links, no table, no pick object and no payload: the URDF arm only, as Baxter's own
-    gravity model. g(q) is its bias force at zero velocity (``mj_kinematics``,
-    ``mj_comPos``, ``mj_rne`` without acceleration), the torque that holds the arm still
-    against gravity. It equals :class:`services.sim.firmware.GravityModel` (the same
-    URDF numbers, written out as scalar code) to ~1e-13 N·m, not bit for bit, and costs
-    ~3 µs a call (the scalar model cost ~12 µs in Python; compiled since issue 13's numba
-    kernels it costs ~1.3 µs, but switching would move OF²'s trials: docs/performance.md).
-    The running model's payload never enters it.
-
-    """
-
-    payload_kg = 0.0  # by construction: the robot's own model, without what the hand carries
-
-    def __init__(self) -> None:
-        self.model = mujoco.MjModel.from_xml_string(build_mjcf("rigid", payload_kg=0.0, table=False))
-        self.data = mujoco.MjData(self.model)
-        if self.model.nq != N_JOINTS or self.model.nv != N_JOINTS:
-            raise SimError(f"the nominal gravity model has nq={self.model.nq}, nv={self.model.nv}; expected {N_JOINTS}")
-        self._qpos = self.data.qpos  # MjData's buffer, fixed for the data's life: one view, not one per call
-
-    def torque(self, q: np.ndarray) -> np.ndarray:
-        """Holding torque g(q) (N·m, new (7,) array) at joint angles ``q`` (rad, (7,))."""
-        m, d = self.model, self.data
-        self._qpos[:] = q
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        out = np.empty(N_JOINTS)
-        mujoco.mj_rne(m, d, 0, out)  # qvel stays 0: gravity only
-        return out
-
-
 @dataclass(frozen=True)
 class SimConfig:
     """Simulation settings, validated at construction.
@@ -421,11 +386,6 @@ class BaxterSim:
         self.firmware = Firmware(cfg.pid, cfg.speed_ratio, cfg.gravity_comp, cfg.timestep,
                                  velocity_guard=cfg.velocity_guard, options=cfg.firmware,
                                  payload_kg=cfg.payload_kg, spring_model=spring_model)
-        if not cfg.firmware.gravity_payload:
-            # The firmware's nominal gravity model, computed by MuJoCo on a payload-free second
-            # model (the same numbers as firmware.GravityModel to ~1e-13 N·m; docs/performance.md).
-            # With the payload in the robot's model (issue 11's switch) the firmware keeps its own.
-            self.firmware.gravity_model = NominalGravity()
         self._fatal_mask = np.zeros(len(self._warnings), dtype=self._warnings.dtype)
         self._fatal_mask[_FATAL_WARNINGS] = 1
         self._quantum = cfg.encoder_resolution
