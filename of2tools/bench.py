@@ -24,6 +24,12 @@ Every figure comes from the real code on the real transport:
   floor for those, just before the realtime trial: a bare 1 kHz tick loop with the sim's
   scheduling and wait (:func:`tick_floor`); its misses are ticks woken after the command
   deadline, which no loop can beat.
+- ``realtime_floor_rtt_us_p50/p99``, ``realtime_floor_rtt_miss_ratio`` — the transport's
+  floor at the loop's pace, just after: the bare ping-pong of ``zenoh_rtt_us_*`` with one
+  round trip a millisecond (:func:`zenoh_rtt` ``period_s``), so that both ends sleep between
+  round trips as the loop's do; its misses are round trips longer than the deadline.
+- ``realtime_overruns`` — ticks of the realtime trial that started more than a period late,
+  after which the loop restarted its grid (:class:`of2.service.TickGrid`).
 - ``of2_step_us`` / ``pid_step_us`` — one OF² law step (services/controller/of2_law.py)
   and one step of the sim firmware's factory position PID as the sim runs it
   (services/sim/firmware.py: ``Firmware.step`` in raw position mode, gravity compensation
@@ -65,8 +71,11 @@ KEYS = (
     "lockstep_realtime_factor", "inprocess_realtime_factor",
     "realtime_deadline_miss_ratio",
     "realtime_jitter_us_p50", "realtime_jitter_us_p99", "realtime_jitter_us_max",
+    "realtime_overruns",  # ticks more than a period late, after which the loop restarts its grid (2026-12-16)
     # the machine's own floor for those: a bare tick loop with the sim's scheduling, same run
     "realtime_floor_miss_ratio", "realtime_floor_jitter_us_p99", "realtime_floor_jitter_us_max",
+    # the bare Zenoh round trip paced at 1 kHz as the realtime loop is, same run (2026-12-16)
+    "realtime_floor_rtt_us_p50", "realtime_floor_rtt_us_p99", "realtime_floor_rtt_miss_ratio",
     # other real-time processes (not the bench's) seen on the loop's CPUs meanwhile
     "realtime_rt_neighbours",
     "of2_step_us", "pid_step_us",
@@ -356,7 +365,7 @@ def _helper(role: str, *args: str, log: Path | None = None, stdin: int = subproc
 
 
 def zenoh_rtt(n: int = 5000, progress: Progress = _quiet, log: Path | None = None,
-              payload_bytes: int = 0) -> dict[str, float]:
+              payload_bytes: int = 0, period_s: float = 0.0, pids: set[int] | None = None) -> dict[str, float]:
     """Bare Zenoh round trip (µs) between two helper processes.
 
     ``ping`` plays the sim (it listens; express, real-time priority publisher; FIFO
@@ -364,13 +373,22 @@ def zenoh_rtt(n: int = 5000, progress: Progress = _quiet, log: Path | None = Non
     ping with the same bytes at once). Both take the services' scheduling and CPU
     affinity (``OF2_RT_PRIORITY``, ``OF2_CPU_AFFINITY``, see :mod:`of2.service`).
     ``payload_bytes`` pads the JointState-sized payload to that size (0: as it is).
-    Returns ``p50``, ``p99``, ``payload_bytes`` and ``cpu_us_per_rtt`` (the ping side's
-    CPU time per round trip: its Python thread and its Zenoh threads).
+    ``period_s`` > 0 paces the pings as the realtime loop paces its states: ping ``i`` goes
+    out at ``t0 + i·period_s`` (the sim's wait, :func:`of2.service.spin_until`), so both
+    sides sleep between round trips, as the loop's do; 0 sends each ping as soon as the
+    last answer is in (the lockstep loop's pattern).
+    Returns ``p50``, ``p99``, ``payload_bytes``, ``cpu_us_per_rtt`` (the ping side's
+    CPU time per round trip: its Python thread and its Zenoh threads) and ``miss_ratio``
+    (the share of round trips longer than the realtime loop's command deadline,
+    :data:`FLOOR_LATE_S`). ``pids``, when given, receives the helpers' pids.
     """
+    if not (math.isfinite(period_s) and period_s >= 0.0):
+        raise ValueError(f"period_s must be a finite number >= 0, not {period_s!r}")
     ns = f"bench-rtt-{os.getpid()}"
     for attempt in range(PORT_ATTEMPTS):
         try:
-            return _ping_pong(f"tcp/127.0.0.1:{free_tcp_port()}", ns, n, payload_bytes, progress, log)
+            return _ping_pong(f"tcp/127.0.0.1:{free_tcp_port()}", ns, n, payload_bytes, progress, log,
+                              period_s, pids)
         except _PortTaken:
             # free_tcp_port's port was free a moment ago; someone else on the machine took it first
             if attempt == PORT_ATTEMPTS - 1:
@@ -390,9 +408,11 @@ class _PortTaken(Exception):
 
 
 def _ping_pong(endpoint: str, ns: str, n: int, payload_bytes: int, progress: Progress,
-               log: Path | None) -> dict[str, float]:
-    ping = _helper("ping", endpoint, ns, str(n), str(payload_bytes), log=log)
+               log: Path | None, period_s: float = 0.0, pids: set[int] | None = None) -> dict[str, float]:
+    ping = _helper("ping", endpoint, ns, str(n), str(payload_bytes), str(int(round(period_s * 1e6))), log=log)
     pong = _helper("pong", endpoint, ns, log=log)
+    if pids is not None:
+        pids.update((ping.pid, pong.pid))
     try:
         deadline = time.monotonic() + 120.0 + n * 0.01
         result = None
@@ -420,11 +440,14 @@ def _ping_pong(endpoint: str, ns: str, n: int, payload_bytes: int, progress: Pro
     return result
 
 
-def _ping(endpoint: str, ns: str, n: int, size: int = 0) -> None:
-    from of2.service import cpu_affinity, realtime_priority
+def _ping(endpoint: str, ns: str, n: int, size: int = 0, period_us: int = 0) -> None:
+    from of2.service import cpu_affinity, fine_timer_slack, realtime_priority, spin_until
 
     realtime_priority("sim")
     cpu_affinity("sim")
+    period = period_us * 1e-6
+    if period:
+        fine_timer_slack()  # as the sim's loop thread
     payload = codec.encode(sample_state())
     if size > len(payload):
         payload += b"\x01" * (size - len(payload))  # padding: the bytes are only echoed
@@ -447,9 +470,12 @@ def _ping(endpoint: str, ns: str, n: int, size: int = 0) -> None:
         warm = 200
         rtt = np.empty(n)
         cpu0 = None
+        start = time.perf_counter()
         for i in range(n + warm):
             if i == warm:
                 cpu0 = time.process_time()
+            if period:
+                spin_until(start + i * period)
             t0 = time.perf_counter()
             pub.put_bytes(payload)
             if ch.recv(5.0) is None:
@@ -463,7 +489,8 @@ def _ping(endpoint: str, ns: str, n: int, size: int = 0) -> None:
         time.sleep(0.2)
     us = rtt * 1e6
     print(json.dumps({"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
-                      "payload_bytes": len(payload), "cpu_us_per_rtt": cpu / n * 1e6}), flush=True)
+                      "payload_bytes": len(payload), "cpu_us_per_rtt": cpu / n * 1e6,
+                      "miss_ratio": float(np.mean(rtt > FLOOR_LATE_S)), "period_us": period_us}), flush=True)
 
 
 def _pong(endpoint: str, ns: str) -> None:
@@ -486,6 +513,9 @@ def _pong(endpoint: str, ns: str) -> None:
 FLOOR_LATE_S = 0.0009
 # The floor's tick loop runs as long as the realtime trial, at most this long (s).
 FLOOR_MAX_S = 20.0
+# The paced ping-pong of the floor: one round trip a millisecond for as long as the realtime
+# trial, at most this long (s).
+FLOOR_RTT_MAX_S = 10.0
 
 
 def tick_floor(duration: float, log: Path | None = None, pids: set[int] | None = None) -> dict[str, float]:
@@ -733,6 +763,11 @@ def _trials(cfg: BenchConfig, out: Path, progress: Progress) -> dict[str, Any]:
             with _NeighbourWatch(loop_cpu_set, ours) as watch:
                 res["realtime_floor"] = tick_floor(min(cfg.realtime_s, FLOOR_MAX_S), log=out / "bench-helpers.log",
                                                    pids=ours)
+                # ... and the bare transport at the loop's pace: a paced ping-pong with the loop's scheduling
+                progress("paced ping-pong (the realtime floor)", 0.0)
+                res["realtime_floor_rtt"] = zenoh_rtt(
+                    int(min(cfg.realtime_s, FLOOR_RTT_MAX_S) * 1000), log=out / "bench-helpers.log",
+                    period_s=0.001, pids=ours, progress=lambda _s, f: progress("paced ping-pong (the realtime floor)", f))
                 spec = TrialSpec(controller="of2", duration=cfg.realtime_s, timing="realtime",
                                  label="bench-realtime")
                 cpu0 = {n: _cpu_s(p.pid) for n, p in procs.items()}
@@ -741,6 +776,7 @@ def _trials(cfg: BenchConfig, out: Path, progress: Progress) -> dict[str, Any]:
             s = r.sim_summary
             res["realtime"] = {"deadline_miss_ratio": s["deadline_miss_ratio"], "jitter_us": s["jitter_us"],
                                "loop_rtt_us": s.get("loop_rtt_us"), "missed": s["missed"], "steps": s["step"],
+                               "overruns": s.get("overruns"),
                                "cpu_us_per_step": _cpu_per_step(procs, cpu0, s["step"]),
                                "problems": r.problems, "path": str(r.path)}
         if "scale" in cfg.parts and session.local is not None:
@@ -1039,11 +1075,16 @@ def _run_parts(cfg: BenchConfig, out: Path, fig: dict[str, Any], progress: Progr
             fig["realtime_deadline_miss_ratio"] = rt["deadline_miss_ratio"]
             for p in ("p50", "p99", "max"):
                 fig[f"realtime_jitter_us_{p}"] = rt["jitter_us"][p]
+            fig["realtime_overruns"] = rt.get("overruns")
         if "realtime_floor" in det:
             fl = det["realtime_floor"]
             fig["realtime_floor_miss_ratio"] = fl["miss_ratio"]
             fig["realtime_floor_jitter_us_p99"] = fl["jitter_us"]["p99"]
             fig["realtime_floor_jitter_us_max"] = fl["jitter_us"]["max"]
+        if "realtime_floor_rtt" in det:
+            fr = det["realtime_floor_rtt"]
+            fig["realtime_floor_rtt_us_p50"], fig["realtime_floor_rtt_us_p99"] = fr["p50"], fr["p99"]
+            fig["realtime_floor_rtt_miss_ratio"] = fr["miss_ratio"]
         if "realtime_rt_neighbours" in det:
             fig["realtime_rt_neighbours"] = len(det["realtime_rt_neighbours"])
     if "controllers" in cfg.parts:  # every controller's per-step CPU cost, the NN's against its size (issue #14)
@@ -1105,7 +1146,7 @@ def check_targets(fig: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Helper processes of the bench: ``ping ENDPOINT NS N [BYTES]``, ``pong ENDPOINT NS``,
+    """Helper processes of the bench: ``ping ENDPOINT NS N [BYTES [PERIOD_US]]``, ``pong ENDPOINT NS``,
     ``viewer ENDPOINT NS``, ``ticks N`` and ``blast ENDPOINT NS N TRIAL_ID RATE``."""
     ap = argparse.ArgumentParser(prog="python -m of2tools.bench")
     sub = ap.add_subparsers(dest="role", required=True)
@@ -1117,6 +1158,7 @@ def main(argv: list[str] | None = None) -> None:
     q.add_argument("namespace")
     q.add_argument("n", type=int)
     q.add_argument("size", type=int, nargs="?", default=0)
+    q.add_argument("period_us", type=int, nargs="?", default=0)
     v = sub.add_parser("viewer")
     v.add_argument("endpoint")
     v.add_argument("namespace")
@@ -1132,7 +1174,7 @@ def main(argv: list[str] | None = None) -> None:
     if a.role == "pong":
         _pong(a.endpoint, a.namespace)
     elif a.role == "ping":
-        _ping(a.endpoint, a.namespace, a.n, a.size)
+        _ping(a.endpoint, a.namespace, a.n, a.size, a.period_us)
     elif a.role == "viewer":
         _viewer(a.endpoint, a.namespace)
     elif a.role == "ticks":

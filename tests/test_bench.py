@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -218,6 +219,26 @@ def test_the_ping_pong_takes_another_port_when_its_free_port_was_taken(monkeypat
         held.close()
     assert len(offered) == 2 and offered[0] != offered[1]
     assert r["p50"] > 0 and r["payload_bytes"] > 0
+
+
+def test_the_paced_ping_pong_sends_one_ping_a_period_and_counts_round_trips_over_the_deadline():
+    """The realtime transport floor: pings at t0 + i·period (200 warm-up pings included), so
+    the run lasts at least that long; the deadline share agrees with the percentiles."""
+    n, period = 50, 0.002
+    t0 = time.monotonic()
+    r = bench.zenoh_rtt(n=n, period_s=period)
+    assert time.monotonic() - t0 >= (n + 200 - 1) * period
+    assert r["period_us"] == 2000 and 0.0 < r["p50"] <= r["p99"]
+    assert 0.0 <= r["miss_ratio"] <= 1.0
+    if r["p50"] > bench.FLOOR_LATE_S * 1e6:
+        assert r["miss_ratio"] >= 0.5
+    if r["p99"] <= bench.FLOOR_LATE_S * 1e6:
+        assert r["miss_ratio"] <= 1 / n  # at most the one sample above the interpolated p99
+    back_to_back = bench.zenoh_rtt(n=20)
+    assert back_to_back["period_us"] == 0
+    for bad in (-0.001, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="period_s"):
+            bench.zenoh_rtt(n=5, period_s=bad)
 
 
 def test_a_repeat_keeps_the_runs_that_finished_and_names_the_lost_one(monkeypatch):
