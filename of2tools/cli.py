@@ -133,7 +133,11 @@ def up(
         procs.append(subprocess.Popen(service_command(name, svc_cfg, service_args(out).get(name, ()))))
     console.print(f"[green]of2 up[/]: router {listen}, services {', '.join(wire.SERVICES)}; recordings in {out}. "
                   "Ctrl-C stops everything.")
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # Both signals set the stop flag explicitly: a process started with SIGINT ignored (a
+    # background job of a script, `of2 up &`) has no KeyboardInterrupt, and used to run on
+    # after `kill -INT` with its services.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     try:
         while not stop.is_set():
             for p in procs:

@@ -64,12 +64,23 @@ def test_recorder_finishes_the_file_on_signal(tmp_path, sig):
     assert json.loads(meta["of2.summary"]["channels"])[wire.JOINT_STATES]["count"] == 500
 
 
-def test_of2_up_serves_trials_until_ctrl_c(tmp_path):
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@pytest.mark.parametrize("sigint", ["default", "ignored"])
+def test_of2_up_serves_trials_until_ctrl_c(tmp_path, sigint):
+    """``ignored``: started as a background job of a script starts it (SIGINT ignored, so Python
+    has no KeyboardInterrupt): it must stop on SIGINT all the same (it ran on, with its
+    services, until a fresh-clone CI run launched that way killed it after 30 s)."""
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    log = open(tmp_path / "up.log", "wb")
+    # its own session: the finally below can take down services a stuck `of2 up` leaves behind
     up = subprocess.Popen([sys.executable, "-m", "of2tools.cli", "up", "--listen", endpoint, "--namespace", "uptest",
-                           "--out", str(tmp_path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+                           "--out", str(tmp_path)], stdout=log, stderr=subprocess.STDOUT, env=env,
+                          start_new_session=True, preexec_fn=_ignore_sigint if sigint == "ignored" else None)
     try:
         status = None
         deadline = time.monotonic() + 60
@@ -88,10 +99,16 @@ def test_of2_up_serves_trials_until_ctrl_c(tmp_path):
         assert res["problems"] == [] and res["sim"]["published"] == 500
         assert (tmp_path / os.path.basename(res["path"])).is_file()
         up.send_signal(signal.SIGINT)
-        up.wait(timeout=30)
+        try:
+            up.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            raise AssertionError("of2 up did not stop within 30 s of SIGINT; its log:\n"
+                                 + (tmp_path / "up.log").read_text(errors="replace")[-3000:]) from None
     finally:
         if up.poll() is None:
-            up.kill()
+            os.killpg(up.pid, signal.SIGKILL)  # of2 up and the services it started
+            up.wait()
+        log.close()
     # every service went down with it
     gone = subprocess.run([sys.executable, "-m", "of2tools.cli", "status", "--connect", endpoint, "--json"],
                           capture_output=True, text=True, env=env)
