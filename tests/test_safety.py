@@ -19,7 +19,7 @@ from of2tools.cli import app
 from of2.errors import ControlError
 from of2tools.trial import TrialSpec, run_trial
 
-from .kit import EventLog, FakeController, read_recording, start_sim_trial, wait_for, wait_sim_done
+from .kit import EventLog, FakeController, read_recording, start_sim_trial, unique_ns, wait_for, wait_sim_done
 
 pytestmark = pytest.mark.integration
 
@@ -96,7 +96,9 @@ def test_lockstep_watchdog_holds_the_arm_and_commands_resume_it(rig):
 
     policy.tripped = False
     fake = FakeController(bus, policy)
-    trial_id = "watchdog-lockstep"
+    # a fresh id per attempt: the module's event log keeps the events of an earlier attempt,
+    # whose hold and resume would otherwise be read as this one's (a rerun could never pass)
+    trial_id = unique_ns("watchdog-lockstep")
     try:
         start_sim_trial(bus, trial_id, 1.5, lockstep_timeout=0.3)
         hold = wait_for(lambda: _events_of_trial(events, "watchdog_hold", trial_id), 10.0)
@@ -114,7 +116,10 @@ def test_lockstep_watchdog_holds_the_arm_and_commands_resume_it(rig):
     states = {s["seq"]: s for s in fake.snapshot() if s["trial_id"] == trial_id}
     held = [states[k] for k in range(stop_at + 1, k_resume + 1) if k in states]
     assert len(held) > 50
-    assert all(s["holding"] and s["mode"] == POSITION for s in held)
+    unheld = [(s["seq"], s["holding"], s["mode"]) for s in held if not (s["holding"] and s["mode"] == POSITION)]
+    assert not unheld, (f"not held in position mode between the trip at step {stop_at} and the resume at step "
+                        f"{k_resume}: {unheld[:5]} (of {len(unheld)}); the trial's watchdog trips: "
+                        f"{[(e['data']['step'], e['text']) for e in _events_of_trial(events, 'watchdog_hold', trial_id)]}")
     q_trip = np.array(states[stop_at]["position"])
     drift = max(np.abs(np.array(s["position"]) - q_trip).max() for s in held)
     assert drift < 0.01, f"the arm moved {drift:.4f} rad while held"
