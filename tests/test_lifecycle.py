@@ -70,9 +70,10 @@ def _ignore_sigint() -> None:
 
 @pytest.mark.parametrize("sigint", ["default", "ignored"])
 def test_of2_up_serves_trials_until_ctrl_c(tmp_path, sigint):
-    """``ignored``: started as a background job of a script starts it (SIGINT ignored, so Python
-    has no KeyboardInterrupt): it must stop on SIGINT all the same (it ran on, with its
-    services, until a fresh-clone CI run launched that way killed it after 30 s)."""
+    """``ignored``: started the way a script's background job is (SIGINT ignored, so Python has
+    no KeyboardInterrupt), it must stop on SIGINT all the same; it ran on with its services
+    until a fresh-clone CI run launched that way killed it after 30 s. ``default``: with the
+    runner's own SIGINT disposition."""
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
