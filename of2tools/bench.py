@@ -374,7 +374,8 @@ def zenoh_rtt(n: int = 5000, progress: Progress = _quiet, log: Path | None = Non
     affinity (``OF2_RT_PRIORITY``, ``OF2_CPU_AFFINITY``, see :mod:`of2.service`).
     ``payload_bytes`` pads the JointState-sized payload to that size (0: as it is).
     ``period_s`` > 0 paces the pings as the realtime loop paces its states: ping ``i`` goes
-    out at ``t0 + i·period_s`` (the sim's wait, :func:`of2.service.spin_until`), so both
+    out at ``t0 + i·period_s`` (the sim's wait, :func:`of2.service.spin_until`, on its
+    :class:`of2.service.TickGrid`: after a stall the pings stay paced), so both
     sides sleep between round trips, as the loop's do; 0 sends each ping as soon as the
     last answer is in (the lockstep loop's pattern).
     Returns ``p50``, ``p99``, ``payload_bytes``, ``cpu_us_per_rtt`` (the ping side's
@@ -441,7 +442,7 @@ def _ping_pong(endpoint: str, ns: str, n: int, payload_bytes: int, progress: Pro
 
 
 def _ping(endpoint: str, ns: str, n: int, size: int = 0, period_us: int = 0) -> None:
-    from of2.service import cpu_affinity, fine_timer_slack, realtime_priority, spin_until
+    from of2.service import TickGrid, cpu_affinity, fine_timer_slack, realtime_priority, spin_until
 
     realtime_priority("sim")
     cpu_affinity("sim")
@@ -470,12 +471,12 @@ def _ping(endpoint: str, ns: str, n: int, size: int = 0, period_us: int = 0) -> 
         warm = 200
         rtt = np.empty(n)
         cpu0 = None
-        start = time.perf_counter()
+        grid = TickGrid(time.perf_counter(), period) if period else None  # the realtime sim's schedule
         for i in range(n + warm):
             if i == warm:
                 cpu0 = time.process_time()
-            if period:
-                spin_until(start + i * period)
+            if grid is not None:
+                grid.woke(i, spin_until(grid.due(i)))
             t0 = time.perf_counter()
             pub.put_bytes(payload)
             if ch.recv(5.0) is None:
@@ -521,7 +522,8 @@ FLOOR_RTT_MAX_S = 10.0
 def tick_floor(duration: float, log: Path | None = None, pids: set[int] | None = None) -> dict[str, float]:
     """The machine's own floor for the realtime figures: a bare 1 kHz tick loop in a helper
     process with the sim's scheduling (``OF2_RT_PRIORITY``/``OF2_CPU_AFFINITY`` as the sim
-    takes them) and the sim's wait (:func:`of2.service.spin_until`), doing nothing else.
+    takes them) and the sim's wait (:func:`of2.service.spin_until` on a
+    :class:`of2.service.TickGrid`), doing nothing else.
 
     Returns ``miss_ratio`` (the share of ticks woken more than :data:`FLOOR_LATE_S` late:
     a lower bound on the realtime trial's deadline misses that no cut in our code can
@@ -604,17 +606,15 @@ class _NeighbourWatch:
 
 
 def _ticks(n: int) -> None:
-    from of2.service import cpu_affinity, fine_timer_slack, realtime_priority, scheduling_of, spin_until
+    from of2.service import TickGrid, cpu_affinity, fine_timer_slack, realtime_priority, scheduling_of, spin_until
 
     realtime_priority("sim")
     cpu_affinity("sim")
     fine_timer_slack()
     late = np.empty(n)
-    dt = 0.001
-    t0 = time.perf_counter() + 0.01
+    grid = TickGrid(time.perf_counter() + 0.01, 0.001)  # the realtime sim's schedule, its restarts included
     for k in range(n):
-        tick = t0 + k * dt
-        late[k] = spin_until(tick) - tick
+        late[k] = grid.woke(k, spin_until(grid.due(k)))
     us = late * 1e6
     print(json.dumps({"miss_ratio": float(np.mean(late > FLOOR_LATE_S)), "ticks": n,
                       "jitter_us": {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
@@ -767,7 +767,8 @@ def _trials(cfg: BenchConfig, out: Path, progress: Progress) -> dict[str, Any]:
                 progress("paced ping-pong (the realtime floor)", 0.0)
                 res["realtime_floor_rtt"] = zenoh_rtt(
                     int(min(cfg.realtime_s, FLOOR_RTT_MAX_S) * 1000), log=out / "bench-helpers.log",
-                    period_s=0.001, pids=ours, progress=lambda _s, f: progress("paced ping-pong (the realtime floor)", f))
+                    period_s=0.001, pids=ours,
+                    progress=lambda _s, f: progress("paced ping-pong (the realtime floor)", f))
                 spec = TrialSpec(controller="of2", duration=cfg.realtime_s, timing="realtime",
                                  label="bench-realtime")
                 cpu0 = {n: _cpu_s(p.pid) for n, p in procs.items()}
