@@ -116,16 +116,15 @@ def test_lockstep_watchdog_holds_the_arm_and_commands_resume_it(rig):
     states = {s["seq"]: s for s in fake.snapshot() if s["trial_id"] == trial_id}
     held = [states[k] for k in range(stop_at + 1, k_resume + 1) if k in states]
     assert len(held) > 50
+    trips = [(e["data"]["step"], e["text"]) for e in _events_of_trial(events, "watchdog_hold", trial_id)]
     unheld = [(s["seq"], s["holding"], s["mode"]) for s in held if not (s["holding"] and s["mode"] == POSITION)]
     assert not unheld, (f"not held in position mode between the trip at step {stop_at} and the resume at step "
-                        f"{k_resume}: {unheld[:5]} (of {len(unheld)}); the trial's watchdog trips: "
-                        f"{[(e['data']['step'], e['text']) for e in _events_of_trial(events, 'watchdog_hold', trial_id)]}")
+                        f"{k_resume}: {unheld[:5]} (of {len(unheld)}); the trial's watchdog trips: {trips}")
     q_trip = np.array(states[stop_at]["position"])
     drift = max(np.abs(np.array(s["position"]) - q_trip).max() for s in held)
     assert drift < 0.01, f"the arm moved {drift:.4f} rad while held"
     after = [s for k, s in states.items() if k > k_resume + 1]
     bad = [(s["seq"], s["holding"], s["mode"]) for s in after if s["holding"] or s["mode"] != TORQUE]
-    trips = [(e["data"]["step"], e["text"]) for e in _events_of_trial(events, "watchdog_hold", trial_id)]
     assert after and not bad, (f"held or not in torque mode after the resume at step {k_resume}: {bad[:5]} "
                                f"(of {len(bad)}); the trial's watchdog trips: {trips}")
     assert summ["watchdog_trips"] == 1 and summ["missed"] >= 1
