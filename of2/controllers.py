@@ -63,6 +63,7 @@ BUILTIN = {
     "computed-torque": "services.controller.laws.computed_torque:ComputedTorque",
     "rise": "services.controller.laws.rise:RISE",
     "nn": "services.controller.laws.nn:NeuroAdaptive",
+    "excite": "services.controller.laws.excite:Excitation",
 }
 _LOADED_AS: dict[type, str] = {}  # class → the name it was loaded under, for messages
 COMMAND_KINDS = ("torque", "position")
