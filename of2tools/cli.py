@@ -225,6 +225,8 @@ _controllers.register(app)
 from .commands import data as _data  # noqa: E402  (export, plot)
 _data.register(app)
 ros_cmd.register(app)  # bridge
+from .commands import identify as _identify  # noqa: E402  (identify)
+_identify.register(app)
 from .commands import secure as _secure  # noqa: E402  (secure init)
 _secure.register(app)
 

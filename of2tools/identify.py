@@ -310,3 +310,48 @@ def _initial_guess(t: np.ndarray, x: np.ndarray, u: np.ndarray, k_v: float) -> n
     coef[0] = max(coef[0], 1e-3)
     coef[3] = max(coef[3], 0.5 * k_v)
     return coef
+
+
+# --------------------------------------------------------------------------- the run
+
+def robot_params_from(fits: list[JointFit], source: dict[str, Any]) -> tuple[dict[str, dict[str, float]], dict]:
+    """The robot-parameters file's ``joints`` and ``source`` of a set of fits. A joint that did
+    not move gives no values (it is listed in ``source.unidentified``)."""
+    joints, skipped = {}, []
+    for f in fits:
+        if not f.moved:
+            skipped.append(f.joint)
+            continue
+        joints[f.joint] = {"link_damping": round(f.damping, 6), "coulomb": round(f.coulomb, 6),
+                           "inertia": round(f.inertia, 6), "spring": round(f.spring, 6)}
+    src = {**source, "method": "of2 identify: torque steps against a virtual spring in zero-G torque mode, "
+                               "output-error least squares (of2tools/identify.py)",
+           "fits": {f.joint: f.as_dict() for f in fits}, **({"unidentified": skipped} if skipped else {})}
+    return joints, src
+
+
+def plot_fits(fits: list[JointFit], path: str | Any) -> Any:
+    """Measured and fitted travel x(t) of each tested joint, with the step torque u(t): a PNG."""
+    import matplotlib  # the plot is optional and matplotlib slow to import: only when asked for
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(fits), 1, figsize=(10, 2.4 * len(fits)), squeeze=False)
+    for ax, f in zip(axes[:, 0], fits):
+        c = f.curves
+        ax.plot(c["t"], c["measured"], lw=1.6, label="measured")
+        ax.plot(c["t"], c["fitted"], lw=1.0, ls="--", label="fitted model")
+        ax.set_ylabel(f"{f.joint}: q − q_c (rad)")
+        ax.set_title(f"{f.joint}: b = {f.damping:.3g} N·m·s/rad, F_c = {f.coulomb:.3g} N·m, "
+                     f"J = {f.inertia:.3g} kg·m², k = {f.spring:.3g} N·m/rad (k_v {f.virtual_spring:g}); "
+                     f"RMS {f.rms_rad * 1e3:.2f} mrad", fontsize=9)
+        tw = ax.twinx()
+        tw.step(c["t"], c["u"], where="post", color="0.6", lw=0.8)
+        tw.set_ylabel("step u (N·m)", color="0.4")
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -18,7 +18,7 @@ from of2 import controllers, recording, vocab, wire
 from of2.bus import BusConfig, zenoh_message
 from of2.errors import RecordingError
 
-from . import gains_file
+from . import gains_file, robot_params
 
 console = Console(stderr=True, soft_wrap=True)  # no hard wraps in messages; human output on stderr, so --json stdout stays machine-readable
 
@@ -194,3 +194,19 @@ def choice_help(choice: vocab.Choice) -> str:
 
 
 DEFAULT_NS = wire.DEFAULT_NAMESPACE
+
+
+RobotParamsFile = Annotated[Optional[Path], typer.Option(
+    "--robot-params", exists=True, dir_okay=False, readable=True,
+    help="A measured robot's parameters (JSON from `of2 identify`, or TOML): they replace the twin's priors on the "
+         "joints they name (link damping, Coulomb friction) and are stored in the recording's metadata.")]
+
+
+def robot_params_for(path: Path | None) -> dict | None:
+    """The checked content of ``--robot-params FILE`` (None without a file); refusals name the flag."""
+    if path is None:
+        return None
+    try:
+        return robot_params.load(path)
+    except robot_params.RobotParamsError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--robot-params") from None

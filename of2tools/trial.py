@@ -22,7 +22,7 @@ import numpy as np
 
 import of2
 from of2 import controllers, recording, robot, vocab, wire
-from . import analysis
+from . import analysis, robot_params
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import ControlError, ServiceUnavailable, TrialFailed
 from .health import HealthWatch
@@ -77,6 +77,8 @@ class TrialSpec:
     s1_spring: bool = False  # the S1 gravity-assist spring (and the robot's model of it)
     wrist_stiffness: float = vocab.WRIST_STIFFNESS.default
     effects: dict | None = None  # further services/sim/effects.py EffectParams (friction, hysteresis, …)
+    # a measured robot's parameters (of2tools/robot_params.py, `of2 identify`): applied over `effects`
+    robot_params: dict | None = None
 
     def __post_init__(self) -> None:
         def bad(msg: str) -> None:
@@ -118,6 +120,11 @@ class TrialSpec:
             try:  # the sim's own check of the profile, here at the boundary
                 InterfaceProfile.from_dict(interface_params(self))
             except ValueError as exc:
+                bad(str(exc))
+        if self.robot_params is not None:
+            try:
+                robot_params.validate(self.robot_params, "robot_params")
+            except robot_params.RobotParamsError as exc:
                 bad(str(exc))
         if self.gains is not None and not isinstance(self.gains, dict):
             bad(f"gains must be a map of the controller's parameters (`of2 controllers` lists them), "
@@ -223,6 +230,7 @@ def sim_config(spec: TrialSpec) -> dict:
     effects = dict(spec.effects or {})
     if spec.s1_spring:
         effects["s1_spring"] = True
+    effects = robot_params.apply_to_effects(effects, spec.robot_params)
     if effects:
         cfg["effects"] = effects
     if spec.wrist_stiffness != vocab.WRIST_STIFFNESS.default:
