@@ -317,6 +317,7 @@ class Calibration:
     workers: int
     load_avg: tuple
     torque_reading: str = "torque_controller"  # the plan's reading of the paper's Eq. 34
+    robot_params: dict | None = None  # a measured robot's parameters the twin used (--robot-params)
 
     def to_dict(self) -> dict:
         return self.__dict__.copy()
@@ -332,8 +333,10 @@ def calibrate(plan: Plan, out: Path, *, address: str | None = None, workers: int
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    robot = plan.base.get("robot_params")  # a measured robot (of2 calibrate --robot-params) changes the design
     (out / "plan.lock.json").write_text(json.dumps({"plan": plan.name, "sha256": plan.sha256, "text": plan.text,
-                                                     "declared_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}, indent=1))
+                                                     "declared_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                                     **({"robot_params": robot} if robot else {})}, indent=1))
     total = plan.trial_count()
     done = [0]
     failed = [0]
@@ -437,7 +440,7 @@ def calibrate(plan: Plan, out: Path, *, address: str | None = None, workers: int
                       intervals=intervals, criteria=crit, trials=total, failed=failed[0], failures=failures,
                       wall_s=time.perf_counter() - t0, fit_wall_s=fit_wall, backend=backend, workers=n_workers,
                       load_avg=tuple(round(x, 2) for x in __import__("os").getloadavg()),
-                      torque_reading=plan.torque)
+                      torque_reading=plan.torque, robot_params=robot)
     (out / "calibration.json").write_text(json.dumps(cal.to_dict(), indent=1, default=float))
     return cal
 

@@ -43,6 +43,7 @@ from of2.robot import JOINTS, N_JOINTS
 from services.sim.actuator import SeaParams
 from services.sim.effects import EffectParams
 
+from . import robot_params
 from .trial import TrialSpec
 
 try:  # the model-realism issue's table; optional until it lands
@@ -162,6 +163,23 @@ def apply(base: dict[str, Any], values: dict[str, Any]) -> tuple[TrialSpec, dict
     if effects:
         spec_kw["effects"] = effects
     return TrialSpec.from_dict(spec_kw), sim
+
+
+def fixed_by_robot(name: str, robot: dict[str, Any] | None) -> bool:
+    """True when a measured robot's parameters (``TrialSpec.robot_params``,
+    of2tools/robot_params.py) set every joint the parameter ``name`` would change: sampling
+    it would change nothing, since the measured values are applied last."""
+    tgt = resolve(name)
+    return tgt.kind == "effects" and robot_params.fixed_by(robot, tgt.field, tgt.joints)
+
+
+def with_robot(base: dict[str, Any], params: tuple, robot: dict[str, Any] | None) -> tuple[dict, tuple, list[str]]:
+    """A design's ``base`` with the measured robot in it, and its parameters without those the
+    robot fixes: (base, kept parameters, names dropped). ``params`` are objects with a ``name``."""
+    if robot is None:
+        return base, params, []
+    kept = tuple(p for p in params if not fixed_by_robot(p.name, robot))
+    return {**base, "robot_params": robot}, kept, [p.name for p in params if p not in kept]
 
 
 def _plain(v: Any) -> Any:

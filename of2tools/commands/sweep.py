@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from enum import Enum
 from pathlib import Path
@@ -11,7 +12,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ..options import Json, console, fail, print_json
+from ..options import Json, RobotParamsFile, console, fail, print_json, robot_params_for
 
 
 class Record(str, Enum):
@@ -45,6 +46,7 @@ def sweep_cmd(
     fresh: Annotated[bool, typer.Option("--fresh", help="Run every trial again, even those already in OUT (rows are appended; the newest per trial wins).")] = False,
     analyse: Annotated[bool, typer.Option("--sensitivity/--no-sensitivity", help="After a morris or saltelli design, compute the SALib indices (OUT/<name>/sensitivity.json).")] = True,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="List the trials and exit.")] = False,
+    robot_params: RobotParamsFile = None,
     json_out: Json = False,
 ) -> None:
     """Run a sweep of in-process trials (grid, random, Sobol, Morris or Saltelli design) and write one Parquet row per trial.
@@ -56,6 +58,7 @@ def sweep_cmd(
 
     try:
         spec = SweepSpec.load(spec_file)
+        spec = _with_robot(spec, robot_params_for(robot_params))
         jobs = spec.trials()
     except SweepError as exc:
         raise fail(str(exc))
@@ -107,6 +110,7 @@ def calibrate_cmd(
     out: Annotated[Path, typer.Option("--out", file_okay=False, help="Parent folder; results in OUT/<plan name>/ (calibration.json, figure).")] = Path("runs/calibrate"),
     address: Address = None,
     workers: Workers = None,
+    robot_params: RobotParamsFile = None,
     json_out: Json = False,
 ) -> None:
     """Fit the twin's PID side to the paper's eight PID numbers, then predict OF²'s Table I rows as intervals.
@@ -116,7 +120,7 @@ def calibrate_cmd(
     from ..calibrate import Plan, PlanError, calibrate, plot
 
     try:
-        plan = Plan.load(plan_file)
+        plan = _with_robot(Plan.load(plan_file), robot_params_for(robot_params))
     except PlanError as exc:
         raise fail(str(exc))
     folder = out / plan.name
@@ -152,6 +156,26 @@ def calibrate_cmd(
         console.print(f"criterion {c['id']} ({c['kind']} {c['metric']}): "
                       + ("[green]passed[/]" if c["passed"] else "[red]failed[/]"))
     console.print(f"{cal.trials} trials ({cal.failed} failed) in {cal.wall_s:.0f} s on {cal.backend}; figure {fig}")
+
+
+def _with_robot(design, robot: dict | None):
+    """A sweep or plan with a measured robot's parameters in its base (they replace the twin's
+    priors); its sampled parameters that the robot fixes on every joint are dropped, with a note."""
+    if robot is None:
+        return design
+    from .. import params as P  # the sweep's parameter names (imports the trial machinery: only when used)
+
+    if hasattr(design, "predict_params"):  # a calibration plan
+        base, fit, dropped_fit = P.with_robot(design.base, design.fit_params, robot)
+        _, pred, dropped = P.with_robot(design.base, design.predict_params, robot)
+        dropped += dropped_fit
+        out = dataclasses.replace(design, base=base, fit_params=fit, predict_params=pred)
+    else:
+        base, kept, dropped = P.with_robot(design.base, design.params, robot)
+        out = dataclasses.replace(design, base=base, params=kept)
+    if dropped:
+        console.print(f"robot parameters {robot['path']} fix {', '.join(dropped)}: not sampled", markup=False)
+    return out
 
 
 def register(app: typer.Typer) -> None:

@@ -19,8 +19,8 @@ from of2.bus import BusConfig
 from of2.errors import OF2Error
 
 from ..options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Interface, Json, Mode, Namespace,
-                       PidVelocity, Spawn, Timing, VelocityGuard, VelocityLimits, ZConfig, compact_table, console, fail, gains_for,
-                       print_json, range_option, trial_bus_config)
+                       PidVelocity, RobotParamsFile, Spawn, Timing, VelocityGuard, VelocityLimits, ZConfig, compact_table,
+                       console, fail, gains_for, print_json, range_option, robot_params_for, trial_bus_config)
 from ..trial import Session, TrialSpec
 from . import ros as ros_cmd  # --robot ros: the Baxter bridge
 from .ros import ConfirmTorque, DryRun, RobotKind, RosMaster
@@ -82,6 +82,7 @@ def trial_tracking(
     s1_spring: Annotated[bool, typer.Option(
         "--s1-spring", help="Add Baxter's S1 gravity-assist spring (and the robot's spring model) to the twin.")] = False,
     wrist_stiffness: Annotated[float, range_option(vocab.WRIST_STIFFNESS, "--wrist-stiffness")] = vocab.WRIST_STIFFNESS.default,
+    robot_params: RobotParamsFile = None,
     spawn: Annotated[Spawn, typer.Option(help=vocab.SPAWN.help)] = vocab.SPAWN.default,
     mode: Mode = "peer", connect: Connect = None, config: ZConfig = None, namespace: Namespace = DEFAULT_NS,
     robot: Annotated[RobotKind, typer.Option(help="sim: the MuJoCo sim over Zenoh; ros: a Baxter over ROS 1 through "
@@ -102,6 +103,10 @@ def trial_tracking(
     """
     logging.basicConfig(level=logging.WARNING)
     timing = ros_cmd.check_timing(robot, timing)
+    if robot_params is not None and robot == RobotKind.ros:
+        raise typer.BadParameter("--robot-params sets the twin's parameters; a real robot has its own",
+                                 param_hint="--robot-params")
+    measured = robot_params_for(robot_params)
     session_kw = ros_cmd.session_options(robot, ros_master, confirm_torque, dry_run, connect)
     if session_kw:
         spawn = Spawn(session_kw.pop("spawn"))
@@ -115,7 +120,7 @@ def trial_tracking(
                          velocity_filter_hz=velocity_filter, velocity_limits=velocity_limits.value,
                          limiter_feedforward=limiter_feedforward, gravity_payload=gravity_payload,
                          s1_spring=s1_spring, wrist_stiffness=wrist_stiffness,
-                         velocity_guard=velocity_guard.value)
+                         velocity_guard=velocity_guard.value, robot_params=measured)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     cfg = trial_bus_config(mode, connect, config, namespace)

@@ -33,6 +33,8 @@ hysteresis and crosstalk model efforts are reported as 0 (this sim models neithe
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import logging
 import math
 import os
@@ -45,6 +47,7 @@ import numpy as np
 
 from of2 import robot, wire
 
+from .effects import EffectParams
 from .physics import BaxterSim, SimConfig
 
 log = logging.getLogger("of2.sim.ros")
@@ -309,17 +312,33 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--table", action="store_true",
                    help="put the pick-and-place table in front of the arm (default: free space, as the tracking "
                         "experiments; an arm that a torque trial flings about would otherwise wedge on it)")
+    p.add_argument("--effects", default=None, metavar="JSON",
+                   help='the arm\'s physical effects as a JSON map of EffectParams fields (services/sim/effects.py), '
+                        'e.g. \'{"link_damping": [3, 3, 3, 3, 1, 1, 1]}\': a posing robot whose damping and friction '
+                        'are known, for `of2 identify --robot ros` to measure')
     p.add_argument("--log-level", default="info", help="debug, info, warning or error")
     a = p.parse_args(argv)
     logging.basicConfig(level=getattr(logging, a.log_level.upper(), logging.INFO),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
-        cfg = RosBaxterConfig(sim=SimConfig(actuator=a.actuator, payload_kg=a.payload, table=a.table),
+        effects = EffectParams(**_json_map(a.effects)) if a.effects else EffectParams()
+        cfg = RosBaxterConfig(sim=SimConfig(actuator=a.actuator, payload_kg=a.payload, table=a.table, effects=effects),
                               publish_rate=a.publish_rate,
                               start_enabled=a.enabled)
         serve(cfg, a.ros_master)
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:
         p.error(str(exc))
+
+
+def _json_map(text: str) -> dict:
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--effects is not JSON: {exc}") from None
+    known = {f.name for f in dataclasses.fields(EffectParams)}
+    if not isinstance(d, dict) or set(d) - known:
+        raise ValueError(f"--effects must be a JSON map of EffectParams fields ({', '.join(sorted(known))}), not {text}")
+    return d
 
 
 if __name__ == "__main__":

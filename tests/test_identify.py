@@ -1,0 +1,214 @@
+"""``of2 identify``: the excitation law's guards, the robot-parameters file, and recovering
+damping and friction injected into the twin from the recorded MCAP files.
+
+The twin test injects per-joint link damping and Coulomb friction that differ from the
+twin's defaults (0.7 N·m·s/rad, no friction) through ``--robot-params`` (the twin then
+*is* a robot with those values), runs ``of2 identify`` on every joint, reads the written
+robot-parameters file back and compares. Tolerances (set from what this test measured, with
+the margin stated beside each) are in :data:`DAMPING_TOL` and :data:`FRICTION_TOL`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from of2 import controllers, recording
+from of2.controllers import ControllerContext, ControllerError
+from of2.robot import JOINTS
+from of2tools import params as P
+from of2tools import robot_params as RP
+from of2tools.cli import app
+from of2tools.engine import engine_sim_config
+from of2tools.identify import NEUTRAL_POSE, fit_recording, identify_specs, response
+from of2tools.sweep import SweepSpec
+from of2tools.trial import TrialSpec, trial_metadata
+from services.controller.laws.excite import Excitation, step_torque
+
+runner = CliRunner()
+
+# Injected into the twin: every joint's damping differs from the URDF's 0.7; friction on
+# s0…w1. w2 gets none: the twin's dry friction is MuJoCo's soft frictionloss constraint, and on
+# w2 (the lightest link) it creeps under a load below the friction level (measured: a 0.25 N·m
+# step against 0.2 N·m of friction moved w2 0.045 rad where a rigid stick would stop at
+# 0.0125), so there the twin is not the Coulomb model the test would check against.
+INJECTED = {"s0": (3.0, 1.0), "s1": (4.0, 1.5), "e0": (2.5, 0.8), "e1": (2.0, 0.6), "w0": (1.5, 0.3),
+            "w1": (1.2, 0.25), "w2": (1.0, 0.0)}
+# Relative error allowed. Measured on this twin (SEA actuators, ideal interface, neutral pose):
+# damping within −3 … +16 % (worst e0 +15 %, w0 +13 %: the held joints and the SEA's own
+# spring damping add to what the tested joint dissipates; the model has one joint), friction
+# within −7 … +4 %. Allowed: 25 % and 12 % (≈ 1.6× the worst measured).
+DAMPING_TOL = 0.25
+FRICTION_TOL = 0.12
+
+
+def _file(tmp: Path, joints: dict, name: str = "rp.json") -> Path:
+    p = tmp / name
+    p.write_text(json.dumps({"format": RP.FORMAT, "version": RP.VERSION, "joints": joints}))
+    return p
+
+
+# --------------------------------------------------------------------------- the law
+
+
+def _law(**gains) -> Excitation:
+    cls = controllers.load("excite")
+    return cls(controllers.validate_params(cls, gains), ControllerContext(dt=0.001))
+
+
+class _Ref:
+    def __init__(self, q):
+        self.q, self.qd, self.qdd = np.asarray(q, float), None, None
+
+
+def test_excite_commands_spring_plus_steps_on_the_tested_joint_only():
+    law = _law(joint="e1")
+    q0 = np.array(NEUTRAL_POSE)
+    q = q0.copy()
+    q[3] += 0.01
+    law.reset(q, q0)  # at rest 0.01 rad from q_c (no jump for the speed guard to see)
+    t = 0.5 + 4.0 * 2.0 + 0.1  # the second level's +A step
+    tau = law.step(t, q, _Ref(q0))
+    assert tau[3] == pytest.approx(15.0 * -0.01 + 1.5)
+    assert float(step_torque(t, 1.5, 0.5, 2.0, 2)) == 1.5
+    assert float(step_torque(0.5 + 2.0 + 0.1, 1.5, 0.5, 2.0, 2)) == 0.0
+    assert float(step_torque(0.5 + 4.1, 1.5, 0.5, 2.0, 2)) == -0.75  # level 1 of 2: −A/2
+    assert law.stopped_at is None
+    others = np.delete(tau, 3)
+    assert np.all(others == 0.0)  # held joints at their angles, at rest: no torque
+
+
+def test_excite_refuses_big_steps_and_poses_near_the_limits():
+    with pytest.raises(ControllerError, match="effort"):
+        controllers.validate_params(controllers.load("excite"), {"joint": "w1", "amplitude": 3.5})
+    law = _law(joint="e1")
+    q0 = np.array(NEUTRAL_POSE)
+    q0[3] = -0.05 + 0.15  # e1's lower limit is −0.05; 2A/k = 0.2 rad of planned travel
+    with pytest.raises(ControllerError, match="limits"):
+        law.reset(q0, q0)
+
+
+def test_excite_guard_ends_the_excitation_and_holds():
+    law = _law(joint="w1", max_excursion=0.05)
+    q0 = np.array(NEUTRAL_POSE)
+    law.reset(q0, q0)
+    q = q0.copy()
+    q[5] += 0.06
+    tau = law.step(1.0, q, _Ref(q0))
+    assert law.stopped_at == 1.0
+    assert tau[5] == pytest.approx(law.kp[5] * -0.06 - law.kd[5] * law.vel.v[5])  # the hold, not the spring
+    law.step(1.001, q0, _Ref(q0))
+    assert law.stopped_at == 1.0  # for good
+
+
+# --------------------------------------------------------------------------- the file
+
+
+def test_robot_params_file_is_checked_with_clear_errors(tmp_path):
+    good = _file(tmp_path, {"w1": {"link_damping": 1.2, "coulomb": 0.25}})
+    assert RP.load(good)["joints"] == {"w1": {"link_damping": 1.2, "coulomb": 0.25}}
+    toml = tmp_path / "rp.toml"
+    toml.write_text('format = "of2.robot-params"\nversion = 1\n[joints.s0]\nlink_damping = 3\n')
+    assert RP.load(toml)["joints"]["s0"]["link_damping"] == 3.0
+    cases = [({"w9": {"coulomb": 1}}, "not a joint"), ({"w1": {"damping": 1}}, "not a field"),
+             ({"w1": {"coulomb": -1}}, "finite number in"), ({"w1": {"coulomb": "1"}}, "finite number"),
+             ({}, "at least one joint")]
+    for joints, msg in cases:
+        with pytest.raises(RP.RobotParamsError, match=msg) as err:
+            RP.load(_file(tmp_path, joints, "bad.json"))
+        assert "bad.json" in str(err.value)
+    (tmp_path / "nan.json").write_text('{"format": "of2.robot-params", "version": 1, '
+                                       '"joints": {"w1": {"coulomb": NaN}}}')
+    with pytest.raises(RP.RobotParamsError, match="finite"):
+        RP.load(tmp_path / "nan.json")
+    (tmp_path / "other.json").write_text('{"format": "something", "version": 1, "joints": {}}')
+    with pytest.raises(RP.RobotParamsError, match="format"):
+        RP.load(tmp_path / "other.json")
+
+
+def test_robot_params_replace_the_twin_priors_and_are_recorded(tmp_path):
+    rp = RP.load(_file(tmp_path, {"w1": {"link_damping": 2.5, "coulomb": 0.4}, "s0": {"coulomb": 1.0}}))
+    spec = TrialSpec(effects={"link_damping": [0.7] * 4 + [5.0, 5.0, 5.0]}, robot_params=rp)
+    cfg = engine_sim_config(spec)
+    assert cfg.effects.link_damping == (0.7, 0.7, 0.7, 0.7, 5.0, 2.5, 5.0)  # measured w1 over the trial's w1
+    assert cfg.effects.coulomb == (1.0, 0.0, 0.0, 0.0, 0.0, 0.4, 0.0)
+    meta = trial_metadata(spec, "t", 0)
+    assert meta["spec"]["robot_params"]["joints"]["w1"] == {"link_damping": 2.5, "coulomb": 0.4}
+    with pytest.raises(ValueError, match="robot_params"):
+        TrialSpec(robot_params={"format": RP.FORMAT, "version": 1, "joints": {"w1": {"coulomb": -2}}})
+
+
+def test_sweep_drops_parameters_the_robot_fixes(tmp_path):
+    spec = SweepSpec.from_dict({"sweep": {"design": "random", "samples": 2},
+                                "param": [{"name": "effects.link_damping[wrist]", "low": 1, "high": 5},
+                                          {"name": "effects.coulomb[w1]", "low": 0, "high": 1},
+                                          {"name": "omega", "low": 1, "high": 2}]})
+    rp = RP.load(_file(tmp_path, {"w0": {"link_damping": 1}, "w1": {"link_damping": 2, "coulomb": 0.3},
+                                  "w2": {"link_damping": 3}}))
+    base, kept, dropped = P.with_robot(spec.base, spec.params, rp)
+    assert dropped == ["effects.link_damping[wrist]", "effects.coulomb[w1]"]
+    assert [p.name for p in kept] == ["omega"]
+    partial = RP.load(_file(tmp_path, {"w1": {"link_damping": 2}}, "p.json"))
+    assert P.with_robot(spec.base, spec.params, partial)[2] == []  # w0 and w2 are still priors
+    job = SweepSpec.from_dict({"sweep": {"design": "random", "samples": 1}, "base": base,
+                               "param": [{"name": "omega", "low": 1, "high": 2}]}).trials()[0]
+    assert engine_sim_config(job.spec, job.sim_overrides).effects.link_damping[4:] == (1.0, 2.0, 3.0)
+
+
+# --------------------------------------------------------------------------- the fit
+
+
+def test_fit_recovers_the_model_it_assumes():
+    """On data the model itself generated (no twin), the fit finds its parameters: the fit
+    is not what limits the twin test's tolerance."""
+    t = np.arange(0.0, 8.0, 0.001)
+    u = step_torque(t, 1.5, 0.5, 1.5, 2)
+    truth = np.array([0.6, 2.0, 0.5, 15.0, 0.01])
+    x = response(truth, t, u, (0.0, 0.0))
+
+    class Data:  # what fit_recording reads of a recording, from the model alone
+        path = Path("<model>")
+        spec = {"controller": "excite", "q0": list(NEUTRAL_POSE)}
+        trial = {"gains": {"joint": "e1", "segment": 1.5}}
+        seq = np.arange(t.size)
+        commands = {}
+
+    Data.t = t
+    Data.q = np.tile(np.array(NEUTRAL_POSE), (t.size, 1))
+    Data.q[:, 3] += x
+    f = fit_recording(Data)
+    got = np.array([f.inertia, f.damping, f.coulomb, f.spring, f.offset])
+    assert np.allclose(got, truth, rtol=2e-3, atol=1e-4), got
+
+
+@pytest.mark.slow
+def test_identify_recovers_injected_damping_and_friction_on_the_twin(tmp_path):
+    injected = _file(tmp_path, {j: {"link_damping": b, "coulomb": c} for j, (b, c) in INJECTED.items()},
+                     "injected.json")
+    out = tmp_path / "run"
+    res = runner.invoke(app, ["identify", "--engine", "inprocess", "--robot-params", str(injected), "--out", str(out),
+                              "--json"])
+    assert res.exit_code == 0, res.output
+    report = json.loads(res.stdout)
+    measured = RP.load(report["robot_params"])["joints"]
+    rows = []
+    for j, (b, c) in INJECTED.items():
+        m = measured[j]
+        rows.append((j, b, m["link_damping"], c, m["coulomb"]))
+    print("\njoint  b injected  b identified  err    F_c injected  F_c identified")
+    for j, b, bm, c, cm in rows:
+        print(f"{j:5} {b:10.3f} {bm:13.3f} {100 * (bm - b) / b:+6.1f}% {c:13.3f} {cm:15.3f}")
+    for j, b, bm, c, cm in rows:
+        assert abs(bm - b) <= DAMPING_TOL * b, (j, b, bm)
+        if c > 0:
+            assert abs(cm - c) <= FRICTION_TOL * c, (j, c, cm)
+    # every fit came from an MCAP file, read back through the one reader, that names its trial
+    for path in report["recordings"]:
+        data = recording.read_trial(path)
+        assert data.spec["controller"] == "excite" and data.spec["robot_params"]["path"] == str(injected)
+        assert fit_recording(data).joint == data.spec["gains"]["joint"]
+    assert (out / "identify.png").stat().st_size > 10_000

@@ -1,0 +1,65 @@
+"""``of2 identify --robot ros``: the identification through the Baxter bridge, over a real
+roscore and real TCPROS, against the sim posing as a Baxter whose damping and friction were
+set to known values (``python -m services.sim.ros_baxter --effects``).
+
+The stack is tests/test_ros_bridge.py's (RosServices: roscore, the posing sim, bridge,
+controller and recorder as separate processes); the trial runs in realtime as on a robot.
+Skips, saying why, only where ROS 1 is not installed (``scripts/install-ros.sh``).
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from of2 import recording
+from of2.bus import BusConfig
+from of2tools.cli import app
+from of2tools.commands.ros import command_mode
+from of2tools.identify import fit_recording, identify_specs
+from of2tools.ros_local import RosServices, ros_available
+from of2tools.trial import Session
+
+REASON = ros_available()
+pytestmark = [pytest.mark.integration, pytest.mark.slow,
+              pytest.mark.skipif(REASON is not None, reason=f"ROS 1 not available: {REASON}")]
+
+# The posing Baxter's w1: damping and friction unlike the twin's defaults (0.7, none).
+W1_DAMPING, W1_COULOMB = 2.0, 0.2
+EFFECTS = {"link_damping": [0.7] * 5 + [W1_DAMPING, 0.7], "coulomb": [0.0] * 5 + [W1_COULOMB, 0.0]}
+# Allowed relative error through ROS in realtime: the in-process twin test allows 25 % / 12 %
+# (tests/test_identify.py); here the loop also carries the bridge's few-ms latency and the
+# wall clock's jitter on a loaded 2-core machine (measured on this machine: see the report in
+# docs/real-robot.md, "Measure your Baxter"), so 30 % on both.
+TOL = 0.30
+STATE_TIMEOUT = ("--state-timeout", "5.0")  # as tests/test_ros_bridge.py: the posing sim may be starved of CPU
+
+
+def test_identify_needs_torque_confirmation_on_a_robot():
+    res = CliRunner().invoke(app, ["identify", "--robot", "ros", "--ros-master", "http://127.0.0.1:9"])
+    assert res.exit_code == 2
+    assert "--confirm-torque" in res.output
+
+
+def test_identify_through_the_bridge_measures_the_posing_baxter(tmp_path):
+    out = tmp_path / "ros-identify"
+
+    def factory(namespace, folder):
+        return RosServices(namespace, folder, sim_args=("--effects", json.dumps(EFFECTS)), bridge_args=STATE_TIMEOUT)
+
+    spec = identify_specs(("w1",), base={"timing": "realtime"})[0]
+    with Session(BusConfig(namespace="of2rosid"), out, spawn="always", local_factory=factory,
+                 start_extra=lambda s: {"command_mode": command_mode(s), "confirm_torque": True}) as session:
+        res = session.run(spec)
+    assert res.problems == [], res.problems
+    assert res.sim_summary["robot"] == "baxter_ros" and res.sim_summary["timing"] == "realtime"
+    data = recording.read_trial(res.path)
+    fit = fit_recording(data)
+    print(f"\nthrough ROS: w1 damping {fit.damping:.3f} (posing robot {W1_DAMPING}), "
+          f"Coulomb {fit.coulomb:.3f} (posing robot {W1_COULOMB}), RMS {fit.rms_rad * 1e3:.2f} mrad, "
+          f"travel {fit.travel_rad:.3f} rad, stopped {fit.stopped_at}")
+    assert fit.moved and fit.stopped_at is None
+    assert abs(fit.damping - W1_DAMPING) <= TOL * W1_DAMPING
+    assert abs(fit.coulomb - W1_COULOMB) <= TOL * W1_COULOMB
