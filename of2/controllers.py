@@ -65,6 +65,9 @@ BUILTIN = {
     "nn": "services.controller.laws.nn:NeuroAdaptive",
     "excite": "services.controller.laws.excite:Excitation",
 }
+# Registered laws that are experiments, not tracking controllers (the system-identification
+# excitation of `of2 identify`): `of2 paper --controllers all` leaves them out.
+EXPERIMENTS = ("excite",)
 _LOADED_AS: dict[type, str] = {}  # class → the name it was loaded under, for messages
 COMMAND_KINDS = ("torque", "position")
 _MODES = {TORQUE_MODE, POSITION_MODE, RAW_POSITION_MODE}

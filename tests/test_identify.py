@@ -100,7 +100,7 @@ def test_excite_guard_ends_the_excitation_and_holds():
     q[5] += 0.06
     tau = law.step(1.0, q, _Ref(q0))
     assert law.stopped_at == 1.0
-    assert tau[5] == pytest.approx(law.kp[5] * -0.06 - law.kd[5] * law.vel.v[5])  # the hold, not the spring
+    assert tau[5] == pytest.approx(law.kp[5] * -0.06 - law.kd[5] * law.v[5])  # the hold, not the spring
     law.step(1.001, q0, _Ref(q0))
     assert law.stopped_at == 1.0  # for good
 
@@ -212,3 +212,27 @@ def test_identify_recovers_injected_damping_and_friction_on_the_twin(tmp_path):
         assert data.spec["controller"] == "excite" and data.spec["robot_params"]["path"] == str(injected)
         assert fit_recording(data).joint == data.spec["gains"]["joint"]
     assert (out / "identify.png").stat().st_size > 10_000
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_identify_through_the_services_is_the_in_process_identification(tmp_path):
+    """`of2 identify` on the twin through sim, controller and recorder as processes over Zenoh:
+    lockstep is a pure function of the spec, so its recording gives the in-process engine's fit
+    exactly, and the recording names the robot parameters the twin ran with."""
+    injected = _file(tmp_path, {"w1": {"link_damping": 1.2, "coulomb": 0.25}}, "injected.json")
+    fits = {}
+    for engine in ("services", "inprocess"):
+        out = tmp_path / engine
+        res = runner.invoke(app, ["identify", "--joints", "w1", "--engine", engine, "--robot-params", str(injected),
+                                  "--out", str(out), "--no-plot", "--json", "--spawn", "always",
+                                  "--namespace", f"idsvc{engine}"])
+        assert res.exit_code == 0, res.output
+        report = json.loads(res.stdout)
+        fits[engine] = report["joints"]["w1"]
+        data = recording.read_trial(report["recordings"][0])
+        assert data.spec["robot_params"]["joints"] == {"w1": {"link_damping": 1.2, "coulomb": 0.25}}
+        assert not (out / "identify.png").exists()
+    for name in ("damping", "coulomb", "inertia", "spring"):
+        assert fits["services"][name] == fits["inprocess"][name], name
+    assert abs(fits["services"]["damping"] - 1.2) <= DAMPING_TOL * 1.2

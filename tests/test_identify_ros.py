@@ -14,7 +14,7 @@ import json
 import pytest
 from typer.testing import CliRunner
 
-from of2 import recording
+from of2 import recording, robot
 from of2.bus import BusConfig
 from of2tools.cli import app
 from of2tools.commands.ros import command_mode
@@ -34,7 +34,8 @@ EFFECTS = {"link_damping": [0.7] * 5 + [W1_DAMPING, 0.7], "coulomb": [0.0] * 5 +
 # wall clock's jitter on a loaded 2-core machine (measured on this machine: see the report in
 # docs/real-robot.md, "Measure your Baxter"), so 30 % on both.
 TOL = 0.30
-STATE_TIMEOUT = ("--state-timeout", "5.0")  # as tests/test_ros_bridge.py: the posing sim may be starved of CPU
+# As tests/test_ros_bridge.py (the posing sim may be starved of CPU), and `of2 identify`'s rate (the SDK's 100 Hz).
+BRIDGE_ARGS = ("--state-timeout", "5.0", "--state-rate", "100")
 
 
 def test_identify_needs_torque_confirmation_on_a_robot():
@@ -47,9 +48,11 @@ def test_identify_through_the_bridge_measures_the_posing_baxter(tmp_path):
     out = tmp_path / "ros-identify"
 
     def factory(namespace, folder):
-        return RosServices(namespace, folder, sim_args=("--effects", json.dumps(EFFECTS)), bridge_args=STATE_TIMEOUT)
+        return RosServices(namespace, folder, sim_args=("--effects", json.dumps(EFFECTS)), bridge_args=BRIDGE_ARGS)
 
-    spec = identify_specs(("w1",), base={"timing": "realtime"})[0]
+    # At the posing sim's start pose (the paper's q0), so that the bridge's reset does not first move the arm
+    # 3 rad at the speed ratio (tens of seconds of a starved realtime sim on a loaded machine).
+    spec = identify_specs(("w1",), pose=tuple(robot.PAPER_Q0.tolist()), base={"timing": "realtime"})[0]
     with Session(BusConfig(namespace="of2rosid"), out, spawn="always", local_factory=factory,
                  start_extra=lambda s: {"command_mode": command_mode(s), "confirm_torque": True}) as session:
         res = session.run(spec)

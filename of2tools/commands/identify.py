@@ -83,6 +83,10 @@ def identify_cmd(
     robot: Annotated[RobotKind, typer.Option(help="sim: the twin; ros: a Baxter over ROS 1 through the Baxter bridge "
                                                   "(docs/real-robot.md).")] = RobotKind.sim,
     ros_master: RosMaster = None, confirm_torque: ConfirmTorque = False, dry_run: DryRun = False,
+    state_rate: Annotated[int, typer.Option(
+        "--state-rate", min=10, max=1000,
+        help="--robot ros: the joint-state rate the bridge asks of the robot (Hz). The default is the SDK's own "
+             "100 Hz: plenty for joint dynamics of a few Hz, and it keeps a busy workstation's loop on time.")] = 100,
     json_out: Json = False,
 ) -> None:
     """Measure each joint's viscous damping, Coulomb friction, effective inertia and spring; write a robot-parameters file.
@@ -107,10 +111,8 @@ def identify_cmd(
 
     tested = _joints(joints)
     q0 = _pose(pose) or ident.NEUTRAL_POSE
+    ros_cmd.check_robot_params(robot, robot_params)
     if robot == RobotKind.ros:
-        if robot_params is not None:
-            raise typer.BadParameter("--robot-params sets the twin's parameters; a real robot has its own",
-                                     param_hint="--robot-params")
         if engine == Engine.inprocess:
             raise typer.BadParameter("--engine inprocess runs the twin only; a robot runs through the bridge")
         if not confirm_torque and not dry_run:
@@ -127,7 +129,8 @@ def identify_cmd(
         specs = ident.identify_specs(tested, pose=q0, gains=gains, base=base)
     except ident.IdentifyError as exc:
         raise typer.BadParameter(str(exc)) from None
-    session_kw = ros_cmd.session_options(robot, ros_master, confirm_torque, dry_run, connect)
+    session_kw = ros_cmd.session_options(robot, ros_master, confirm_torque, dry_run, connect,
+                                         bridge_args=("--state-rate", str(state_rate)))
     if session_kw:
         spawn = Spawn(session_kw.pop("spawn"))
     try:

@@ -403,7 +403,7 @@ def _more_controllers(more: str | None, gains: Path | None) -> tuple[tuple[str, 
                                      param_hint="--gains")
         return (), {}
     known = controllers.names()
-    names = [n for n in known if n not in ("of2", "pid")] if more.strip() == "all" else \
+    names = [n for n in known if n not in ("of2", "pid", *controllers.EXPERIMENTS)] if more.strip() == "all" else \
         [n.strip() for n in more.split(",") if n.strip()]
     for n in names:
         if n not in known:

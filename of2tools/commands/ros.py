@@ -51,10 +51,18 @@ def command_mode(spec) -> str:
     return "raw_position" if spec.pid_mode == "raw" else "position"
 
 
+def check_robot_params(robot: RobotKind, robot_params: Optional[Path]) -> None:
+    """``--robot-params`` sets the twin's damping and friction; a robot over ROS has its own."""
+    if robot_params is not None and robot == RobotKind.ros:
+        raise typer.BadParameter("--robot-params sets the twin's parameters; a real robot has its own",
+                                 param_hint="--robot-params")
+
+
 def session_options(robot: RobotKind, ros_master: Optional[str], confirm_torque: bool, dry_run: bool,
-                    connect: Optional[list[str]]) -> dict:
+                    connect: Optional[list[str]], bridge_args: tuple[str, ...] = ()) -> dict:
     """Session keywords for the robot: {} for the sim; for ROS the bridge's local services
-    (unless --connect names running ones), the start request's extras, and ``spawn``."""
+    (unless --connect names running ones; ``bridge_args`` go to the bridge they start), the
+    start request's extras, and ``spawn``."""
     if robot == RobotKind.sim:
         if ros_master or confirm_torque or dry_run:
             raise typer.BadParameter("--ros-master, --confirm-torque and --dry-run need --robot ros")
@@ -62,7 +70,7 @@ def session_options(robot: RobotKind, ros_master: Optional[str], confirm_torque:
     from ..ros_local import RosServices
 
     def factory(namespace: str, out: Path):
-        return RosServices(namespace, out, master_uri=ros_master, dry_run=dry_run)
+        return RosServices(namespace, out, master_uri=ros_master, dry_run=dry_run, bridge_args=bridge_args)
 
     def extra(spec) -> dict:
         return {"command_mode": command_mode(spec), "confirm_torque": bool(confirm_torque)}

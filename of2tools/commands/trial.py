@@ -103,9 +103,7 @@ def trial_tracking(
     """
     logging.basicConfig(level=logging.WARNING)
     timing = ros_cmd.check_timing(robot, timing)
-    if robot_params is not None and robot == RobotKind.ros:
-        raise typer.BadParameter("--robot-params sets the twin's parameters; a real robot has its own",
-                                 param_hint="--robot-params")
+    ros_cmd.check_robot_params(robot, robot_params)
     measured = robot_params_for(robot_params)
     session_kw = ros_cmd.session_options(robot, ros_master, confirm_torque, dry_run, connect)
     if session_kw:

@@ -16,8 +16,11 @@ separate viscous damping (its torque grows with the amplitude) from dry friction
 does not).
 
 Every other joint (and the tested joint outside the schedule) is held at its start angle
-by a PD on the position error with the velocity estimated from encoder positions
-(:class:`of2.controllers.VelocityEstimator`), the ``pd-gravity`` baseline's frozen gains.
+by a PD on the position error with the velocity estimated from encoder positions, the
+``pd-gravity`` baseline's frozen gains. The estimate is the baselines' (backward
+difference, first-order low-pass) on the states' own time stamps rather than a fixed
+period, because a robot over ROS delivers its states at the rate and with the jitter it
+has (the SDK's default is 100 Hz).
 
 Guards (the controller side of the safety rules of torque trials): ``check_params``
 refuses a step larger than :data:`MAX_STEP_SHARE` of a joint's effort limit; ``reset``
@@ -36,7 +39,7 @@ import math
 
 import numpy as np
 
-from of2.controllers import ControllerContext, ControllerError, Param, VelocityEstimator
+from of2.controllers import ControllerContext, ControllerError, Param
 from of2.robot import EFFORT_LIMIT, JOINTS, N_JOINTS, POSITION_LOWER, POSITION_UPPER, VELOCITY_LIMIT
 from of2.wire import TORQUE_MODE
 
@@ -126,7 +129,11 @@ class Excitation:
         self.max_excursion = float(params["max_excursion"])
         self.v_max = float(params["max_speed"]) * float(VELOCITY_LIMIT[self.j])
         self.margin = float(params["limit_margin"])
-        self.vel = VelocityEstimator(context.dt, params["velocity_cutoff_hz"])
+        self.cutoff_hz = float(params["velocity_cutoff_hz"])
+        self.dt = float(context.dt)
+        self.v = np.zeros(N_JOINTS)
+        self._q_prev = np.zeros(N_JOINTS)
+        self._t_prev: float | None = None
         self.q_c = np.zeros(N_JOINTS)
         self.stopped_at: float | None = None  # sim time at which a guard ended the excitation
         self._e = np.zeros(N_JOINTS)
@@ -143,11 +150,24 @@ class Excitation:
                 f"[{POSITION_LOWER[self.j]:.3f}, {POSITION_UPPER[self.j]:.3f}]: start nearer the middle "
                 "(of2 identify --pose) or use a smaller amplitude")
         self.q_c = np.array(q_d0, dtype=float)
-        self.vel.reset(q0)
+        self._q_prev[:] = q0
+        self.v[:] = 0.0
+        self._t_prev = None
         self.stopped_at = None
 
+    def _velocity(self, t: float, q: np.ndarray) -> np.ndarray:
+        """v̂ (rad/s): v ← a v + (1 − a)(q − q_prev)/h, h the time since the previous state
+        (the nominal period for the first), a = exp(−2π f_c h)."""
+        h = self.dt if self._t_prev is None or not t > self._t_prev else t - self._t_prev
+        a = math.exp(-2.0 * math.pi * self.cutoff_hz * h)
+        self.v *= a
+        self.v += (1.0 - a) / h * (q - self._q_prev)
+        self._q_prev[:] = q
+        self._t_prev = float(t)
+        return self.v
+
     def step(self, t: float, q: np.ndarray, ref) -> np.ndarray:
-        v = self.vel.update(q)
+        v = self._velocity(t, q)
         np.subtract(ref.q, q, out=self._e)
         tau = self.kp * self._e
         tau -= self.kd * v
