@@ -159,6 +159,22 @@ def test_sweep_drops_parameters_the_robot_fixes(tmp_path):
     assert engine_sim_config(job.spec, job.sim_overrides).effects.link_damping[4:] == (1.0, 2.0, 3.0)
 
 
+@pytest.mark.parametrize("args, msg", [
+    (["--robot", "ros", "--ros-master", "http://127.0.0.1:9"], "--confirm-torque"),
+    (["--joints", "s0,w9"], "distinct joints"),
+    (["--joints", "s0,s0"], "distinct joints"),
+    (["--pose", "0,0,0"], "7 comma-separated"),
+    (["--pose", "0,0,0,0,0,0,9"], "outside the joint limits"),
+    (["--robot", "ros", "--confirm-torque", "--robot-params", "ROBOT"], "a real robot has its own"),
+])
+def test_identify_refuses_bad_input_before_anything_runs(tmp_path, args, msg):
+    rp = _file(tmp_path, {"w1": {"coulomb": 0.1}})
+    res = runner.invoke(app, ["identify", *[str(rp) if a == "ROBOT" else a for a in args], "--out", str(tmp_path)])
+    assert res.exit_code == 2, res.output
+    assert msg in " ".join(res.output.split()).replace("│ ", ""), res.output
+    assert not list(tmp_path.glob("*.mcap"))
+
+
 # --------------------------------------------------------------------------- the fit
 
 

@@ -12,13 +12,12 @@ from __future__ import annotations
 import json
 
 import pytest
-from typer.testing import CliRunner
 
-from of2 import recording, robot
+from of2 import recording
 from of2.bus import BusConfig
-from of2tools.cli import app
 from of2tools.commands.ros import command_mode
-from of2tools.identify import fit_recording, identify_specs
+from of2tools.identify import NEUTRAL_POSE, fit_recording, identify_specs
+from services.controller.laws._common import pd_gains
 from of2tools.ros_local import RosServices, ros_available
 from of2tools.trial import Session
 
@@ -29,30 +28,33 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow,
 # The posing Baxter's w1: damping and friction unlike the twin's defaults (0.7, none).
 W1_DAMPING, W1_COULOMB = 2.0, 0.2
 EFFECTS = {"link_damping": [0.7] * 5 + [W1_DAMPING, 0.7], "coulomb": [0.0] * 5 + [W1_COULOMB, 0.0]}
-# Allowed relative error through ROS in realtime: the in-process twin test allows 25 % / 12 %
-# (tests/test_identify.py); here the loop also carries the bridge's few-ms latency and the
-# wall clock's jitter on a loaded 2-core machine (measured on this machine: see the report in
-# docs/real-robot.md, "Measure your Baxter"), so 30 % on both.
+# Allowed relative error through ROS in realtime. Measured here (one run, load average ≈ 33 on the
+# shared 2-core machine): damping +7.5 %, friction −2 % (docs/real-robot.md, "Measure your Baxter");
+# the in-process twin reads w1's damping 7.6 % high too (tests/test_identify.py). Allowed: 30 % on
+# both, 4× the measured damping error, because a realtime run's stalls differ from run to run.
 TOL = 0.30
 # As tests/test_ros_bridge.py (the posing sim may be starved of CPU), and `of2 identify`'s rate (the SDK's 100 Hz).
 BRIDGE_ARGS = ("--state-timeout", "5.0", "--state-rate", "100")
 
 
-def test_identify_needs_torque_confirmation_on_a_robot():
-    res = CliRunner().invoke(app, ["identify", "--robot", "ros", "--ros-master", "http://127.0.0.1:9"])
-    assert res.exit_code == 2
-    assert "--confirm-torque" in res.output
+# The hold of the other joints at half the default bandwidth (ω_n = 5 rad/s, not `pd-gravity`'s 10): with the
+# default gains the loop through ROS on this loaded 2-core machine (load averages ≈ 30, stalls of 100 ms and more)
+# shook the held arm by up to 1 rad and ended the excitation; a robot's own workstation has milliseconds, not these.
+_KP, _KD = pd_gains(5.0)
+HOLD = {"hold_kp": list(_KP), "hold_kd": list(_KD)}
 
 
 def test_identify_through_the_bridge_measures_the_posing_baxter(tmp_path):
     out = tmp_path / "ros-identify"
 
     def factory(namespace, folder):
-        return RosServices(namespace, folder, sim_args=("--effects", json.dumps(EFFECTS)), bridge_args=BRIDGE_ARGS)
+        return RosServices(namespace, folder, bridge_args=BRIDGE_ARGS,
+                           sim_args=("--effects", json.dumps(EFFECTS), "--q0", ",".join(map(str, NEUTRAL_POSE))))
 
-    # At the posing sim's start pose (the paper's q0), so that the bridge's reset does not first move the arm
-    # 3 rad at the speed ratio (tens of seconds of a starved realtime sim on a loaded machine).
-    spec = identify_specs(("w1",), pose=tuple(robot.PAPER_Q0.tolist()), base={"timing": "realtime"})[0]
+    # The posing sim starts at the identification pose, so that the bridge's reset does not first move the arm
+    # 3 rad at the speed ratio (tens of seconds of a starved realtime sim on a loaded machine). The other joints
+    # are held with HOLD's softer gains: see its comment.
+    spec = identify_specs(("w1",), gains=HOLD, base={"timing": "realtime"})[0]
     with Session(BusConfig(namespace="of2rosid"), out, spawn="always", local_factory=factory,
                  start_extra=lambda s: {"command_mode": command_mode(s), "confirm_torque": True}) as session:
         res = session.run(spec)

@@ -17,8 +17,9 @@ from of2.errors import OF2Error
 from of2.robot import EFFORT_LIMIT, JOINTS
 from services.controller.laws.excite import AMPLITUDE
 
-from ..options import (DEFAULT_NS, Actuator, Connect, Interface, Json, Mode, Namespace, RobotParamsFile, Spawn,
-                       ZConfig, compact_table, console, fail, print_json, robot_params_for, trial_bus_config)
+from ..options import (DEFAULT_NS, Actuator, Connect, GainsFile, Interface, Json, Mode, Namespace, RobotParamsFile,
+                       Spawn, ZConfig, compact_table, console, fail, gains_for, print_json, robot_params_for,
+                       trial_bus_config)
 from .. import robot_params as robot_params_mod
 from . import ros as ros_cmd
 from .ros import ConfirmTorque, DryRun, RobotKind, RosMaster
@@ -67,6 +68,7 @@ def identify_cmd(
     segment: Annotated[float, typer.Option("--segment", min=0.2, max=10.0,
                                            help="Seconds of each step and each release.")] = 2.0,
     levels: Annotated[int, typer.Option("--levels", min=1, max=4, help="Step amplitude levels (A·i/levels).")] = 2,
+    gains: GainsFile = None,
     out: Annotated[Path, typer.Option("--out", file_okay=False,
                                       help="Folder for the recordings, the fit's plot and the parameters.")] = Path("runs/identify"),
     params_out: Annotated[Optional[Path], typer.Option(
@@ -105,6 +107,8 @@ def identify_cmd(
     The steps are at most 20 % of each joint's effort limit; a joint that moves more than 0.3 rad or faster than
     half its velocity limit ends its excitation and is held; `of2 estop` holds the arm at any time.
     On the twin, --robot-params FILE sets the twin's own damping and friction (to try the procedure on known values).
+    --gains FILE sets any other parameter of the `excite` controller (`of2 controllers excite`: the virtual springs,
+    the amplitudes, the hold's gains, the guards).
     """
     logging.basicConfig(level=logging.WARNING)
     from .. import identify as ident  # numba kernels and scipy: only this command needs them
@@ -119,14 +123,14 @@ def identify_cmd(
             raise typer.BadParameter("identification drives the robot in torque mode: clear the workspace, keep "
                                      "the e-stop in hand, and pass --confirm-torque", param_hint="--confirm-torque")
     rp = robot_params_for(robot_params)
-    gains = {"segment": segment, "levels": levels}
+    excite = {**(gains_for(gains, ident.CONTROLLER) or {}), "segment": segment, "levels": levels}
     if amplitude_scale != 1.0:
-        gains["amplitude"] = [min(a * amplitude_scale, 0.2 * float(e)) for a, e in zip(AMPLITUDE, EFFORT_LIMIT)]
+        excite["amplitude"] = [min(a * amplitude_scale, 0.2 * float(e)) for a, e in zip(AMPLITUDE, EFFORT_LIMIT)]
     base = {"actuator": actuator.value, "interface": interface.value,
             **({"robot_params": rp} if rp is not None else {}),
             **({"timing": "realtime"} if robot == RobotKind.ros else {})}
     try:
-        specs = ident.identify_specs(tested, pose=q0, gains=gains, base=base)
+        specs = ident.identify_specs(tested, pose=q0, gains=excite, base=base)
     except ident.IdentifyError as exc:
         raise typer.BadParameter(str(exc)) from None
     session_kw = ros_cmd.session_options(robot, ros_master, confirm_torque, dry_run, connect,
@@ -139,6 +143,10 @@ def identify_cmd(
         raise fail(f"cannot create the output folder {out}: {exc.strerror or exc}")
     paths = _run(specs, engine if robot == RobotKind.sim else Engine.services, out,
                  trial_bus_config(mode, connect, config, namespace), spawn.value, session_kw)
+    if dry_run:
+        console.print(f"dry run: {len(paths)} trial(s) ran the whole data path and sent nothing to the robot; "
+                      "nothing to fit. Recordings: " + ", ".join(map(str, paths)), markup=False)
+        return
     fits = []
     try:
         for p in paths:

@@ -316,6 +316,8 @@ def main(argv: list[str] | None = None) -> None:
                    help='the arm\'s physical effects as a JSON map of EffectParams fields (services/sim/effects.py), '
                         'e.g. \'{"link_damping": [3, 3, 3, 3, 1, 1, 1]}\': a posing robot whose damping and friction '
                         'are known, for `of2 identify --robot ros` to measure')
+    p.add_argument("--q0", default=None, metavar="S0,S1,E0,E1,W0,W1,W2",
+                   help="start angles, rad, comma-separated (default: the paper's start pose)")
     p.add_argument("--log-level", default="info", help="debug, info, warning or error")
     a = p.parse_args(argv)
     logging.basicConfig(level=getattr(logging, a.log_level.upper(), logging.INFO),
@@ -324,10 +326,18 @@ def main(argv: list[str] | None = None) -> None:
         effects = EffectParams(**_json_map(a.effects)) if a.effects else EffectParams()
         cfg = RosBaxterConfig(sim=SimConfig(actuator=a.actuator, payload_kg=a.payload, table=a.table, effects=effects),
                               publish_rate=a.publish_rate,
+                              **({"q0": tuple(_floats(a.q0))} if a.q0 else {}),
                               start_enabled=a.enabled)
         serve(cfg, a.ros_master)
     except (ValueError, TypeError) as exc:
         p.error(str(exc))
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--q0 must be comma-separated numbers, not {text!r}") from None
 
 
 def _json_map(text: str) -> dict:
