@@ -46,7 +46,8 @@ from of2 import controllers
 from of2.jit import F64, VEC, VOID, kernel
 from of2.recording import TrialData
 from of2.robot import JOINTS
-from services.controller.laws.excite import schedule_times, step_torque
+# AMPLITUDE: the default steps, which `of2 identify --amplitude-scale` scales
+from services.controller.laws.excite import AMPLITUDE, schedule_times, step_torque  # noqa: F401
 
 from .trial import TrialSpec
 

@@ -15,7 +15,6 @@ import of2
 from of2 import recording
 from of2.errors import OF2Error
 from of2.robot import EFFORT_LIMIT, JOINTS
-from services.controller.laws.excite import AMPLITUDE
 
 from ..options import (DEFAULT_NS, Actuator, Connect, GainsFile, Interface, Json, Mode, Namespace, RobotParamsFile,
                        Spawn, ZConfig, compact_table, console, fail, gains_for, print_json, robot_params_for,
@@ -125,7 +124,8 @@ def identify_cmd(
     rp = robot_params_for(robot_params)
     excite = {**(gains_for(gains, ident.CONTROLLER) or {}), "segment": segment, "levels": levels}
     if amplitude_scale != 1.0:
-        excite["amplitude"] = [min(a * amplitude_scale, 0.2 * float(e)) for a, e in zip(AMPLITUDE, EFFORT_LIMIT)]
+        excite["amplitude"] = [min(a * amplitude_scale, 0.2 * float(e))
+                               for a, e in zip(ident.AMPLITUDE, EFFORT_LIMIT)]
     base = {"actuator": actuator.value, "interface": interface.value,
             **({"robot_params": rp} if rp is not None else {}),
             **({"timing": "realtime"} if robot == RobotKind.ros else {})}
