@@ -188,6 +188,12 @@ class JointFit:
     curves: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
+    def inertia_at_bound(self) -> bool:
+        """The inertia sits on the fit's lower bound: the response looked first-order, and damping
+        and dry friction may have traded off against each other (a soft, creeping friction does that)."""
+        return self.inertia <= 1.01 * float(_BOUNDS[0][0])
+
+    @property
     def residual_spring(self) -> float:
         return self.spring - self.virtual_spring
 
@@ -195,6 +201,7 @@ class JointFit:
         d = asdict(self)
         d.pop("curves")
         d["residual_spring"] = self.residual_spring
+        d["inertia_at_bound"] = self.inertia_at_bound
         d["window"] = list(self.window)
         return d
 

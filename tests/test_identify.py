@@ -235,8 +235,14 @@ def test_identify_recovers_injected_damping_and_friction_on_the_twin(tmp_path):
 def test_identify_through_the_services_is_the_in_process_identification(tmp_path):
     """`of2 identify` on the twin through sim, controller and recorder as processes over Zenoh:
     lockstep is a pure function of the spec, so its recording gives the in-process engine's fit
-    exactly, and the recording names the robot parameters the twin ran with."""
-    injected = _file(tmp_path, {"w1": {"link_damping": 1.2, "coulomb": 0.25}}, "injected.json")
+    exactly, and the recording names the robot parameters the twin ran with.
+
+    The whole injected file, not w1's values alone: with friction on w1 and none on its
+    neighbours the twin's soft frictionloss on w1 creeps like extra damping (measured: damping
+    +36 %, friction −15 %, the inertia at the fit's lower bound), the twin artefact described
+    at the top of this file."""
+    injected = _file(tmp_path, {j: {"link_damping": b, "coulomb": c} for j, (b, c) in INJECTED.items()},
+                     "injected.json")
     fits = {}
     for engine in ("services", "inprocess"):
         out = tmp_path / engine
@@ -247,7 +253,7 @@ def test_identify_through_the_services_is_the_in_process_identification(tmp_path
         report = json.loads(res.stdout)
         fits[engine] = report["joints"]["w1"]
         data = recording.read_trial(report["recordings"][0])
-        assert data.spec["robot_params"]["joints"] == {"w1": {"link_damping": 1.2, "coulomb": 0.25}}
+        assert data.spec["robot_params"]["joints"]["w1"] == {"link_damping": 1.2, "coulomb": 0.25}
         assert not (out / "identify.png").exists()
     for name in ("damping", "coulomb", "inertia", "spring"):
         assert fits["services"][name] == fits["inprocess"][name], name

@@ -177,6 +177,11 @@ def identify_cmd(
     if still:
         raise fail(f"joint(s) {', '.join(still)} did not move: their dry friction exceeds the steps; run again with "
                    "a larger --amplitude-scale (nothing was written for them)")
+    bound = [f.joint for f in fits if f.inertia_at_bound]
+    if bound:
+        console.print(f"[yellow]note:[/] the inertia of {', '.join(bound)} sits on the fit's lower bound: the "
+                      "response looked first-order, so its damping and friction may have traded off; look at the "
+                      "plot, and run it again with a larger --amplitude-scale")
     if stopped:
         console.print(f"[yellow]note:[/] a guard ended the excitation early on {', '.join(stopped)} (too far or too "
                       "fast); the fit used the samples before it. A smaller --amplitude-scale avoids it.")
