@@ -3,7 +3,7 @@
 A trial option that appears in several places (a CLI flag, a :class:`TrialSpec` field,
 a service's check of its control request) is declared here as a :class:`Choice` or a
 :class:`Range`, and each place derives what it needs from that one declaration: the CLI
-its typer enum, bounds and help text (:mod:`of2tools.options`), ``TrialSpec`` and the
+its typer enum, bounds and help text (:mod:`of2tools.commands.options`), ``TrialSpec`` and the
 services their checks (:meth:`Choice.check`, :meth:`Range.check`). So a bound cannot
 drift between the command line and the service that enforces it.
 

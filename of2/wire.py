@@ -71,7 +71,7 @@ CONTROL_OPS = ("status", "reset", "configure", "start", "stop", "open", "close",
 # ``status {"probe": TOKEN}``: the service publishes an ``events`` entry with this code and
 # ``data.probe`` = TOKEN; the recorder lists the probes it received since its ``open`` in its
 # status (``probes``: source → tokens), so an orchestrator can check that a publisher's
-# messages reach the recorder before a trial starts (of2tools/trial.py).
+# messages reach the recorder before a trial starts (of2tools/run/trial.py).
 ROUTE_PROBE = "route_probe"
 MAX_PROBE_CHARS = 64
 

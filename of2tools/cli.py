@@ -23,12 +23,12 @@ from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, endpoint_reachable
 from of2.errors import OF2Error, ServiceUnavailable
 from of2.service import setup_logging
 
-from . import health
-from .local import available_services, service_args, service_command
-from .options import DEFAULT_NS, Connect, Json, Listen, Mode, Namespace, ZConfig, bus_config, console, fail, print_json
-from .runtime import run_router
-from .commands import ros as ros_cmd  # the Baxter over ROS 1: serve sim --ros, of2 bridge
-from .commands.ros import RosMaster
+from of2tools.run import health
+from of2tools.deploy.local import available_services, service_args, service_command
+from of2tools.commands.options import DEFAULT_NS, Connect, Json, Listen, Mode, Namespace, ZConfig, bus_config, console, fail, print_json
+from of2tools.deploy.router import run_router
+from of2tools.commands import ros as ros_cmd  # the Baxter over ROS 1: serve sim --ros, of2 bridge
+from of2tools.commands.ros import RosMaster
 
 app = typer.Typer(
     name="of2",
@@ -208,24 +208,24 @@ def status(
         raise typer.Exit(1)
 
 
-from .commands.trial import trial_app  # noqa: E402  (trial tracking; paper adds pick-place and disturbance)
+from of2tools.commands.trial import trial_app  # noqa: E402  (trial tracking; paper adds pick-place and disturbance)
 app.add_typer(trial_app, name="trial")
-from .commands import recording as _recording  # noqa: E402  (replay, rerun, recover, view)
+from of2tools.commands import recording as _recording  # noqa: E402  (replay, rerun, recover, view)
 _recording.register(app)
-from .commands import safety as _safety  # noqa: E402  (estop)
+from of2tools.commands import safety as _safety  # noqa: E402  (estop)
 _safety.register(app)
-from .commands import paper as _paper  # noqa: E402  (teach, trial pick-place/disturbance, compare, gains, paper)
+from of2tools.commands import paper as _paper  # noqa: E402  (teach, trial pick-place/disturbance, compare, gains, paper)
 _paper.register(app)
-from .commands import bench as _bench  # noqa: E402  (bench)
+from of2tools.commands import bench as _bench  # noqa: E402  (bench)
 _bench.register(app)
-from .commands import sweep as _sweep  # noqa: E402  (sweep, calibrate)
+from of2tools.commands import sweep as _sweep  # noqa: E402  (sweep, calibrate)
 _sweep.register(app)
-from .commands import controllers as _controllers  # noqa: E402  (controllers)
+from of2tools.commands import controllers as _controllers  # noqa: E402  (controllers)
 _controllers.register(app)
-from .commands import data as _data  # noqa: E402  (export, plot)
+from of2tools.commands import data as _data  # noqa: E402  (export, plot)
 _data.register(app)
 ros_cmd.register(app)  # bridge
-from .commands import secure as _secure  # noqa: E402  (secure init)
+from of2tools.commands import secure as _secure  # noqa: E402  (secure init)
 _secure.register(app)
 
 

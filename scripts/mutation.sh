@@ -44,7 +44,7 @@ case "${1:-}" in
   law)       mod=services/controller/of2_law.py; tests="tests/test_of2_law.py"
              kexpr="not closed_loop and not any_in_range and not same_inputs and not second_order" ;;
   metrics)   mod=of2/metrics.py;     tests="tests/test_metrics.py tests/test_known_answers.py" ;;
-  analysis)  mod=of2tools/analysis.py; tests="tests/test_known_answers.py tests/test_metrics.py" ;;
+  analysis)  mod=of2/analysis.py; tests="tests/test_known_answers.py tests/test_metrics.py" ;;
   firmware)  mod=services/sim/firmware.py; tests="tests/test_firmware.py tests/test_limiter.py tests/test_sim_physics.py tests/test_sim_fidelity.py tests/test_realism.py" ;;
   actuator)  mod=services/sim/actuator.py; tests="tests/test_actuator.py tests/test_sim_physics.py" ;;
   codec)     mod=of2/codec.py;       tests="tests/test_codec.py tests/test_schemas.py tests/test_fastcheck.py tests/test_fastcheck_reasons.py" ;;

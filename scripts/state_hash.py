@@ -20,8 +20,8 @@ import numpy as np
 
 from of2.robot import PAPER_Q0
 from of2.wire import POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
-from of2tools.engine import run_inprocess
-from of2tools.trial import TrialSpec
+from of2tools.run.inprocess import run_inprocess
+from of2tools.run.trial import TrialSpec
 from services.sim.firmware import FirmwareOptions
 from services.sim.physics import BaxterSim, SimConfig
 

@@ -1,5 +1,5 @@
 """Eq. (33) and Eq. (34) recomputed from a recording's raw MCAP JSON by code that shares
-nothing with the project's reader (``of2tools.analysis``) or metrics (``of2.metrics``):
+nothing with the project's reader (``of2.analysis``) or metrics (``of2.metrics``):
 the mcap library for the records, ``json`` for the messages, numpy for the sums.
 
 Written from the paper's definitions, not from the project's code:

@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 
 from of2 import codec, robot, wire
 from of2.bus import Bus, BusConfig, free_tcp_port
-from of2tools.local import LocalServices, service_args, service_command
+from of2tools.deploy.local import LocalServices, service_args, service_command
 
 ROOT = Path(__file__).resolve().parents[1]
 # Give-up bound for a stack to come up (imports of MuJoCo/Zenoh on a loaded 2-core machine).

@@ -29,10 +29,10 @@ from of2 import analysis as of2_analysis
 from of2 import recording, robot, wire
 from of2.bus import zenoh_message
 from of2.errors import RecordingError
-from of2tools import analysis
+from of2 import analysis
 from of2tools.cli import app
 from of2tools.commands.trial import metrics_table
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.run.trial import TrialSpec, run_trial
 from services.recorder.writer import TrialWriter
 from tests.kit import service_stack
 from tests.recordings import NAMES, event

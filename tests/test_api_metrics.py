@@ -24,7 +24,7 @@ from of2.errors import RecordingError
 from of2tools.cli import app
 from of2tools.paper import setup
 from of2tools.paper.teach import TeachSpec, load_demo, pick_place_specs, run_teach
-from of2tools.trial import run_trial
+from of2tools.run.trial import run_trial
 from services.recorder.writer import TrialWriter
 from services.sim import model
 from tests.recordings import NAMES

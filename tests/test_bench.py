@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from of2tools import bench
+from of2tools.bench import harness as bench
 
 
 def test_step_costs_are_positive_numbers():

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from of2tools.calibrate import Plan, PlanError, calibrate, fit_length, plot, residuals
+from of2tools.studies.calibrate import Plan, PlanError, calibrate, fit_length, plot, residuals
 from of2tools.paper.setup import PAPER_TABLE_I, TABLE_I_CONDITIONS
 
 TINY = """
@@ -92,7 +92,7 @@ def test_tiny_calibration_runs_and_judges(tmp_path):
     assert saved["plan_sha256"] == p.sha256
     assert plot(saved, tmp_path / "c.png").stat().st_size > 1000
     # the report's section, from the saved file alone
-    from of2tools.report import calibrated_twin_section
+    from of2tools.report.build import calibrated_twin_section
 
     md = "\n".join(calibrated_twin_section(tmp_path, tmp_path))
     assert md.startswith("## Calibrated twin")
@@ -148,7 +148,7 @@ id = "torque-sign\"""")
 
 
 def test_plan_with_pick_place_and_a_discrete_prior():
-    from of2tools.calibrate import sample_values
+    from of2tools.studies.calibrate import sample_values
 
     p = plan(PICK)
     assert (p.pick_place_replays, p.pick_place_samples) == (2, 1)
@@ -166,7 +166,7 @@ def test_plan_with_pick_place_and_a_discrete_prior():
 
 
 def test_error_read_at_the_papers_rate():
-    from of2tools.calibrate import at_rate
+    from of2tools.studies.calibrate import at_rate
 
     p = plan()  # 0.2 s trials: 200 samples at 1 kHz
     assert at_rate(p, {"error_norm": 2.0, "samples": 200}) == 2.0
@@ -180,9 +180,9 @@ def test_pick_place_replays_take_the_sampled_priors_and_run(tmp_path):
     import numpy as np
 
     from of2 import robot
-    from of2tools.calibrate import _pick_place_jobs
+    from of2tools.studies.calibrate import _pick_place_jobs
     from of2tools.paper.teach import Demo, pick_place_specs
-    from of2tools.sweep import run_job
+    from of2tools.studies.sweep import run_job
 
     t = np.arange(300) * 0.001
     q = np.tile(np.asarray(robot.PAPER_Q0, dtype=float), (300, 1))
@@ -206,7 +206,7 @@ def test_pick_place_replays_take_the_sampled_priors_and_run(tmp_path):
 
 
 def test_pick_place_row_is_judged_against_the_papers_torques():
-    from of2tools.calibrate import PICK_PLACE_ROW, _intervals, _judge
+    from of2tools.studies.calibrate import PICK_PLACE_ROW, _intervals, _judge
     from of2tools.paper.setup import PAPER_PICK_PLACE_TORQUE as PAPER
 
     p = plan(PICK)

@@ -16,7 +16,7 @@ from of2tools.cli import app
 from of2tools.paper import analyze, compare, setup
 from of2tools.paper.compare import aggregate, fmt
 from of2tools.paper.teach import Demo, pick_place_specs
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.run.trial import TrialSpec, run_trial
 
 from .independent import eq33_eq34, held_impulse, raw_messages
 

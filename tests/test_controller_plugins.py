@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 
 from of2 import recording, robot, wire
-from of2tools import bench_controllers as bc
+from of2tools.bench import controllers as bc
 from of2tools.paper import setup
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.run.trial import TrialSpec, run_trial
 
 from .kit import read_recording, unique_ns
 

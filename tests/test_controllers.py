@@ -19,9 +19,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from of2 import controllers, robot, wire
-from of2tools import bench_controllers as bc
-from of2tools import gains_file
-from of2tools.trial import TrialSpec, nominal_model_mjcf
+from of2tools.bench import controllers as bc
+from of2tools.run import gains_file
+from of2tools.run.trial import TrialSpec, nominal_model_mjcf
 from services.controller.laws import _common
 from services.controller.laws.nominal import NominalModel
 from services.controller.of2_law import OF2Law
@@ -277,7 +277,7 @@ def test_paper_run_keeps_the_further_controllers_and_their_cost():
 
 
 def test_baselines_section_puts_each_recorded_value_in_its_cell(tmp_path):
-    from of2tools import report
+    from of2tools.paper import report
     from of2tools.paper import analyze
     from of2tools.paper import run as paper_run
     from of2tools.paper import setup

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from of2 import recording
-from of2tools import analysis
+from of2 import analysis
 from of2.errors import TrialFailed
-from of2tools.engine import ENGINE, engine_sim_config, run_inprocess
-from of2tools.trial import TrialLifecycle, TrialSpec, plan_trial
+from of2tools.run.inprocess import ENGINE, engine_sim_config, run_inprocess
+from of2tools.run.trial import TrialLifecycle, TrialSpec, plan_trial
 
 DURATION = 0.3  # s: 300 steps, enough for OF²'s filter and the PID's rate limiter to act
 
@@ -79,7 +79,7 @@ def test_inprocess_commands_equal_the_services_bit_for_bit(stack, controller, ex
 def test_teaching_inprocess_equals_the_services(stack, tmp_path):
     """The zero-G demonstration (no controller, the operator pushing the hand) in-process
     moves the arm exactly as the sim service does."""
-    from of2tools.engine import run_teach_inprocess
+    from of2tools.run.inprocess import run_teach_inprocess
     from of2tools.paper.teach import TeachSpec, run_teach
 
     _local, bus, _events, out = stack

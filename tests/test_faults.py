@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from of2 import wire
 from of2.bus import Bus, BusConfig
 from of2tools.cli import app
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.run.trial import TrialSpec, run_trial
 
 from .kit import ClientServices, service_stack, RouterProcess, read_recording, unique_ns, wait_for
 

@@ -386,7 +386,7 @@ async def _advertised(ws, want: int) -> dict[str, dict]:
 
 def test_live_view_serves_bus_traffic_over_foxglove_websocket():
     websockets = pytest.importorskip("websockets")
-    from of2tools.live import LiveView
+    from of2tools.recordings.live import LiveView
 
     ns = unique_ns("lv")
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -483,7 +483,7 @@ def test_view_command_listens_on_loopback_and_advertises(tmp_path):
 
 @pytest.fixture(scope="module")
 def trial_recording(stack):
-    from of2tools.trial import TrialSpec, run_trial
+    from of2tools.run.trial import TrialSpec, run_trial
 
     _local, bus, _events, out = stack
     res = run_trial(TrialSpec(duration=1.0, omega=2.0), bus, out_dir=out, service_check=lambda: None)

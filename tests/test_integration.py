@@ -17,7 +17,7 @@ import pytest
 from mcap.reader import make_reader
 
 from of2 import robot, wire
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.run.trial import TrialSpec, run_trial
 
 from .independent import eq33_eq34
 from .kit import FakeController, start_sim_trial, unique_ns, wait_sim_done

@@ -2,7 +2,7 @@
 
 The unit tests drive InterfaceLink directly; the integration test runs baxter-sdk trials
 over real Zenoh services and measures the state rate and the command latency back from
-the MCAP file alone (of2tools.analysis.command_delays).
+the MCAP file alone (of2.analysis.command_delays).
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from of2 import recording
-from of2tools import analysis
-from of2tools.trial import TrialSpec, run_trial
+from of2 import analysis
+from of2tools.run.trial import TrialSpec, run_trial
 from services.sim.interface import SDK_JITTER_S, SDK_LATENCY_S, InterfaceLink, InterfaceProfile
 
 DT = 0.001

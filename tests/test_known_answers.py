@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from of2 import recording, robot, wire
-from of2tools import analysis
+from of2 import analysis
 from services.recorder.writer import TrialWriter
 
 from .independent import eq33_eq34

@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 
 from of2 import wire
 from of2.bus import Bus, BusConfig, free_tcp_port
-from of2tools.local import service_args, service_command
+from of2tools.deploy.local import service_args, service_command
 
 from .messages import joint_state
 

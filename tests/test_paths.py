@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 from of2 import robot, wire
 from of2tools.cli import app
 from of2.errors import ControlError, ServiceUnavailable
-from of2tools import trial as trial_mod
-from of2tools.trial import TrialLifecycle, TrialPlan, TrialSpec, run_trial
+from of2tools.run import trial as trial_mod
+from of2tools.run.trial import TrialLifecycle, TrialPlan, TrialSpec, run_trial
 
 from .independent import raw_messages
 from .kit import read_recording, unique_ns, wait_for

@@ -16,8 +16,8 @@ from of2 import wire
 from of2.bus import Bus, BusConfig
 from of2tools.cli import app
 from of2.errors import RecordingError
-from of2tools.local import LocalServices
-from of2tools import recover as rc
+from of2tools.deploy.local import LocalServices
+from of2tools.recordings import recover as rc
 from services.recorder.writer import TrialWriter
 from tests.recordings import event, read_messages, synthetic_stream
 from tests.kit import unique_ns, wait_for
@@ -245,7 +245,7 @@ def test_sigkilled_recorder_file_recovers_to_a_contiguous_prefix(tmp_path):
     path = tmp_path / "killed.mcap"
     assert str(path.resolve()) == opened["path"]
     with pytest.raises(RecordingError):
-        from of2tools.replay import inspect
+        from of2tools.recordings.replay import inspect
 
         inspect(path)  # a killed recording is refused for replay until recovered
     rep = rc.recover_file(path, tmp_path / "recovered.mcap")

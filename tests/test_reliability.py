@@ -21,9 +21,9 @@ from of2 import recording, wire
 from of2.bus import Bus
 from of2.errors import ControlError, TrialFailed
 from of2tools.cli import app
-from of2tools.local import LocalServices
-from of2tools.recover import recover_file
-from of2tools.trial import HUNG_AFTER_S, TrialSpec, run_trial
+from of2tools.deploy.local import LocalServices
+from of2tools.recordings.recover import recover_file
+from of2tools.run.trial import HUNG_AFTER_S, TrialSpec, run_trial
 
 from .kit import EventLog, unique_ns, wait_for
 

@@ -17,7 +17,7 @@ from of2.bus import Bus, BusConfig, free_tcp_port
 from of2tools.cli import app
 from of2.errors import RecordingError
 from services.recorder import foxglove as fx
-from of2tools import replay as rp
+from of2tools.recordings import replay as rp
 from services.recorder.writer import TrialWriter
 from tests.recordings import ARM_MJCF, event, read_messages, synthetic_stream
 from tests.kit import unique_ns
@@ -286,7 +286,7 @@ def _rewrite(src, dst, change):
 @pytest.fixture(scope="module")
 def trials(stack):
     """One lockstep OF² and one PID trial recorded by the real services; the services stay up."""
-    from of2tools.trial import TrialSpec, run_trial
+    from of2tools.run.trial import TrialSpec, run_trial
 
     local, bus, _events, out = stack
     paths = {}

@@ -26,8 +26,8 @@ from of2.bus import Bus
 from of2.errors import ControlError
 from of2 import recording
 from of2tools.commands.ros import command_mode
-from of2tools.ros_local import RosServices, ros_available, ros_env
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.deploy.ros_local import RosServices, ros_available, ros_env
+from of2tools.run.trial import TrialSpec, run_trial
 
 from . import kit
 

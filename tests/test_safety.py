@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 from of2 import robot, wire
 from of2tools.cli import app
 from of2.errors import ControlError
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.run.trial import TrialSpec, run_trial
 
 from .kit import EventLog, FakeController, read_recording, start_sim_trial, unique_ns, wait_for, wait_sim_done
 

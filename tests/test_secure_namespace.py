@@ -21,8 +21,8 @@ from typer.testing import CliRunner
 from of2 import wire
 from of2.bus import Bus, BusConfig, free_tcp_port
 from of2tools.cli import app
-from of2tools.secure import USERS
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.deploy.secure import USERS
+from of2tools.run.trial import TrialSpec, run_trial
 
 from .kit import ROOT, ClientServices, FakeController
 

@@ -28,7 +28,7 @@ import zenoh
 from of2 import wire
 from of2.bus import Bus, BusConfig, free_tcp_port
 from of2.errors import ServiceUnavailable
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.run.trial import TrialSpec, run_trial
 
 from .kit import ROOT, ClientServices, EventLog, FakeController, read_recording, wait_for
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from of2tools.sensitivity import one_at_a_time, run_inprocess
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.studies.sensitivity import one_at_a_time, run_inprocess
+from of2tools.run.trial import TrialSpec, run_trial
 
 
 @pytest.mark.integration

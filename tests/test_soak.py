@@ -35,10 +35,10 @@ import pytest
 from of2 import recording, wire
 from of2.bus import Bus, BusConfig, free_tcp_port
 from of2.errors import OF2Error
-from of2tools import health
-from of2tools.local import LocalServices
-from of2tools.recover import recover_file
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.run import health
+from of2tools.deploy.local import LocalServices
+from of2tools.recordings.recover import recover_file
+from of2tools.run.trial import TrialSpec, run_trial
 
 from .kit import ROOT, unique_ns, wait_for
 

@@ -15,11 +15,11 @@ import pytest
 from typer.testing import CliRunner
 
 from of2 import recording
-from of2tools import params as P
+from of2tools.studies import params as P
 from of2tools.cli import app
-from of2tools.engine import run_inprocess
-from of2tools.global_sensitivity import analyse
-from of2tools.sweep import SweepError, SweepSpec, load_rows, run_sweep
+from of2tools.run.inprocess import run_inprocess
+from of2tools.studies.global_sensitivity import analyse
+from of2tools.studies.sweep import SweepError, SweepSpec, load_rows, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 METRIC_COLS = ("error_norm", "torque_controller", "torque_total", "max_abs_error", "error_norm.w0", "rms_error.e1")
@@ -138,7 +138,7 @@ def test_morris_knows_which_prior_cannot_matter(tmp_path):
     assert pid["speed_ratio"] > 0.0
     assert "PID−OF² error_norm ω=2 m=0" in res.indices
     assert (tmp_path / "sensitivity.json").exists()
-    from of2tools.report import sensitivity_section
+    from of2tools.report.build import sensitivity_section
 
     md = "\n".join(sensitivity_section(tmp_path, tmp_path))
     assert "## Sensitivity to the priors (morris" in md and "`speed_ratio`" in md
@@ -158,7 +158,7 @@ def test_saltelli_gives_sobol_indices_and_knows_what_cannot_matter(tmp_path):
     assert of2["ST"]["speed_ratio"] == 0.0 and of2["S1"]["speed_ratio"] == 0.0
     assert of2["ST"]["sea.spring_stiffness[wrist]"] > 0.0
     assert pid["ST"]["speed_ratio"] > 0.0
-    from of2tools.report import sensitivity_section
+    from of2tools.report.build import sensitivity_section
 
     md = "\n".join(sensitivity_section(tmp_path, tmp_path))
     assert "## Sensitivity to the priors (sobol" in md and "total Sobol index ST" in md
@@ -251,9 +251,9 @@ def test_effect_and_interface_parameters_reach_the_spec_and_the_priors():
 
 RAYLET_KILL = """
 import json, os, signal
-from of2tools import params as P
-from of2tools.engine import run_inprocess
-from of2tools.sweep import Runner, TrialJob
+from of2tools.studies import params as P
+from of2tools.run.inprocess import run_inprocess
+from of2tools.studies.sweep import Runner, TrialJob
 
 jobs = []
 for i in range(8):  # long enough that most are still running when the raylet goes

@@ -1,6 +1,6 @@
 """``of2 bench``: the loop's latency, throughput and timing figures on this machine.
 
-What each figure means and how it is measured: :mod:`of2tools.bench`; the targets and the
+What each figure means and how it is measured: :mod:`of2tools.bench.harness`; the targets and the
 latest figures: docs/performance.md.
 """
 
@@ -13,7 +13,7 @@ import typer
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from ..options import Json, console, fail, print_json
+from of2tools.commands.options import Json, console, fail, print_json
 
 
 def _fmt(key: str, v: Any) -> str:
@@ -43,7 +43,7 @@ def _fmt(key: str, v: Any) -> str:
 
 def bench_table(fig: dict, det: dict) -> Table:
     """The figures against their targets (issue #6), then the details behind them."""
-    from ..bench import KEYS, check_targets
+    from of2tools.bench.harness import KEYS, check_targets
 
     targets = {k: (text, met) for k, text, met in check_targets(fig)}
     t = Table(title=f"of2 bench: {fig['cpu_count']} × {fig['cpu_model']}", caption=fig["machine"])
@@ -158,7 +158,7 @@ def bench_cmd(
     Starts its own services (separate processes on loopback) under a private namespace. Takes about
     3 minutes (--quick: about 1 minute). Prints a table on stderr; with --json, one JSON object on stdout.
     """
-    from ..bench import BenchConfig, median_figures, run_bench
+    from of2tools.bench.harness import BenchConfig, median_figures, run_bench
     from of2.errors import OF2Error
 
     opts = {"out_dir": out, "rt_priority": rt_priority, "cpu_affinity": cpu_affinity}
@@ -198,8 +198,8 @@ def bench_cmd(
             fig = median_figures(runs)
             if failed:
                 fig["failed_runs"] = failed
-        if ros:  # an optional section of its own: of2tools/bench_ros.py
-            from ..bench_ros import ros_bridge_bench
+        if ros:  # an optional section of its own: of2tools/bench/ros.py
+            from of2tools.bench.ros import ros_bridge_bench
 
             try:
                 fig["ros"] = ros_bridge_bench(duration=3.0 if quick else 10.0, out_dir=out, progress=progress)
@@ -233,7 +233,7 @@ def _print_ros(ros: dict) -> None:
     t = Table(title="Baxter bridge over ROS 1 (realtime PID trial through the bridge)")
     t.add_column("figure", no_wrap=True)
     t.add_column("value", justify="right")
-    from ..bench_ros import KEYS
+    from of2tools.bench.ros import KEYS
 
     for key in KEYS:
         v = ros.get(key)

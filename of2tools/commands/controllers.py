@@ -9,7 +9,7 @@ from rich.table import Table
 
 from of2 import controllers
 
-from ..options import Json, console, fail, print_json
+from of2tools.commands.options import Json, console, fail, print_json
 
 
 def _param_text(p: controllers.Param) -> str:

@@ -24,13 +24,13 @@ from of2 import robot
 from of2.errors import OF2Error, RecordingError
 from of2.recording import read_trial
 
-from ..options import RecordingPaths, compact_table, one_recording, recording_files
-from ..options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Json, Mode, Namespace, Spawn,
+from of2tools.commands.options import RecordingPaths, compact_table, one_recording, recording_files
+from of2tools.commands.options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Json, Mode, Namespace, Spawn,
                        ZConfig, console, fail, gains_for, print_json, trial_bus_config)
-from ..paper import setup
-from ..paper.compare import COLUMNS, Prefetch, compare_files, flag_sentence, fmt
-from ..trial import Session
-from .trial import trial_app
+from of2tools.paper import setup
+from of2tools.paper.compare import COLUMNS, Prefetch, compare_files, flag_sentence, fmt
+from of2tools.run.trial import Session
+from of2tools.commands.trial import trial_app
 
 Recordings = RecordingPaths  # files or folders of them; expand with recording_files()
 
@@ -141,7 +141,7 @@ def teach_cmd(
     guides the hand to the cube on the table, grasps it, carries it to the place spot, releases it and
     withdraws. The recording is the demonstration `of2 trial pick-place --demo` replays.
     """
-    from ..paper.teach import TeachSpec, run_teach  # here: `of2 --help` stays quick
+    from of2tools.paper.teach import TeachSpec, run_teach  # here: `of2 --help` stays quick
 
     logging.basicConfig(level=logging.WARNING)
     if not out.name.endswith(".mcap"):
@@ -190,7 +190,7 @@ def pick_place_cmd(
     Reports Eq. (33), Eq. (34) both ways, contact peaks and impulses against the table and the cube, and
     whether the cube ended at the place spot, all computed from the MCAP files.
     """
-    from ..paper.teach import load_demo, pick_place_specs
+    from of2tools.paper.teach import load_demo, pick_place_specs
 
     logging.basicConfig(level=logging.WARNING)
     try:
@@ -273,8 +273,8 @@ def gains_check_cmd(
     Y_d by inverse dynamics of the rigid nominal model, minus the gravity compensation the robot adds;
     prints the margin per joint.
     """
-    from ..paper import gains
-    from ..paper.teach import load_demo
+    from of2tools.paper import gains
+    from of2tools.paper.teach import load_demo
     checks = []
     files = recording_files(files) if files else files
     try:
@@ -329,8 +329,8 @@ def paper_cmd(
     Runs experiments 1–4 (the pick-and-place replays ten times per controller), the sensitivity study and the
     gain check, and writes DIR/report.md (Table I beside the paper's, Figures 2–6) from the recordings alone.
     """
-    from ..paper.run import PaperRun, planned_trials, run_all
-    from ..report import write_report
+    from of2tools.paper.run import PaperRun, planned_trials, run_all
+    from of2tools.report.build import write_report
 
 
     logging.basicConfig(level=logging.WARNING)
@@ -339,7 +339,7 @@ def paper_cmd(
     if calibrate and calibration is not None:
         raise typer.BadParameter("--calibrate runs a new calibration; --calibration uses an existing one: pick one")
     if calibrate:
-        from ..calibrate import calibrate as run_calibration, small_plan
+        from of2tools.studies.calibrate import calibrate as run_calibration, small_plan
 
         console.print("[bold]calibrating the twin (small plan)…[/]")
         calibration = out / "calibration"
@@ -370,7 +370,7 @@ def paper_cmd(
                     _Bar(planned_trials(plan, extra), f"of2 paper ({plan.name})") as bar:
                 run = run_all(session, plan, bar, prefetch, controllers=extra, gains=extra_gains)
             if extra:
-                from ..bench_controllers import bench_section
+                from of2tools.bench.controllers import bench_section
 
                 console.print("[bold]measuring every controller's per-step CPU cost…[/]")
                 run.cost = bench_section(duration=min(2.0, plan.table_duration))
@@ -395,7 +395,7 @@ def _more_controllers(more: str | None, gains: Path | None) -> tuple[tuple[str, 
     """The further controllers of ``--controllers`` and their parameters from ``--gains`` (per-controller tables)."""
     from of2 import controllers
 
-    from .. import gains_file
+    from of2tools.run import gains_file
 
     if not more:
         if gains is not None:

@@ -24,10 +24,10 @@ from of2 import wire
 from of2.recording import read_trial
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import OF2Error
-from ..options import (Connect, Json, Listen, Spawn, Mode, ZConfig, bus_config, connected_mode, console, fail,
+from of2tools.commands.options import (Connect, Json, Listen, Spawn, Mode, ZConfig, bus_config, connected_mode, console, fail,
                        one_recording, print_json, trial_bus_config)
-from of2tools import analysis
-from ..trial import Session, TrialSpec
+from of2 import analysis
+from of2tools.run.trial import Session, TrialSpec
 
 Recording = Annotated[Path, typer.Argument(exists=True, readable=True, callback=one_recording,
                                            help="An MCAP recording written by of2 (or a folder holding just one).")]
@@ -85,7 +85,7 @@ def replay_cmd(
 
     Without --connect, a router at tcp/127.0.0.1:7447 (`of2 up`) is used if one answers.
     """
-    from of2tools import replay as rp  # here, not at the top: `of2 --help` stays quick (numba kernels)
+    from of2tools.recordings import replay as rp  # here, not at the top: `of2 --help` stays quick (numba kernels)
 
     logging.basicConfig(level=logging.WARNING)
     try:
@@ -165,7 +165,7 @@ def rerun_cmd(
 
     A realtime trial's metrics differ by scheduling; the differences are reported.
     """
-    from of2tools import replay as rp
+    from of2tools.recordings import replay as rp
 
     logging.basicConfig(level=logging.WARNING)
     try:
@@ -218,7 +218,7 @@ def recover_cmd(
 
     Keeps every message of every complete chunk, with schemas, channels and metadata, and says how many.
     """
-    from of2tools.recover import recover_file
+    from of2tools.recordings.recover import recover_file
 
     try:
         rep = recover_file(src, dst, overwrite=force)
@@ -258,7 +258,7 @@ def view_cmd(
 
     Without --connect, a router at tcp/127.0.0.1:7447 (`of2 up`) is used if one answers.
     """
-    from of2tools.live import LiveView
+    from of2tools.recordings.live import LiveView
 
     logging.basicConfig(level=logging.WARNING)
     cfg = _client_config(mode, connect, listen, config, namespace)

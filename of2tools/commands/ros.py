@@ -15,7 +15,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..options import DEFAULT_NS, Connect, Listen, Mode, Namespace, Timing, ZConfig, fail
+from of2tools.commands.options import DEFAULT_NS, Connect, Listen, Mode, Namespace, Timing, ZConfig, fail
 
 
 class RobotKind(str, Enum):
@@ -59,7 +59,7 @@ def session_options(robot: RobotKind, ros_master: Optional[str], confirm_torque:
         if ros_master or confirm_torque or dry_run:
             raise typer.BadParameter("--ros-master, --confirm-torque and --dry-run need --robot ros")
         return {}
-    from ..ros_local import RosServices
+    from of2tools.deploy.ros_local import RosServices
 
     def factory(namespace: str, out: Path):
         return RosServices(namespace, out, master_uri=ros_master, dry_run=dry_run)
@@ -75,7 +75,7 @@ def ros_sim_command(service: str, ros_master: Optional[str], log_level: str = "i
     if service != "sim":
         raise typer.BadParameter("--ros and --ros-master apply to `of2 serve sim` only (the bridge is `of2 bridge` "
                                  "or `of2 serve baxter_bridge`)")
-    from ..ros_local import ros_available
+    from of2tools.deploy.ros_local import ros_available
 
     reason = ros_available()
     if reason:

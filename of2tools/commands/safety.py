@@ -13,7 +13,7 @@ import typer
 
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import ControlError, ServiceUnavailable
-from ..options import DEFAULT_NS, Connect, Json, Mode, Namespace, ZConfig, bus_config, console, fail, print_json
+from of2tools.commands.options import DEFAULT_NS, Connect, Json, Mode, Namespace, ZConfig, bus_config, console, fail, print_json
 
 
 def _target(mode: str, connect: list[str] | None, config, namespace: str) -> BusConfig:

@@ -11,8 +11,8 @@ import typer
 from of2 import wire
 from of2.errors import OF2Error
 
-from .. import secure
-from ..options import Json, Namespace, console, fail, print_json
+from of2tools.deploy import secure
+from of2tools.commands.options import Json, Namespace, console, fail, print_json
 
 secure_app = typer.Typer(help="The secure deployment profile (authentication, access control, mTLS).",
                          no_args_is_help=True)

@@ -11,7 +11,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ..options import Json, console, fail, print_json
+from of2tools.commands.options import Json, console, fail, print_json
 
 
 class Record(str, Enum):
@@ -37,7 +37,7 @@ def _bar(title: str) -> Progress:
 
 def sweep_cmd(
     spec_file: Annotated[Path, typer.Argument(metavar="SPEC.toml", exists=True, dir_okay=False, readable=True,
-                                              help="The sweep: design, parameters, base trial (format: of2tools/sweep.py, examples/).")],
+                                              help="The sweep: design, parameters, base trial (format: of2tools/studies/sweep.py, examples/).")],
     out: Annotated[Path, typer.Option("--out", file_okay=False, help="Parent folder; the rows go to OUT/<name>/rows/*.parquet.")] = Path("runs/sweeps"),
     address: Address = None,
     workers: Workers = None,
@@ -52,7 +52,7 @@ def sweep_cmd(
     Resumable: trials already done in OUT are skipped. A failing trial becomes a row with status "failed" and its error;
     the exit code is 3 when any trial failed.
     """
-    from ..sweep import SweepError, SweepSpec, run_sweep
+    from of2tools.studies.sweep import SweepError, SweepSpec, run_sweep
 
     try:
         spec = SweepSpec.load(spec_file)
@@ -82,7 +82,7 @@ def sweep_cmd(
             raise fail(str(exc))
     sens = None
     if analyse and spec.design in ("morris", "saltelli") and summary.ran + summary.skipped:
-        from ..global_sensitivity import analyse as run_analysis
+        from of2tools.studies.global_sensitivity import analyse as run_analysis
 
         sens = run_analysis(spec, folder)
     d = summary.as_dict()
@@ -103,7 +103,7 @@ def sweep_cmd(
 
 def calibrate_cmd(
     plan_file: Annotated[Path, typer.Argument(metavar="PLAN.toml", exists=True, dir_okay=False, readable=True,
-                                              help="The calibration plan, declared before the run (format: of2tools/calibrate.py, examples/).")],
+                                              help="The calibration plan, declared before the run (format: of2tools/studies/calibrate.py, examples/).")],
     out: Annotated[Path, typer.Option("--out", file_okay=False, help="Parent folder; results in OUT/<plan name>/ (calibration.json, figure).")] = Path("runs/calibrate"),
     address: Address = None,
     workers: Workers = None,
@@ -113,7 +113,7 @@ def calibrate_cmd(
 
     Every pre-declared criterion is reported passed or failed; nothing of OF² is tuned.
     """
-    from ..calibrate import Plan, PlanError, calibrate, plot
+    from of2tools.studies.calibrate import Plan, PlanError, calibrate, plot
 
     try:
         plan = Plan.load(plan_file)

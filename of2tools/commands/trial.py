@@ -18,12 +18,12 @@ from of2 import vocab
 from of2.bus import BusConfig
 from of2.errors import OF2Error
 
-from ..options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Interface, Json, Mode, Namespace,
+from of2tools.commands.options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Interface, Json, Mode, Namespace,
                        PidVelocity, Spawn, Timing, VelocityGuard, VelocityLimits, ZConfig, compact_table, console, fail, gains_for,
                        print_json, range_option, trial_bus_config)
-from ..trial import Session, TrialSpec
-from . import ros as ros_cmd  # --robot ros: the Baxter bridge
-from .ros import ConfirmTorque, DryRun, RobotKind, RosMaster
+from of2tools.run.trial import Session, TrialSpec
+from of2tools.commands import ros as ros_cmd  # --robot ros: the Baxter bridge
+from of2tools.commands.ros import ConfirmTorque, DryRun, RobotKind, RosMaster
 
 trial_app = typer.Typer(help="Run a trial through the services and record it to MCAP.", no_args_is_help=True)
 
@@ -128,7 +128,7 @@ def trial_tracking(
 def run_cli_trials(specs: list, cfg: BusConfig, out: Path, spawn: str, json_out: bool, **session_kw) -> list:
     """Run trials in one session with a progress bar; print table or JSON.
 
-    ``session_kw`` goes to :class:`of2tools.trial.Session` (a robot over ROS: ``local_factory``,
+    ``session_kw`` goes to :class:`of2tools.run.trial.Session` (a robot over ROS: ``local_factory``,
     ``start_extra``; of2tools/commands/ros.py)."""
     try:
         out.mkdir(parents=True, exist_ok=True)

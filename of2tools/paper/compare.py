@@ -20,7 +20,7 @@ from of2 import metrics as of2_metrics
 from of2.errors import RecordingError
 from of2.robot import JOINTS
 
-from . import analyze
+from of2tools.paper import analyze
 
 # Metrics shown per kind, in order, with their column headings (units).
 COLUMNS: dict[str, tuple[tuple[str, str], ...]] = {

@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
-from of2tools.trial import Session, TrialSpec
+from of2tools.run.trial import Session, TrialSpec
 
-from . import setup
-from .compare import Prefetch
-from .teach import TeachSpec, load_demo, pick_place_specs, run_teach
+from of2tools.paper import setup
+from of2tools.paper.compare import Prefetch
+from of2tools.paper.teach import TeachSpec, load_demo, pick_place_specs, run_teach
 
 SECTIONS = ("teach", "table_i", "pick_place", "disturbance", "sensitivity", "baselines")
 
@@ -42,7 +42,7 @@ class PaperRun:
         files: section name → recordings, in the order they were made.
         sensitivity: recording → sensitivity setting name.
         wall_s: section name → wall time (s).
-        problems: recording → what :func:`of2tools.trial.find_problems` found (empty lists omitted).
+        problems: recording → what :func:`of2tools.run.trial.find_problems` found (empty lists omitted).
         controllers: the further controllers of the "more baselines" section (``--controllers``).
     """
 
@@ -52,7 +52,7 @@ class PaperRun:
     wall_s: dict[str, float] = field(default_factory=dict)
     problems: dict[str, list[str]] = field(default_factory=dict)
     controllers: list[str] = field(default_factory=list)
-    cost: dict = field(default_factory=dict)  # of2tools.bench_controllers.bench_section(), with the baselines
+    cost: dict = field(default_factory=dict)  # of2tools.bench.controllers.bench_section(), with the baselines
 
     def to_dict(self) -> dict:
         return {"plan": self.plan.name, "files": {s: [str(p) for p in fs] for s, fs in self.files.items()},

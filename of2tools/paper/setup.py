@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from of2 import robot
-from of2tools.trial import TrialSpec
+from of2tools.run.trial import TrialSpec
 from services.sim import model
 from services.sim.operator import OperatorSpec, Waypoint
 from services.sim.scenario import Push, ScenarioSpec

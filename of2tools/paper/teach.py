@@ -29,11 +29,11 @@ from of2 import recording, robot, vocab
 
 from of2.bus import Bus
 from of2.errors import RecordingError
-from of2tools.trial import TrialLifecycle, TrialPlan, TrialResult, TrialSpec, new_trial_id, software_versions
+from of2tools.run.trial import TrialLifecycle, TrialPlan, TrialResult, TrialSpec, new_trial_id, software_versions
 from services.sim.model import build_mjcf, scene
 from services.sim.scenario import GraspEvent, ScenarioSpec
 
-from . import setup
+from of2tools.paper import setup
 
 TEACH_KIND = "teach"
 
@@ -78,7 +78,7 @@ def run_teach(spec: TeachSpec, bus: Bus, *, record_name: str | None = None, out_
               service_check: Callable[[], None] | None = None, overwrite: bool = False) -> TrialResult:
     """Record one demonstration on the services reachable through ``bus``.
 
-    The trial lifecycle (:class:`of2tools.trial.TrialLifecycle`) without a controller: open
+    The trial lifecycle (:class:`of2tools.run.trial.TrialLifecycle`) without a controller: open
     the recording, reset the sim with the pick object, start it in teaching mode, follow it,
     close the recording once every published state and contact message has reached it.
 
@@ -186,7 +186,7 @@ def load_demo(path: str | Path) -> Demo:
 
 def demo_from_data(data: recording.TrialData, trial_id: str, spec: TeachSpec) -> Demo:
     """A demonstration from the arrays and events of a teaching run that was not read from a
-    file (the in-process engine's :func:`of2tools.engine.run_teach_inprocess`)."""
+    file (the in-process engine's :func:`of2tools.run.inprocess.run_teach_inprocess`)."""
     return _demo(data, Path(data.path), trial_id, spec.scenario, spec.actuator)
 
 

@@ -1,7 +1,7 @@
 """The controller's configure and per-state answer, without the bus.
 
 The controller service (services/controller/service.py) and the tools' in-process trial
-engine (of2tools/engine.py) both call these, so a trial gives the same commands whichever
+engine (of2tools/run/inprocess.py) both call these, so a trial gives the same commands whichever
 ran it: :func:`configure` turns a ``configure`` request's params into a ready law, and
 :class:`Answerer` answers one state after another (the law's reset at the first state, the
 reference at the state's time with its prefetch, the clip to the effort or joint limits,

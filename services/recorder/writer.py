@@ -8,7 +8,7 @@ Messages without a simulated time (some events) take the latest one seen.
 
 The writer flushes a chunk at least every ``flush_interval`` seconds of wall
 time, so a killed recorder loses at most that much (plus one chunk's worth
-at high rates): :mod:`of2tools.recover` reads back every complete
+at high rates): :mod:`of2tools.recordings.recover` reads back every complete
 chunk.
 
 Beside the bus channels, the writer derives Foxglove channels (``foxglove=True``,

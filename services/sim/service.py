@@ -348,7 +348,7 @@ class SimService(Service):
         self.summary["overspeed_steps"] += 1
         if first:
             joints = [robot.JOINTS[j] for j in np.flatnonzero(fw.overspeed_peak > 1.0)]
-            # through _scenario_event: the in-process engine (of2tools/engine.py) records it instead
+            # through _scenario_event: the in-process engine (of2tools/run/inprocess.py) records it instead
             self._scenario_event("warning", f"joint velocity over Baxter's limit on {', '.join(joints)} "
                                  f"(firmware velocity_guard={fw.velocity_guard}); further steps are only counted",
                                  "velocity_limit", self.sim.time, {"peak_ratio": fw.overspeed_peak.round(3).tolist()})

@@ -14,7 +14,7 @@ every result names that hash. It says:
 * ``[fit]`` the optimiser's ``trials`` and ``seed``, ``keep`` (the best fits carried into
   the prediction, so that the fit's own spread reaches the intervals) and
   ``[[fit.param]]`` the PID-side parameters with bounds (names as in sweeps,
-  of2tools/params.py). No OF² parameter can be named: OF²'s gains are not sweep
+  of2tools/studies/params.py). No OF² parameter can be named: OF²'s gains are not sweep
   parameters, and the fit runs PID trials only;
 * ``[predict]`` ``samples`` (Sobol points), ``interval`` (quantiles, e.g. [0.05, 0.95])
   and ``[[predict.param]]`` the priors the PID rows do not constrain, with ranges;
@@ -58,9 +58,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from . import params as P
-from .paper.setup import PAPER_PICK_PLACE_TORQUE, PAPER_TABLE_I, TABLE_I_CONDITIONS
-from .sweep import Param, Runner, SweepError, TrialJob
+from of2tools.studies import params as P
+from of2tools.paper.setup import PAPER_PICK_PLACE_TORQUE, PAPER_TABLE_I, TABLE_I_CONDITIONS
+from of2tools.studies.sweep import Param, Runner, SweepError, TrialJob
 
 KINDS = ("sign", "ratio", "contains")
 METRICS = ("error_norm", "torque", "pick_place_torque")
@@ -230,8 +230,8 @@ def _jobs(plan: Plan, values: dict[str, Any], controllers: tuple[str, ...], samp
 def _pick_place_replays(plan: Plan, log: Callable[[str], None]) -> dict[str, list]:
     """The replay specs per controller: one demonstration recorded in-process (zero-G, the
     simulated operator, as ``of2 paper`` records it through the services), replayed."""
-    from .engine import run_teach_inprocess
-    from .paper.teach import TeachSpec, demo_from_data, pick_place_specs
+    from of2tools.run.inprocess import run_teach_inprocess
+    from of2tools.paper.teach import TeachSpec, demo_from_data, pick_place_specs
 
     res = run_teach_inprocess(TeachSpec(seed=plan.teach_seed))
     demo = demo_from_data(res.data, res.trial_id, TeachSpec(seed=plan.teach_seed))

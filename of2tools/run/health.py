@@ -3,7 +3,7 @@
 A liveliness token says that a service's Zenoh session exists. A process that is
 stopped (SIGSTOP), deadlocked or stalled in a long pause keeps its session, and so its
 token, while doing nothing. The health signal used by the trial orchestrator
-(:func:`of2tools.trial._follow`) and by ``of2 status`` is therefore a round trip through
+(:func:`of2tools.run.trial._follow`) and by ``of2 status`` is therefore a round trip through
 the service's own code: a ``status`` request on its control queryable, answered within
 :data:`HEALTH_DEADLINE_S`. The request goes through the service's dispatch lock (which
 the controller's state handler takes too), so a deadlock in the loop shows as well.

@@ -1,7 +1,7 @@
 """Which prior moves a number most: one-at-a-time sensitivity of Table I cells, in-process.
 
-:func:`run_inprocess` runs a tracking :class:`~of2tools.trial.TrialSpec` with no bus on the
-in-process trial engine (:func:`of2tools.engine.run_inprocess`: the sim service's own loops
+:func:`run_inprocess` runs a tracking :class:`~of2tools.run.trial.TrialSpec` with no bus on the
+in-process trial engine (:func:`of2tools.run.inprocess.run_inprocess`: the sim service's own loops
 and the controller service's own answer, the robot interface's delays and hold included)
 and reports the metrics of this study. It gives the services' numbers exactly (checked by
 tests/test_sensitivity.py), so dozens of variations fit in minutes. Recordings, Foxglove,
@@ -18,8 +18,8 @@ from typing import Any, Callable
 
 from of2 import metrics, robot
 
-from . import engine
-from .trial import TrialSpec
+from of2tools.run import inprocess as engine
+from of2tools.run.trial import TrialSpec
 
 # Factors of the one-at-a-time study: name → (what changes, TrialSpec overrides). Each is a
 # prior (services/sim/priors.py) or a documented setting moved to the other end of its range.
@@ -45,7 +45,7 @@ def run_inprocess(spec: TrialSpec, progress: Callable[[float], None] | None = No
     Returns:
         ``{"error_norm", "torque_controller", "torque_total", "samples", "diagnostics",
         "interface"}`` over the published states (what a recording holds), as
-        of2tools.analysis.tracking_metrics computes them; the diagnostics at the
+        of2.analysis.tracking_metrics computes them; the diagnostics at the
         interface's state period.
 
     Raises:

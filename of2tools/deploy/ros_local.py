@@ -22,7 +22,7 @@ from of2 import wire
 from of2.bus import BusConfig, free_tcp_port
 from of2.errors import ServiceUnavailable
 
-from .local import LocalServices
+from of2tools.deploy.local import LocalServices
 
 ROS_PACKAGES_HINT = "scripts/install-ros.sh (Debian's ROS 1: roscore, rospy, rostopic)"
 MASTER_START_S = 90.0  # roslaunch runs rosversion etc. first: slow on a loaded machine

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .sweep import SweepError, SweepSpec, load_rows
+from of2tools.studies.sweep import SweepError, SweepSpec, load_rows
 
 OUTPUT_METRICS = ("error_norm", "torque_controller")
 

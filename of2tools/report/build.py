@@ -19,16 +19,16 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from . import calibrate as cb
-from . import global_sensitivity as sa
+from of2tools.studies import calibrate as cb
+from of2tools.studies import global_sensitivity as sa
 from of2 import analysis, controllers
 from of2.recording import TrialData
 from services.sim import priors
 
-from .paper import analyze, compare, gains, setup
-from .paper.analyze import Recording
-from .paper.compare import fmt
-from .paper.run import PaperRun
+from of2tools.paper import analyze, compare, gains, setup
+from of2tools.paper.analyze import Recording
+from of2tools.paper.compare import fmt
+from of2tools.paper.run import PaperRun
 from of2 import robot
 
 FIG_JOINTS = (1, 3, 5)  # s1, e1, w1: the joints the paper plots

@@ -22,11 +22,11 @@ import numpy as np
 
 import of2
 from of2 import controllers, recording, robot, vocab, wire
-from . import analysis
+from of2 import analysis
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import ControlError, ServiceUnavailable, TrialFailed
-from .health import HealthWatch
-from .local import LocalServices
+from of2tools.run.health import HealthWatch
+from of2tools.deploy.local import LocalServices
 from of2.recording import Scene
 from services.sim.interface import InterfaceProfile
 from services.sim.model import build_mjcf, scene
@@ -527,7 +527,7 @@ def run_trial(spec: TrialSpec, bus: Bus, *, progress: Callable[[float, float], N
     ``progress(t_sim, duration)`` is called as the sim advances.
     ``service_check`` may raise to abort (e.g. a local process died).
     ``start_extra`` goes into the robot's start request (the Baxter bridge's
-    ``command_mode`` / ``confirm_torque``: of2tools/ros_local.py).
+    ``command_mode`` / ``confirm_torque``: of2tools/deploy/ros_local.py).
     Raises ServiceUnavailable when a service is missing.
     """
     plan = plan_trial(spec, record_name)
@@ -583,7 +583,7 @@ def _follow(bus: Bus, duration: float, progress, service_check, *, rearm: Callab
     command that answers its current state. ``watch["present"]`` says whether the
     controller is there at the end.
 
-    It also watches the health signal (:mod:`of2tools.health`) of the controller and the
+    It also watches the health signal (:mod:`of2tools.run.health`) of the controller and the
     recorder. A controller that keeps its token but stops answering (stopped, deadlocked)
     for :data:`HUNG_AFTER_S` is a fault; when it answers again it is re-armed, as a
     restarted one; in lockstep (``watch["timing"]``) one hung for
@@ -706,7 +706,7 @@ class Session:
         self.out_dir = Path(out_dir)
         self.spawn = spawn
         self.local: LocalServices | None = None
-        # Another set of local services (the Baxter bridge over ROS: of2tools/ros_local.py) and what
+        # Another set of local services (the Baxter bridge over ROS: of2tools/deploy/ros_local.py) and what
         # each trial adds to the robot's start request.
         self.local_factory = local_factory or (lambda ns, out: LocalServices(ns, out))
         self.start_extra = start_extra

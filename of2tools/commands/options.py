@@ -18,7 +18,7 @@ from of2 import controllers, recording, vocab, wire
 from of2.bus import BusConfig, zenoh_message
 from of2.errors import RecordingError
 
-from . import gains_file
+from of2tools.run import gains_file
 
 console = Console(stderr=True, soft_wrap=True)  # no hard wraps in messages; human output on stderr, so --json stdout stays machine-readable
 

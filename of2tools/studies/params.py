@@ -2,7 +2,7 @@
 
 A parameter name is one of:
 
-* a :class:`~of2tools.trial.TrialSpec` field: ``omega``, ``payload_kg``, ``speed_ratio``,
+* a :class:`~of2tools.run.trial.TrialSpec` field: ``omega``, ``payload_kg``, ``speed_ratio``,
   ``encoder_noise_std``, ``controller``, ``seed``, …;
 * a scalar :class:`~services.sim.physics.SimConfig` field the services' reset does not
   take: ``encoder_resolution``, ``gravity_comp``, ``rigid_armature``;
@@ -21,7 +21,7 @@ A parameter name is one of:
   ``interface_jitter_s``; they need ``interface = "baxter-sdk"`` in the base).
 
 :func:`apply` turns {name: value} into a TrialSpec and the ``sim_overrides`` of
-:func:`of2tools.engine.run_inprocess`.
+:func:`of2tools.run.inprocess.run_inprocess`.
 
 The priors (every unpublished model parameter: nominal, plausible range, reason) belong to
 the sim (``services/sim/priors.py``, the model-realism work). :func:`prior_range` looks a
@@ -41,7 +41,7 @@ from of2.robot import JOINTS, N_JOINTS
 from services.sim.actuator import SeaParams
 from services.sim.effects import EffectParams
 
-from .trial import TrialSpec
+from of2tools.run.trial import TrialSpec
 
 try:  # the model-realism issue's table; optional until it lands
     from services.sim import priors as _sim_priors

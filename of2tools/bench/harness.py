@@ -39,7 +39,7 @@ Every figure comes from the real code on the real transport:
   last message written; lost = published minus distinct sequence numbers in the MCAP.
 
 :func:`run_bench` returns one flat map with exactly :data:`KEYS`; a part that was not
-run (see :class:`BenchConfig` ``parts``) has None. ``python -m of2tools.bench ping|pong|blast``
+run (see :class:`BenchConfig` ``parts``) has None. ``python -m of2tools.bench.harness ping|pong|blast``
 are the helper processes.
 """
 
@@ -284,7 +284,7 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     from services.controller.trajectories import from_spec
     from services.sim.physics import BaxterSim, SimConfig
 
-    from .trial import TrialSpec, sim_config
+    from of2tools.run.trial import TrialSpec, sim_config
 
     spec = TrialSpec(controller="of2", duration=duration)
     sim = BaxterSim(SimConfig(**sim_config(spec)))
@@ -354,7 +354,7 @@ def sample_state(seq: int = 0, t: float = 0.0, trial_id: str | None = None) -> d
 
 
 def _helper(role: str, *args: str, log: Path | None = None, stdin: int = subprocess.DEVNULL) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "of2tools.bench", role, *args]
+    cmd = [sys.executable, "-m", "of2tools.bench.harness", role, *args]
     out = open(log, "ab") if log else subprocess.DEVNULL
     try:
         return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=out, stdin=stdin,
@@ -726,7 +726,7 @@ def _trials(cfg: BenchConfig, out: Path, progress: Progress) -> dict[str, Any]:
     """Idle cost, the lockstep and the realtime trial, and the scale trials, on one set of
     service processes."""
     from of2.service import scheduling_of
-    from .trial import Session, TrialSpec
+    from of2tools.run.trial import Session, TrialSpec
 
     res: dict[str, Any] = {}
     bus_cfg = BusConfig(namespace=f"bench-{os.getpid()}")
@@ -813,7 +813,7 @@ def _scale_trials(cfg: BenchConfig, session, procs: dict, out: Path, progress: P
     """Short lockstep OF² trials with 0, 1 and 4 extra viewers on ``<ns>/**`` (separate
     processes, each a Zenoh peer pulling every message), and one with the sim's
     ContactState published every step (a larger state: two messages a step)."""
-    from .trial import TrialSpec
+    from of2tools.run.trial import TrialSpec
 
     ns = session.local.namespace
     endpoint = session.local.endpoint
@@ -874,7 +874,7 @@ def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Pro
     recorder's own gap count is reported beside it)."""
     from mcap.reader import make_reader
 
-    from .local import LocalServices
+    from of2tools.deploy.local import LocalServices
 
     out = Path(out or tempfile.mkdtemp(prefix="of2-bench-"))
     ns = f"bench-rec-{os.getpid()}"
@@ -1089,7 +1089,7 @@ def _run_parts(cfg: BenchConfig, out: Path, fig: dict[str, Any], progress: Progr
         if "realtime_rt_neighbours" in det:
             fig["realtime_rt_neighbours"] = len(det["realtime_rt_neighbours"])
     if "controllers" in cfg.parts:  # every controller's per-step CPU cost, the NN's against its size (issue #14)
-        from .bench_controllers import bench_section
+        from of2tools.bench.controllers import bench_section
 
         full = cfg.lockstep_s >= 20.0  # --quick: half-length loops
         det["controllers"] = bench_section(duration=2.0 if full else 1.0, nn_duration=1.0 if full else 0.5,
@@ -1149,7 +1149,7 @@ def check_targets(fig: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
 def main(argv: list[str] | None = None) -> None:
     """Helper processes of the bench: ``ping ENDPOINT NS N [BYTES [PERIOD_US]]``, ``pong ENDPOINT NS``,
     ``viewer ENDPOINT NS``, ``ticks N`` and ``blast ENDPOINT NS N TRIAL_ID RATE``."""
-    ap = argparse.ArgumentParser(prog="python -m of2tools.bench")
+    ap = argparse.ArgumentParser(prog="python -m of2tools.bench.harness")
     sub = ap.add_subparsers(dest="role", required=True)
     p = sub.add_parser("pong")
     p.add_argument("endpoint")

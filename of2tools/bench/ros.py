@@ -28,8 +28,8 @@ from of2 import wire
 from of2.bus import Bus
 from of2.errors import ServiceUnavailable
 
-from .ros_local import RosServices, ros_available
-from .trial import TrialSpec, run_trial
+from of2tools.deploy.ros_local import RosServices, ros_available
+from of2tools.run.trial import TrialSpec, run_trial
 
 KEYS = ("ros_loop_rtt_us_p50", "ros_loop_rtt_us_p99", "ros_bridge_in_us_p50", "ros_bridge_in_us_p99",
         "ros_bridge_out_us_p50", "ros_bridge_out_us_p99", "ros_late_ratio", "ros_state_rate_hz", "ros_states")

@@ -16,7 +16,7 @@ The spec file (TOML; examples in ``examples/``)::
     controller = ["pid", "of2"]  # TrialSpec fields → lists
     omega = [1.0, 2.0]
 
-    [[param]]                    # the design's dimensions (see of2tools/params.py for names)
+    [[param]]                    # the design's dimensions (see of2tools/studies/params.py for names)
     name = "sea.spring_stiffness[wrist]"
     low = 80.0                   # random/sobol/morris/saltelli: a range ...
     high = 750.0
@@ -60,9 +60,9 @@ from of2 import metrics as eq
 from of2 import robot
 from of2.errors import OF2Error
 
-from . import params as P
-from .engine import ENGINE, run_inprocess
-from .trial import TrialSpec, software_versions
+from of2tools.studies import params as P
+from of2tools.run.inprocess import ENGINE, run_inprocess
+from of2tools.run.trial import TrialSpec, software_versions
 
 DESIGNS = ("grid", "random", "sobol", "morris", "saltelli")
 RECORD = ("none", "failed", "all")
@@ -270,7 +270,7 @@ class TrialJob:
 
 
 def metric_columns(m: dict[str, Any]) -> dict[str, float]:
-    """The row's metric columns from :func:`of2tools.analysis.tracking_metrics` output (+ RMS)."""
+    """The row's metric columns from :func:`of2.analysis.tracking_metrics` output (+ RMS)."""
     out = {k: float(m[k]) for k in METRICS}
     out["samples"] = int(m["samples"])
     out["holding_steps"] = int(m["holding_steps"])

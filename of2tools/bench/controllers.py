@@ -31,7 +31,7 @@ from services.controller.laws import _common, rise
 from services.controller.trajectories import from_spec
 from services.sim.physics import BaxterSim, SimConfig
 
-from .trial import TrialSpec, nominal_model_mjcf, sim_config
+from of2tools.run.trial import TrialSpec, nominal_model_mjcf, sim_config
 
 Progress = Callable[[str, float], None]
 # NN hidden sizes of the compute-cost curve
@@ -229,12 +229,12 @@ def tune(name: str, progress: Progress = _quiet, condition: dict | None = None) 
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m of2tools.bench_controllers tune [NAME …]`` prints the sweep as JSON."""
+    """``python -m of2tools.bench.controllers tune [NAME …]`` prints the sweep as JSON."""
     import argparse
     import json
     import sys
 
-    ap = argparse.ArgumentParser(prog="python -m of2tools.bench_controllers")
+    ap = argparse.ArgumentParser(prog="python -m of2tools.bench.controllers")
     sub = ap.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("tune", help="run the gain sweeps of docs/controllers.md")
     t.add_argument("names", nargs="*", default=list(SWEEPS))

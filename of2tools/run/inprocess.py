@@ -44,8 +44,8 @@ from services.sim.physics import BaxterSim, SimConfig
 from services.sim.scenario import Scenario, ScenarioSpec
 from services.sim.service import STATE_ROWS_SHAPE, SimService, _sim_config_params, state_message
 
-from . import analysis
-from .trial import (TrialSpec, controller_configure, interface_params, new_trial_id, sim_config, trial_metadata,
+from of2 import analysis
+from of2tools.run.trial import (TrialSpec, controller_configure, interface_params, new_trial_id, sim_config, trial_metadata,
                     view_model)
 
 ENGINE = "inprocess"  # the name sweep rows carry for trials run here (the services' path: "services")
@@ -86,7 +86,7 @@ class EngineResult:
     Attributes:
         spec: the trial.
         trial_id: its id (as in a recording's metadata).
-        metrics: :func:`of2tools.analysis.tracking_metrics` of the trial's arrays.
+        metrics: :func:`of2.analysis.tracking_metrics` of the trial's arrays.
         data: the arrays (as :func:`of2.recording.read_trial` would give them from a recording).
         steps: physics steps run.
         wall_s, cpu_s: wall and process CPU time of the loop (s).

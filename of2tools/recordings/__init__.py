@@ -1,0 +1,1 @@
+"""What is done with recordings: replay, recovery of truncated files, the live view."""

@@ -1,0 +1,1 @@
+"""Many trials: sweep parameters and designs, sweeps on Ray, sensitivity, calibration of the twin."""
