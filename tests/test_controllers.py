@@ -277,7 +277,7 @@ def test_paper_run_keeps_the_further_controllers_and_their_cost():
 
 
 def test_baselines_section_puts_each_recorded_value_in_its_cell(tmp_path):
-    from of2tools.paper import report
+    from of2tools.report import build as report
     from of2tools.paper import analyze
     from of2tools.paper import run as paper_run
     from of2tools.paper import setup
