@@ -3,7 +3,7 @@
 The sim's firmware tick (services/sim/firmware.py: limiter, PID, velocity filter and
 guard, effort clips, the nominal gravity model), the SEA torque loop, the encoder
 measurement, the finite-state checks and the joint effort (services/sim/physics.py), and
-the OF² law's step (services/controller/of2_law.py) are loops over the 7 joints written as
+the OF² law's step (services/controller/of2_equations.py) are loops over the 7 joints written as
 plain Python functions on float64 arrays and scalars. :func:`kernel` compiles such a
 function with numba for the one signature it is called with. Compiled, a firmware tick is
 one call of ~1 µs instead of ~20 numpy calls of 0.5–1.5 µs each on 7-element arrays

@@ -41,7 +41,7 @@ fi
 case "${1:-}" in
   # The law's closed-loop and Hypothesis tests take minutes a mutant: its fast known-answer
   # tests (the filter against the ODE, observer-freeness, gains) decide.
-  law)       mod=services/controller/of2_law.py; tests="tests/test_of2_law.py"
+  law)       mod=services/controller/of2_equations.py; tests="tests/test_of2_equations.py"
              kexpr="not closed_loop and not any_in_range and not same_inputs and not second_order" ;;
   metrics)   mod=of2/metrics.py;     tests="tests/test_metrics.py tests/test_known_answers.py" ;;
   analysis)  mod=of2/analysis.py; tests="tests/test_known_answers.py tests/test_metrics.py" ;;

@@ -22,7 +22,7 @@ import of2
 from of2 import recording, robot, wire
 from of2.errors import RecordingError
 from of2tools.cli import app
-from of2tools.paper import setup
+from of2tools.paper import experiments
 from of2tools.paper.teach import TeachSpec, load_demo, pick_place_specs, run_teach
 from of2tools.run.trial import run_trial
 from services.recorder.writer import TrialWriter
@@ -131,9 +131,9 @@ def real_files(stack):
     demo = run_teach(TeachSpec(duration=0.3, label="teach-api"), bus, out_dir=out, service_check=lambda: None)
     # 0.3 s is too short for the operator to finish the demonstration; nothing else may go wrong
     assert [p for p in demo.problems if "did not finish" not in p] == [], demo.problems
-    plan = setup.Plan("test", disturbance_duration=0.6, move_start=0.0, move_duration=0.2, push_time=0.3,
+    plan = experiments.Plan("test", disturbance_duration=0.6, move_start=0.0, move_duration=0.2, push_time=0.3,
                       push_duration=0.1)
-    specs = pick_place_specs(load_demo(demo.path), "of2", 1, tail=0.1) + [setup.disturbance_spec("pid", plan)]
+    specs = pick_place_specs(load_demo(demo.path), "of2", 1, tail=0.1) + [experiments.disturbance_spec("pid", plan)]
     results = [run_trial(s, bus, out_dir=out, service_check=lambda: None) for s in specs]
     for r in results:
         assert r.problems == [], r.problems

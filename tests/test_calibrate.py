@@ -8,7 +8,7 @@ import math
 import pytest
 
 from of2tools.studies.calibrate import Plan, PlanError, calibrate, fit_length, plot, residuals
-from of2tools.paper.setup import PAPER_TABLE_I, TABLE_I_CONDITIONS
+from of2tools.paper.experiments import PAPER_TABLE_I, TABLE_I_CONDITIONS
 
 TINY = """
 [plan]
@@ -207,7 +207,7 @@ def test_pick_place_replays_take_the_sampled_priors_and_run(tmp_path):
 
 def test_pick_place_row_is_judged_against_the_papers_torques():
     from of2tools.studies.calibrate import PICK_PLACE_ROW, _intervals, _judge
-    from of2tools.paper.setup import PAPER_PICK_PLACE_TORQUE as PAPER
+    from of2tools.paper.experiments import PAPER_PICK_PLACE_TORQUE as PAPER
 
     p = plan(PICK)
     # OF² at the paper's value, PID at 0.5× and 2× the paper's: the paper's ratio lies inside

@@ -164,7 +164,7 @@ def test_the_cli_loads_no_compiled_kernels_until_a_command_needs_them():
 
     code = ("import sys, of2tools.cli; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] == 'numba' or m in "
-            "('services.sim.physics', 'services.sim.firmware', 'services.controller.of2_law', 'mujoco'))[:3])")
+            "('services.sim.physics', 'services.sim.firmware', 'services.controller.of2_equations', 'mujoco'))[:3])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=Path(__file__).resolve().parents[1])
     assert out.stdout.strip() == "[]"

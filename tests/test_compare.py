@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from of2 import wire
 from of2.analysis import PUSH_WINDOW
 from of2tools.cli import app
-from of2tools.paper import analyze, compare, setup
+from of2tools.paper import analyze, compare, experiments
 from of2tools.paper.compare import aggregate, fmt
 from of2tools.paper.teach import Demo, pick_place_specs
 from of2tools.run.trial import TrialSpec, run_trial
@@ -38,14 +38,14 @@ def recordings(stack):
     local, bus, _events, out = stack
     n = 400
     t = np.arange(n) * 0.001
-    q = np.tile(np.array(setup.TEACH_REST_POSE), (n, 1))
+    q = np.tile(np.array(experiments.TEACH_REST_POSE), (n, 1))
     q[:, 3] += 0.05 * np.sin(4 * t)
-    demo = Demo(Path("demo.mcap"), "demo", t, q, grasp_t=0.1, release_t=0.3, place_target=setup.PLACE_SPOT,
+    demo = Demo(Path("demo.mcap"), "demo", t, q, grasp_t=0.1, release_t=0.3, place_target=experiments.PLACE_SPOT,
                 actuator="sea")
-    plan = setup.Plan("test", disturbance_duration=0.6, move_start=0.0, move_duration=0.2, push_time=0.3,
+    plan = experiments.Plan("test", disturbance_duration=0.6, move_start=0.0, move_duration=0.2, push_time=0.3,
                       push_duration=0.1)
     specs = [TrialSpec(controller="pid", duration=0.4, seed=s, encoder_noise_std=1e-3) for s in (1, 2)]
-    specs += [TrialSpec(controller="of2", duration=0.4), setup.disturbance_spec("of2", plan)]
+    specs += [TrialSpec(controller="of2", duration=0.4), experiments.disturbance_spec("of2", plan)]
     specs += pick_place_specs(demo, "pid", 1, tail=0.1)
     results = [run_trial(s, bus, out_dir=out, service_check=lambda: None) for s in specs]
     for r in results:

@@ -21,7 +21,7 @@ import pytest
 
 from of2 import recording, robot, wire
 from of2tools.bench import controllers as bc
-from of2tools.paper import setup
+from of2tools.paper import experiments
 from of2tools.run.trial import TrialSpec, run_trial
 
 from .kit import read_recording, unique_ns
@@ -52,7 +52,7 @@ def test_baseline_through_the_services_equals_the_in_process_loop(stack, name):
 
 def test_a_baseline_runs_the_disturbance_experiment(stack):
     _local, bus, _events, _out = stack
-    spec = dataclasses.replace(setup.disturbance_spec("rise", setup.SMOKE), gains={"alpha2": 2.0})
+    spec = dataclasses.replace(experiments.disturbance_spec("rise", experiments.SMOKE), gains={"alpha2": 2.0})
     res = run_trial(spec, bus)
     assert res.problems == []
     assert recording.read_trial(res.path).trial["gains"]["alpha2"] == 2.0

@@ -24,7 +24,7 @@ from of2tools.run import gains_file
 from of2tools.run.trial import TrialSpec, nominal_model_mjcf
 from services.controller.laws import _common
 from services.controller.laws.nominal import NominalModel
-from services.controller.of2_law import OF2Law
+from services.controller.of2_equations import OF2Law
 from services.controller.trajectories import from_spec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -266,29 +266,29 @@ def test_cli_refuses_bad_controllers_and_gains_before_running_anything(tmp_path,
 # --- of2 paper --controllers: the "more baselines" section ----------------------------------
 def test_paper_run_keeps_the_further_controllers_and_their_cost():
     from of2tools.paper import run as paper_run
-    from of2tools.paper import setup
+    from of2tools.paper import experiments
 
-    run = paper_run.PaperRun(setup.SMOKE, controllers=["rise", "nn"], cost={"per_step_us": {"nn": {"p50": 1.0}}})
+    run = paper_run.PaperRun(experiments.SMOKE, controllers=["rise", "nn"], cost={"per_step_us": {"nn": {"p50": 1.0}}})
     back = paper_run.PaperRun.from_dict(run.to_dict())
     assert back.controllers == ["rise", "nn"] and back.cost == run.cost and "baselines" in back.files
-    base = paper_run.planned_trials(setup.SMOKE)
-    assert paper_run.planned_trials(setup.SMOKE, ("rise", "nn")) == base + 2 * (4 + setup.SMOKE.replays + 1)
-    assert [s.controller for s in setup.baseline_specs("rise", setup.SMOKE)] == ["rise"] * 4
+    base = paper_run.planned_trials(experiments.SMOKE)
+    assert paper_run.planned_trials(experiments.SMOKE, ("rise", "nn")) == base + 2 * (4 + experiments.SMOKE.replays + 1)
+    assert [s.controller for s in experiments.baseline_specs("rise", experiments.SMOKE)] == ["rise"] * 4
 
 
 def test_baselines_section_puts_each_recorded_value_in_its_cell(tmp_path):
     from of2tools.report import build as report
     from of2tools.paper import analyze
     from of2tools.paper import run as paper_run
-    from of2tools.paper import setup
+    from of2tools.paper import experiments
 
-    plan = setup.SMOKE
+    plan = experiments.SMOKE
     run = paper_run.PaperRun(plan, controllers=["rise"],
                              cost={"per_step_us": {"rise": {"p50": 9.25, "p99": 31.5}}, "clock": "c", "load": 1.0,
                                    "nn_hidden_us": [{"hidden": 5, "p50": 30.0, "p99": 90.0},
                                                     {"hidden": 50, "p50": 35.0, "p99": 99.0}]})
     groups = {}
-    for i, (w, m) in enumerate(setup.TABLE_I_CONDITIONS):
+    for i, (w, m) in enumerate(experiments.TABLE_I_CONDITIONS):
         cond = analyze.tracking_condition(w, m, "sea", plan.table_duration)
         groups[(cond, ("rise",))] = {"kind": "tracking", "n": 1, "controller": "rise", "controller_key": ["rise"],
                                   "metrics": {"error_norm": {"mean": 10.0 + i, "n": 1},

@@ -13,7 +13,7 @@ import pytest
 from of2 import analysis, recording, robot, wire
 from of2 import contact_metrics as cm
 from of2.recording import TrialData
-from of2tools.paper import gains, setup
+from of2tools.paper import gains, experiments
 from of2tools.paper.teach import Demo, pick_place_specs, smooth
 from services.controller.trajectories import Hold, from_spec
 from services.sim.operator import Operator, OperatorSpec, Waypoint
@@ -53,7 +53,7 @@ def test_impulse_rejects_bad_input(t, f):
 
 
 def test_place_success():
-    target, rest = (0.62, -0.10), setup.OBJECT_REST_Z
+    target, rest = (0.62, -0.10), experiments.OBJECT_REST_Z
     assert cm.place_success((0.63, -0.09, rest), target, rest, grasping=False)
     assert cm.place_error((0.65, -0.14, rest + 0.002), target, rest) == pytest.approx((0.05, 0.002))
     assert not cm.place_success((0.65, -0.14, rest), target, rest, grasping=False)  # 5 cm off
@@ -157,7 +157,7 @@ def test_scenario_spec_round_trip_and_refusals():
     spec = ScenarioSpec(contacts=True, pushes=(Push(3.0, 0.2, magnitude=30.0),),
                         grasps=(GraspEvent(1.0, "grasp"), GraspEvent(2.0, "release")), place_target=(0.6, -0.1))
     assert ScenarioSpec.from_dict(spec.to_dict()) == spec
-    teach = setup.teach_scenario()
+    teach = experiments.teach_scenario()
     assert ScenarioSpec.from_dict(teach.to_dict()) == teach
     for bad in ({"pushes": [{"t": 1.0}]}, {"pushes": [{"t": 1, "duration": 0.2, "body": "torso"}]},
                 {"grasps": [{"t": 1.0, "action": "squeeze"}]}, {"surprise": 1},
@@ -192,7 +192,7 @@ def _run(sim, spec: ScenarioSpec, q0, steps: int, mode=wire.TORQUE_MODE, command
 
 
 def test_the_rest_pose_points_the_gripper_down_beside_the_table(sim):
-    sim.reset(np.array(setup.TEACH_REST_POSE))
+    sim.reset(np.array(experiments.TEACH_REST_POSE))
     pos, quat = sim.body_poses()["right_gripper"]
     assert np.allclose(pos, [0.55, -0.55, 0.10], atol=2e-3)
     from services.sim.scenario import _rotation
@@ -217,32 +217,32 @@ def test_a_push_is_applied_for_its_duration_and_recorded(sim):
 
 def test_grasp_needs_the_gripper_at_the_object(sim):
     far = ScenarioSpec(grasps=(GraspEvent(0.0, "grasp"),))
-    sc, events, _ = _run(sim, far, setup.TEACH_REST_POSE, 5)
+    sc, events, _ = _run(sim, far, experiments.TEACH_REST_POSE, 5)
     assert [c for c, _t, _d in events] == ["grasp_missed"] and not sim.grasping
     near_pose = [0.677, -0.32, -0.065, 1.435, 0.138, 0.461, 0.513]  # gripper 3 cm above the cube's centre
     sc, events, msgs = _run(sim, ScenarioSpec(grasps=(GraspEvent(0.0, "grasp"), GraspEvent(0.002, "release"))),
                             near_pose, 5, wire.POSITION_MODE, np.array(near_pose))
     assert [c for c, _t, _d in events] == ["grasp", "release"]
     assert [m["grasping"] for m in msgs[:4]] == [False, True, True, False]
-    assert events[0][2]["distance"] < setup.GRASP_CLEARANCE + 0.03
+    assert events[0][2]["distance"] < experiments.GRASP_CLEARANCE + 0.03
 
 
 @pytest.mark.slow
 def test_the_operator_demonstrates_a_pick_and_place_in_zero_g(sim):
-    sc, events, msgs = _run(sim, setup.teach_scenario(), setup.TEACH_REST_POSE, 40000)
+    sc, events, msgs = _run(sim, experiments.teach_scenario(), experiments.TEACH_REST_POSE, 40000)
     assert sc.finished
     codes = [c for c, _t, _d in events]
     assert codes[:2] == ["grasp", "release"] and "grasp_missed" not in codes
     final = np.array(msgs[-1]["object_position"])
-    assert cm.place_success(final, setup.PLACE_SPOT, setup.OBJECT_REST_Z, grasping=msgs[-1]["grasping"])
+    assert cm.place_success(final, experiments.PLACE_SPOT, experiments.OBJECT_REST_Z, grasping=msgs[-1]["grasping"])
     peak = max(np.linalg.norm(m["external_force"]) for m in msgs)
-    assert peak <= setup.teach_scenario().operator.max_force + 1e-9
+    assert peak <= experiments.teach_scenario().operator.max_force + 1e-9
 
 
 # --- demonstration → replays --------------------------------------------------------------------
 def _demo(n: int = 3000) -> Demo:
     t = np.arange(n) * 0.001
-    q = np.tile(np.array(setup.TEACH_REST_POSE), (n, 1))
+    q = np.tile(np.array(experiments.TEACH_REST_POSE), (n, 1))
     q[:, 3] += 0.2 * np.sin(t)
     return Demo(Path("demo.mcap"), "demo", t, q, grasp_t=1.0, release_t=2.0, place_target=(0.62, -0.1),
                 actuator="sea")
@@ -263,14 +263,14 @@ def test_demo_becomes_a_smoothed_downsampled_trajectory_that_starts_and_ends_on_
 def test_replays_are_distinct_reproducible_and_follow_the_demo_schedule():
     d = _demo()
     specs = pick_place_specs(d, "pid", 3)
-    assert [s.seed for s in specs] == [setup.REPLAY_SEED_BASE + i for i in range(3)]
+    assert [s.seed for s in specs] == [experiments.REPLAY_SEED_BASE + i for i in range(3)]
     assert len({s.name() for s in specs}) == 3
     assert pick_place_specs(d, "pid", 3) == specs
     s = specs[0]
-    assert s.pick_object and s.kind == "pick_place" and s.encoder_noise_std == setup.REPLAY_ENCODER_NOISE
+    assert s.pick_object and s.kind == "pick_place" and s.encoder_noise_std == experiments.REPLAY_ENCODER_NOISE
     sc = ScenarioSpec.from_dict(s.scenario)
     assert [(g.t, g.action) for g in sc.grasps] == [(1.0, "grasp"), (2.0, "release")]
-    assert s.duration == pytest.approx(d.duration + setup.FULL.replay_tail)
+    assert s.duration == pytest.approx(d.duration + experiments.FULL.replay_tail)
     assert np.allclose(s.q0, d.q[0])
 
 

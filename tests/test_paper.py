@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from services.sim.priors import markdown_table
 
 from of2tools.cli import app
-from of2tools.paper import setup
+from of2tools.paper import experiments
 from of2tools.paper.compare import COLUMNS, fmt
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -54,8 +54,8 @@ def test_report_and_figures_exist(smoke):
         png = out / "figures" / f"{fig}.png"
         assert png.read_bytes()[:8] == PNG and png.stat().st_size > 10_000
         assert f"figures/{fig}.png" in report
-    n = (1 + 8 + 2 * setup.SMOKE.replays + 2 + len(setup.sensitivity_specs(1.0))
-         + len(setup.variant_specs(setup.SMOKE.sensitivity_duration)))
+    n = (1 + 8 + 2 * experiments.SMOKE.replays + 2 + len(experiments.sensitivity_specs(1.0))
+         + len(experiments.variant_specs(experiments.SMOKE.sensitivity_duration)))
     assert len(info["files"]) == n
     for f in info["files"]:  # every recording is listed in the report
         assert str(Path(f).relative_to(out)) in report
@@ -71,8 +71,8 @@ def test_report_numbers_equal_of2_compare_on_its_files(smoke):
     groups = {(g["condition"], g["controller"]): g for g in result["groups"]}
 
     table = _section(report, "## Table I")
-    for (w, m), paper in setup.PAPER_TABLE_I.items():
-        cond = f"tracking ω={w:g} rad/s, {m:g} kg, sea, {setup.SMOKE.table_duration:g} s"
+    for (w, m), paper in experiments.PAPER_TABLE_I.items():
+        cond = f"tracking ω={w:g} rad/s, {m:g} kg, sea, {experiments.SMOKE.table_duration:g} s"
         pid, of2 = groups[(cond, "PID r=0.3")], groups[(cond, "OF²")]
         row = next(line for line in table.splitlines() if line.startswith(f"| {w:g} | {m:g} |"))
         cells = [c.strip() for c in row.strip("|").split("|")]
@@ -98,12 +98,12 @@ def test_report_numbers_equal_of2_compare_on_its_files(smoke):
         assert cells[3] == fmt(g["metrics"]["time_to_return"], 3)
 
     sens = _section(report, "## Sensitivity to the robot model")
-    for name, (actuator, mode, ratio, _) in setup.SENSITIVITY_SETTINGS.items():
+    for name, (actuator, mode, ratio, _) in experiments.SENSITIVITY_SETTINGS.items():
         block = sens[sens.index(f"### {name}"):]
         block = block[: block.find("\n### ", 4) if "\n### " in block[4:] else len(block)]
         label = "PID raw" if mode == "raw" else f"PID r={ratio:g}"
-        for (w, m) in setup.TABLE_I_CONDITIONS:
-            cond = f"tracking ω={w:g} rad/s, {m:g} kg, {actuator}, {setup.SMOKE.sensitivity_duration:g} s"
+        for (w, m) in experiments.TABLE_I_CONDITIONS:
+            cond = f"tracking ω={w:g} rad/s, {m:g} kg, {actuator}, {experiments.SMOKE.sensitivity_duration:g} s"
             row = next(line for line in block.splitlines() if line.startswith(f"| {w:g} | {m:g} |"))
             cells = [c.strip() for c in row.strip("|").split("|")]
             assert cells[2] == fmt(groups[(cond, label)]["metrics"]["error_norm"])

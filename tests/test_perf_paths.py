@@ -28,7 +28,7 @@ import pytest
 from of2.jit import F64, kernel
 from of2.robot import EFFORT_LIMIT, PAPER_Q0, POSITION_LOWER, POSITION_UPPER
 from of2.wire import POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
-from services.controller.of2_law import OF2Law
+from services.controller.of2_equations import OF2Law
 from services.controller.trajectories import ElbowSine, Hold, StepTo, _out, _times
 from services.sim.firmware import TUNED_PID_GAINS_SEA, Firmware, FirmwareOptions, GravityModel
 from services.sim.model import build_mjcf
@@ -225,10 +225,10 @@ def test_compiled_kernels_compute_what_their_python_computes():
 
 def test_the_kernels_are_compiled_not_interpreted():
     from services.sim import firmware, physics
-    from services.controller import core, of2_law
+    from services.controller import core, of2_equations
     for k in (firmware._firmware_tick, firmware._pid_joint, firmware._gravity_torque, physics._drive_sea,
               physics._check_state, physics._measure_into, physics._spring_torque_into, physics._check_and_measure,
-              physics._state_into, of2_law._advance, core._clip_finite_into):
+              physics._state_into, of2_equations._advance, core._clip_finite_into):
         assert len(k.signatures) == 1, k  # compiled once, for its one signature, at import
 
 

@@ -30,7 +30,7 @@ Every figure comes from the real code on the real transport:
   round trips as the loop's do; its misses are round trips longer than the deadline.
 - ``realtime_overruns`` — ticks of the realtime trial that started more than a period late,
   after which the loop restarted its grid (:class:`of2.service.TickGrid`).
-- ``of2_step_us`` / ``pid_step_us`` — one OF² law step (services/controller/of2_law.py)
+- ``of2_step_us`` / ``pid_step_us`` — one OF² law step (services/controller/of2_equations.py)
   and one step of the sim firmware's factory position PID as the sim runs it
   (services/sim/firmware.py: ``Firmware.step`` in raw position mode, gravity compensation
   off, so the PID without the limiter and the gravity model), median over batches.
@@ -233,7 +233,7 @@ def step_costs(n: int = 20_000) -> dict[str, float]:
     ``Firmware.step`` in raw position mode with gravity compensation off),
     plus ``firmware_position_step_us`` (the whole position-mode firmware tick:
     rate limiter, PID and gravity model) for context."""
-    from services.controller.of2_law import OF2Law
+    from services.controller.of2_equations import OF2Law
     from services.sim.firmware import Firmware, tuned_pid_gains
 
     law = OF2Law()
@@ -280,7 +280,7 @@ def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, f
     and ``trials_per_hour_per_core`` (20 s trials one core's CPU runs in an hour).
     """
     from services.controller.core import clip_effort
-    from services.controller.of2_law import OF2Law
+    from services.controller.of2_equations import OF2Law
     from services.controller.trajectories import from_spec
     from services.sim.physics import BaxterSim, SimConfig
 

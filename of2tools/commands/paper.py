@@ -27,7 +27,7 @@ from of2.recording import read_trial
 from of2tools.commands.options import RecordingPaths, compact_table, one_recording, recording_files
 from of2tools.commands.options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Json, Mode, Namespace, Spawn,
                        ZConfig, console, fail, gains_for, print_json, trial_bus_config)
-from of2tools.paper import setup
+from of2tools.paper import experiments
 from of2tools.paper.compare import COLUMNS, Prefetch, compare_files, flag_sentence, fmt
 from of2tools.run.trial import Session
 from of2tools.commands.trial import trial_app
@@ -232,9 +232,9 @@ def disturbance_cmd(
 
     logging.basicConfig(level=logging.WARNING)
     try:
-        plan = setup.Plan("cli", disturbance_duration=duration, push_time=at, push_duration=push_duration,
+        plan = experiments.Plan("cli", disturbance_duration=duration, push_time=at, push_duration=push_duration,
                           push_force=force, move_start=move_start, move_duration=move_duration)
-        spec = dataclasses.replace(setup.disturbance_spec(controller, plan, body=body, force_xyz=force_xyz, point=point,
+        spec = dataclasses.replace(experiments.disturbance_spec(controller, plan, body=body, force_xyz=force_xyz, point=point,
                                                           actuator=actuator.value), gains=gains_for(gains, controller))
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
@@ -282,11 +282,11 @@ def gains_check_cmd(
             for f in files:
                 checks.append(gains.check_recording(f.name, read_trial(f).trial))
         else:
-            for (w, m) in setup.TABLE_I_CONDITIONS:
+            for (w, m) in experiments.TABLE_I_CONDITIONS:
                 traj = {"kind": "elbow_sine", "q0": list(robot.PAPER_Q0), "amplitude": math.pi / 6, "omega": w, "joint": 3}
                 checks.append(gains.check(f"tracking ω={w:g}, {m:g} kg", traj, duration, m))
-            plan = setup.Plan("cli")
-            dspec = setup.disturbance_spec("of2", plan)
+            plan = experiments.Plan("cli")
+            dspec = experiments.disturbance_spec("of2", plan)
             checks.append(gains.check("disturbance (s0 → −π/6)", dspec.trajectory, dspec.duration))
         if demo is not None:
             d = load_demo(demo)
@@ -359,7 +359,7 @@ def paper_cmd(
             raise fail(str(exc))
         console.print(f"report: [bold]{report}[/]")
         return
-    plan = setup.SMOKE if smoke else setup.QUICK if quick else setup.FULL
+    plan = experiments.SMOKE if smoke else experiments.QUICK if quick else experiments.FULL
     extra, extra_gains = _more_controllers(more, gains)
     rec_dir = out / "recordings"
     rec_dir.mkdir(parents=True, exist_ok=True)

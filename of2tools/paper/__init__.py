@@ -1,6 +1,6 @@
 """Reproducing the paper's experiments (issue #3): plans, analysis, comparison, report.
 
-* :mod:`of2tools.paper.setup` — the experiments as data: conditions, durations, the teaching
+* :mod:`of2tools.paper.experiments` — the experiments as data: conditions, durations, the teaching
   operator's plan, the push, the paper's own numbers (labelled as such).
 * :mod:`of2tools.paper.teach` — record a demonstration (zero-G teaching) and turn it into a
   replayable trajectory with its grasp/release schedule.

@@ -165,7 +165,7 @@ def describe(rec: Recording) -> dict[str, Any]:
                   "duration": dur}
         cond = f"tracking ω={params['omega']:g} rad/s, {params['payload_kg']:g} kg, {actuator}, {dur:g} s"
         variant = variant_label(s)
-        if variant:  # a moved prior is a different condition (of2tools/paper/setup.py SENSITIVITY_VARIANTS)
+        if variant:  # a moved prior is a different condition (of2tools/paper/experiments.py SENSITIVITY_VARIANTS)
             params["variant"] = variant
             cond += variant
     elif rec.kind == "pick_place":

@@ -18,7 +18,7 @@ from typing import Protocol
 
 from of2tools.run.trial import Session, TrialSpec
 
-from of2tools.paper import setup
+from of2tools.paper import experiments
 from of2tools.paper.compare import Prefetch
 from of2tools.paper.teach import TeachSpec, load_demo, pick_place_specs, run_teach
 
@@ -46,7 +46,7 @@ class PaperRun:
         controllers: the further controllers of the "more baselines" section (``--controllers``).
     """
 
-    plan: setup.Plan
+    plan: experiments.Plan
     files: dict[str, list[Path]] = field(default_factory=lambda: {s: [] for s in SECTIONS})
     sensitivity: dict[str, str] = field(default_factory=dict)
     wall_s: dict[str, float] = field(default_factory=dict)
@@ -62,9 +62,9 @@ class PaperRun:
     @classmethod
     def from_dict(cls, d: dict) -> "PaperRun":
         """Read back :meth:`to_dict` (``DIR/run.json``), e.g. to rewrite a report."""
-        plan = setup.PLANS.get(d.get("plan"))
+        plan = experiments.PLANS.get(d.get("plan"))
         if plan is None:
-            raise ValueError(f"unknown plan {d.get('plan')!r}; known: {', '.join(setup.PLANS)}")
+            raise ValueError(f"unknown plan {d.get('plan')!r}; known: {', '.join(experiments.PLANS)}")
         run = cls(plan)
         for s in SECTIONS:
             run.files[s] = [Path(p) for p in d.get("files", {}).get(s, [])]
@@ -85,13 +85,13 @@ class PaperRun:
         return out
 
 
-def planned_trials(plan: setup.Plan, controllers: tuple[str, ...] = ()) -> int:
+def planned_trials(plan: experiments.Plan, controllers: tuple[str, ...] = ()) -> int:
     """How many recordings :func:`run_all` makes for ``plan`` (and the further ``controllers``)."""
     table = 8
-    sens = len(setup.sensitivity_specs(plan.sensitivity_duration))
+    sens = len(experiments.sensitivity_specs(plan.sensitivity_duration))
     if plan.sensitivity_duration == plan.table_duration:
         sens -= 8  # the default setting reuses Table I
-    return (1 + table + 2 * plan.replays + 2 + sens + len(setup.variant_specs(plan.sensitivity_duration))
+    return (1 + table + 2 * plan.replays + 2 + sens + len(experiments.variant_specs(plan.sensitivity_duration))
             + len(controllers) * (4 + plan.replays + 1))
 
 
@@ -100,7 +100,7 @@ def kept(section: str, label: str) -> bool:
     return section in ("teach", "table_i", "disturbance") or (section == "pick_place" and label.endswith("-r00"))
 
 
-def run_all(session: Session, plan: setup.Plan, progress: Progress, prefetch: Prefetch | None = None,
+def run_all(session: Session, plan: experiments.Plan, progress: Progress, prefetch: Prefetch | None = None,
             controllers: tuple[str, ...] = (), gains: dict[str, dict] | None = None) -> PaperRun:
     """Run every trial of ``plan`` on ``session``'s services (started once).
 
@@ -135,7 +135,7 @@ def run_all(session: Session, plan: setup.Plan, progress: Progress, prefetch: Pr
 
     t0 = time.monotonic()
     table_files = {}
-    for spec in setup.table_i_specs(plan.table_duration):
+    for spec in experiments.table_i_specs(plan.table_duration):
         table_files[(spec.controller, spec.omega, spec.payload_kg)] = trial("table_i", spec)
     run.wall_s["table_i"] = time.monotonic() - t0
 
@@ -148,29 +148,29 @@ def run_all(session: Session, plan: setup.Plan, progress: Progress, prefetch: Pr
 
     t0 = time.monotonic()
     for controller in ("pid", "of2"):
-        trial("disturbance", setup.disturbance_spec(controller, plan))
+        trial("disturbance", experiments.disturbance_spec(controller, plan))
     run.wall_s["disturbance"] = time.monotonic() - t0
 
     t0 = time.monotonic()
     reuse = plan.sensitivity_duration == plan.table_duration
-    for name, spec in setup.sensitivity_specs(plan.sensitivity_duration):
-        if reuse and name == setup.SENSITIVITY_OF2_FROM:
+    for name, spec in experiments.sensitivity_specs(plan.sensitivity_duration):
+        if reuse and name == experiments.SENSITIVITY_OF2_FROM:
             path = table_files[(spec.controller, spec.omega, spec.payload_kg)]
             run.files["sensitivity"].append(path)
         else:
             path = trial("sensitivity", spec)
         run.sensitivity[str(path)] = name
-    for name, spec in setup.variant_specs(plan.sensitivity_duration):  # issue 11: one prior moved at a time
+    for name, spec in experiments.variant_specs(plan.sensitivity_duration):  # issue 11: one prior moved at a time
         run.sensitivity[str(trial("sensitivity", spec))] = name
     run.wall_s["sensitivity"] = time.monotonic() - t0
 
     t0 = time.monotonic()
     for c in controllers:
         g = (gains or {}).get(c)
-        specs = setup.baseline_specs(c, plan) + pick_place_specs(demo, c, plan.replays, tail=plan.replay_tail)
+        specs = experiments.baseline_specs(c, plan) + pick_place_specs(demo, c, plan.replays, tail=plan.replay_tail)
         for spec in specs:
             trial("baselines", dataclasses.replace(spec, gains=g))
-        trial("baselines", dataclasses.replace(setup.disturbance_spec(c, plan), gains=g))
+        trial("baselines", dataclasses.replace(experiments.disturbance_spec(c, plan), gains=g))
     if controllers:
         run.wall_s["baselines"] = time.monotonic() - t0
     return run

@@ -8,7 +8,7 @@ commands, and the recorder records them (with the contact stream and the grasp/r
 events) to one MCAP file — the demonstration.
 
 ``load_demo`` reads such a file back and ``pick_place_specs`` makes the replay trials: the
-demonstrated joint positions (1 kHz, downsampled to :data:`of2tools.paper.setup.DEMO_RATE_HZ`)
+demonstrated joint positions (1 kHz, downsampled to :data:`of2tools.paper.experiments.DEMO_RATE_HZ`)
 become a :class:`services.controller.trajectories.SampledTrajectory`, the demonstration's
 grasp and release times become the sim's grasp schedule, and each replay gets its own
 encoder-noise seed, so replays are distinct and each is reproducible.
@@ -33,7 +33,7 @@ from of2tools.run.trial import TrialLifecycle, TrialPlan, TrialResult, TrialSpec
 from services.sim.model import build_mjcf, scene
 from services.sim.scenario import GraspEvent, ScenarioSpec
 
-from of2tools.paper import setup
+from of2tools.paper import experiments
 
 TEACH_KIND = "teach"
 
@@ -47,15 +47,15 @@ class TeachSpec:
         q0: rest pose the operator starts from (rad, (7,)).
         actuator: ``sea`` or ``rigid``.
         seed: the sim's seed (encoder noise is off in teaching).
-        scenario: the teaching scenario (ScenarioSpec as a map; default: setup.teach_scenario()).
+        scenario: the teaching scenario (ScenarioSpec as a map; default: experiments.teach_scenario()).
         label: file-name prefix.
     """
 
-    duration: float = setup.FULL.teach_max_duration
-    q0: tuple[float, ...] = setup.TEACH_REST_POSE
+    duration: float = experiments.FULL.teach_max_duration
+    q0: tuple[float, ...] = experiments.TEACH_REST_POSE
     actuator: str = "sea"
     seed: int = 0
-    scenario: dict = field(default_factory=lambda: setup.teach_scenario().to_dict())
+    scenario: dict = field(default_factory=lambda: experiments.teach_scenario().to_dict())
     label: str = "teach-demo"
 
     def __post_init__(self) -> None:
@@ -136,7 +136,7 @@ class Demo:
         dt = float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.001
         return float(self.t[-1] - self.t[0]) + dt
 
-    def trajectory_spec(self, rate_hz: float = setup.DEMO_RATE_HZ) -> dict:
+    def trajectory_spec(self, rate_hz: float = experiments.DEMO_RATE_HZ) -> dict:
         """The demonstrated joint path downsampled to ``rate_hz`` (plus the last sample),
         as a ``sampled`` trajectory spec (monotone cubic Hermite between the samples).
 
@@ -202,9 +202,9 @@ def _demo(data: recording.TrialData, path: Path, trial_id: str, scenario: dict, 
                 place_target=sc.place_target, actuator=actuator)
 
 
-def pick_place_specs(demo: Demo, controller: str, replays: int, *, tail: float = setup.FULL.replay_tail,
-                     rate_hz: float = setup.DEMO_RATE_HZ, noise: float = setup.REPLAY_ENCODER_NOISE,
-                     seed_base: int = setup.REPLAY_SEED_BASE, actuator: str | None = None) -> list[TrialSpec]:
+def pick_place_specs(demo: Demo, controller: str, replays: int, *, tail: float = experiments.FULL.replay_tail,
+                     rate_hz: float = experiments.DEMO_RATE_HZ, noise: float = experiments.REPLAY_ENCODER_NOISE,
+                     seed_base: int = experiments.REPLAY_SEED_BASE, actuator: str | None = None) -> list[TrialSpec]:
     """The replay trials of one demonstration for one controller.
 
     Replay i (0-based) has encoder-noise seed ``seed_base + i``: the same i gives the same

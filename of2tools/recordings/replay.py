@@ -41,7 +41,7 @@ from of2 import codec, recording, robot, wire
 from of2.errors import InvalidMessage, OF2Error, RecordingError
 
 from services.recorder import foxglove as fx
-from services.controller.of2_law import OF2Gains, OF2Law
+from services.controller.of2_equations import OF2Gains, OF2Law
 from services.controller.trajectories import from_spec
 
 

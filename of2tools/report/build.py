@@ -25,7 +25,7 @@ from of2 import analysis, controllers
 from of2.recording import TrialData
 from services.sim import priors
 
-from of2tools.paper import analyze, compare, gains, setup
+from of2tools.paper import analyze, compare, gains, experiments
 from of2tools.paper.analyze import Recording
 from of2tools.paper.compare import fmt
 from of2tools.paper.run import PaperRun
@@ -66,7 +66,7 @@ def table_values(groups: dict, actuator: str, duration: float, pid: tuple = anal
     variant's :func:`analyze.controller_key` (groups are looked up by structure, not label);
     ``variant`` the :func:`analyze.variant_label` of a moved prior ("" = nominal)."""
     out = {}
-    for (w, m) in setup.TABLE_I_CONDITIONS:
+    for (w, m) in experiments.TABLE_I_CONDITIONS:
         cond = analyze.tracking_condition(w, m, actuator, duration, variant)
         row = {}
         for key, ctl in (("of2", analyze.OF2_KEY), ("pid", pid)):
@@ -106,14 +106,14 @@ def pattern(values: dict, torque: str | None = "torque_controller") -> list[tupl
     if torque is not None:
         view = {"torque_controller": "controller torque", "torque_total": "total torque"}[torque]
         out.append((f"OF² torque < PID torque in all four conditions ({view}; *paper*: its one torque)",
-                    all_of(_lt(v(w, m, "of2", torque), v(w, m, "pid", torque)) for (w, m) in setup.TABLE_I_CONDITIONS)))
+                    all_of(_lt(v(w, m, "of2", torque), v(w, m, "pid", torque)) for (w, m) in experiments.TABLE_I_CONDITIONS)))
     return out
 
 
 def paper_values() -> dict:
     """The paper's Table I in the shape :func:`pattern` reads (torque under both names)."""
     out = {}
-    for key, row in setup.PAPER_TABLE_I.items():
+    for key, row in experiments.PAPER_TABLE_I.items():
         out[key] = {c: {"error_norm": row["error_norm"][c], "torque_controller": row["torque"][c],
                         "torque_total": row["torque"][c]} for c in ("of2", "pid")}
     return out
@@ -423,16 +423,16 @@ def _readings(w, keep: _Keep) -> None:
       "gravity compensation only). A simulated person (services/sim/operator.py) pulls the gripper along "
       "waypoints with a force-limited spring-damper (≤ 30 N) and keeps it pointing down (≤ 3 N·m), slows "
       "down for the last 3 cm, grasps when the gripper has arrived and settled, carries the 0.2 kg cube "
-      f"25 cm and releases it. The demonstrated joint path is replayed downsampled to {setup.DEMO_RATE_HZ:g} Hz, "
+      f"25 cm and releases it. The demonstrated joint path is replayed downsampled to {experiments.DEMO_RATE_HZ:g} Hz, "
       "with the sim grasping and releasing at the demonstration's times; a grasp succeeds only if the "
       "gripper is within 4.5 cm of the cube's centre. Each replay has its own encoder-noise seed "
-      f"(σ = {setup.REPLAY_ENCODER_NOISE:g} rad).")
+      f"(σ = {experiments.REPLAY_ENCODER_NOISE:g} rad).")
     w("* Robustness: s0 moves to −π/6 from q0 (quintic step), then a horizontal push along the tangent of "
       "s0's rotation at the forearm's centre of mass.")
     w("")
 
 
-def _table_i(w, tv: dict, plan: setup.Plan) -> None:
+def _table_i(w, tv: dict, plan: experiments.Plan) -> None:
     w("## Table I — experiments 1 and 2 (series-elastic actuators, PID speed ratio 0.3)")
     w("")
     w(f"Ours: {plan.table_duration:g} s trials. *Paper*: Table I of the paper (20 s, real Baxter).")
@@ -441,7 +441,7 @@ def _table_i(w, tv: dict, plan: setup.Plan) -> None:
       "| total PID | total OF² | *paper* τ PID | *paper* τ OF² |")
     w("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for (om, m), row in tv.items():
-        pp = setup.PAPER_TABLE_I[(om, m)]
+        pp = experiments.PAPER_TABLE_I[(om, m)]
         gp, go = row["pid_group"], row["of2_group"]
 
 
@@ -536,7 +536,7 @@ def _which_torque(w, tv: dict) -> None:
     count = {"of2": {"controller": 0, "total": 0}, "pid": {"controller": 0, "total": 0}}
     for (om, m), row in tv.items():
         for c, name in (("pid", "PID"), ("of2", "OF²")):
-            p = setup.PAPER_TABLE_I[(om, m)]["torque"][c]
+            p = experiments.PAPER_TABLE_I[(om, m)]["torque"][c]
             g = row[c + "_group"]
             tc, tt = _mean(g, "torque_controller"), _mean(g, "torque_total")
             if not tc or not tt:
@@ -548,8 +548,8 @@ def _which_torque(w, tv: dict) -> None:
             w(f"| {om:g} | {m:g} | {name} | {p} | {fmt(g['metrics']['torque_controller'])} | "
               f"{fmt(g['metrics']['torque_total'])} | {rc:.2f} | {rt:.2f} | {near} |")
     w("")
-    po = [r["torque"]["of2"] for r in setup.PAPER_TABLE_I.values()]
-    pp = [r["torque"]["pid"] for r in setup.PAPER_TABLE_I.values()]
+    po = [r["torque"]["of2"] for r in experiments.PAPER_TABLE_I.values()]
+    pp = [r["torque"]["pid"] for r in experiments.PAPER_TABLE_I.values()]
     w(f"Our data: the paper's OF² torques are nearer our OF² controller torque in "
       f"{count['of2']['controller']} of 4 conditions and nearer the total in {count['of2']['total']}; the "
       f"paper's PID torques are nearer our PID controller torque in {count['pid']['controller']} and nearer "
@@ -559,7 +559,7 @@ def _which_torque(w, tv: dict) -> None:
     w("")
 
 
-def _differences(w, tv: dict, plan: setup.Plan) -> None:
+def _differences(w, tv: dict, plan: experiments.Plan) -> None:
     """Where and why our Table I differs from the paper's: ratios of the numbers above,
     and the robot constants that explain them."""
 
@@ -576,7 +576,7 @@ def _differences(w, tv: dict, plan: setup.Plan) -> None:
     if plan.table_duration == 20.0:
         parts = []
         for (om, m), row in tv.items():
-            pp = setup.PAPER_TABLE_I[(om, m)]["error_norm"]
+            pp = experiments.PAPER_TABLE_I[(om, m)]["error_norm"]
             o, p = row["of2"]["error_norm"], row["pid"]["error_norm"]
             if o and p:
                 parts.append(f"ω = {om:g}, {m:g} kg: PID {p / pp['pid']:.2f}, OF² {o / pp['of2']:.2f}")
@@ -585,7 +585,7 @@ def _differences(w, tv: dict, plan: setup.Plan) -> None:
     for c, name in (("pid", "PID"), ("of2", "OF²")):
         for om in (1.0, 2.0):
             a, b = tv[(om, 1.0)][c]["error_norm"], tv[(om, 0.0)][c]["error_norm"]
-            pa, pb = setup.PAPER_TABLE_I[(om, 1.0)]["error_norm"][c], setup.PAPER_TABLE_I[(om, 0.0)]["error_norm"][c]
+            pa, pb = experiments.PAPER_TABLE_I[(om, 1.0)]["error_norm"][c], experiments.PAPER_TABLE_I[(om, 0.0)]["error_norm"][c]
             if a and b:
                 ratios.append(f"{name} at ω = {om:g}: ours ×{a / b:.2f}, *paper* ×{pa / pb:.2f}")
     w("* **The payload** (error with 1 kg ÷ error without): " + "; ".join(ratios) + ". The payload's weight is "
@@ -596,7 +596,7 @@ def _differences(w, tv: dict, plan: setup.Plan) -> None:
     p = [tv[k]["pid"]["torque_total"] for k in tv]
     if all(o) and all(p):
         worst = max(abs(a - b) / b for a, b in zip(o, p))
-        pr = [r["torque"]["pid"] / r["torque"]["of2"] for r in setup.PAPER_TABLE_I.values()]
+        pr = [r["torque"]["pid"] / r["torque"]["of2"] for r in experiments.PAPER_TABLE_I.values()]
         lo, hi = min(pr), max(pr)
         w(f"* **Total torque.** Our total Eq. (34) torques of the two controllers differ by at most "
           f"{worst * 100:.0f} % in any condition"
@@ -624,8 +624,8 @@ def _pick_place(w, run: PaperRun, groups: dict, keep: _Keep, rel) -> None:
     w("| controller | replays | Σ‖eᵢ‖₂ rad | Σ\\|avg τᵢ\\| ctrl N·m | Σ\\|avg τᵢ\\| total N·m | *paper* Σ\\|avg τᵢ\\| | "
       "table peak N | table impulse N·s | cube peak N | cube impulse N·s | placed (fraction) |")
     w("|---|---|---|---|---|---|---|---|---|---|---|")
-    paper = {analyze.OF2_KEY: setup.PAPER_PICK_PLACE_TORQUE["of2"],
-             analyze.pid_key(): setup.PAPER_PICK_PLACE_TORQUE["pid"]}
+    paper = {analyze.OF2_KEY: experiments.PAPER_PICK_PLACE_TORQUE["of2"],
+             analyze.pid_key(): experiments.PAPER_PICK_PLACE_TORQUE["pid"]}
     for row in _group_rows(groups, "pick_place", lambda g, mm: [
             str(g["n"]), fmt(mm["error_norm"]), fmt(mm["torque_controller"]), fmt(mm["torque_total"]),
             str(paper.get(tuple(g["controller_key"]), "—")), fmt(mm["contact_table_peak"]),
@@ -701,7 +701,7 @@ def _baselines(w, run: PaperRun, groups: dict, figdir: Path, rel) -> None:
             w(f"| {c} | (not installed here: {exc}) | |")
     w("")
     conds = [(wv, mv, analyze.tracking_condition(wv, mv, "sea", plan.table_duration))
-             for (wv, mv) in setup.TABLE_I_CONDITIONS]
+             for (wv, mv) in experiments.TABLE_I_CONDITIONS]
     for metric, head in (("error_norm", "Σ‖eᵢ‖₂ rad, Eq. (33)"), ("torque_controller", "Σ\\|avg τᵢ\\| controller N·m, Eq. (34)"),
                          ("torque_total", "Σ\\|avg τᵢ\\| total (with gravity compensation) N·m, Eq. (34)")):
         w(f"Table I, {head}, {plan.table_duration:g} s trials:")
@@ -769,7 +769,7 @@ def _baselines(w, run: PaperRun, groups: dict, figdir: Path, rel) -> None:
     w("")
 
 
-def _sensitivity(w, groups: dict, plan: setup.Plan) -> None:
+def _sensitivity(w, groups: dict, plan: experiments.Plan) -> None:
     w("## Sensitivity to the robot model")
     w("")
     w(f"Table I again ({plan.sensitivity_duration:g} s trials) under each setting. OF² does not use the PID's "
@@ -777,7 +777,7 @@ def _sensitivity(w, groups: dict, plan: setup.Plan) -> None:
       "trials of the default setting.")
     w("")
     verdicts = []
-    for name, (actuator, mode, ratio, _with_of2) in setup.SENSITIVITY_SETTINGS.items():
+    for name, (actuator, mode, ratio, _with_of2) in experiments.SENSITIVITY_SETTINGS.items():
         tv = table_values(groups, actuator, plan.sensitivity_duration, analyze.pid_key(mode, ratio))
         w(f"### {name}")
         w("")
@@ -808,7 +808,7 @@ def _sensitivity(w, groups: dict, plan: setup.Plan) -> None:
     _decides(w, groups, plan)
 
 
-def _variants(w, groups: dict, plan: setup.Plan) -> None:
+def _variants(w, groups: dict, plan: experiments.Plan) -> None:
     """Table I under each issue-11 variant (one prior or setting moved), beside the nominal, and
     the three-value wrist-stiffness sweep of OF²."""
     d = plan.sensitivity_duration
@@ -823,7 +823,7 @@ def _variants(w, groups: dict, plan: setup.Plan) -> None:
     w("| variant | ω | kg | controller | Σ‖eᵢ‖₂ nominal | Σ‖eᵢ‖₂ variant | Δ | Σ RMS mrad nominal | Σ RMS mrad variant "
       "| what dominates the variant |")
     w("|---|---|---|---|---|---|---|---|---|---|")
-    for name, (over, which) in setup.SENSITIVITY_VARIANTS.items():
+    for name, (over, which) in experiments.SENSITIVITY_VARIANTS.items():
         tv = table_values(groups, "sea", d, variant=analyze.variant_label(over))
         for (om, m), row in tv.items():
             for c, label in (("pid", "PID"), ("of2", "OF²")):
@@ -837,19 +837,19 @@ def _variants(w, groups: dict, plan: setup.Plan) -> None:
                   f"{delta} | {_mrad(g0, 'error_rms_sum')} | {_mrad(g, 'error_rms_sum')} | {flags or '—'} |")
     w("")
     w("Wrist-stiffness sweep (OF², Σ‖eᵢ‖₂ in rad; the wrist springs' stiffness is unpublished, nominal "
-      f"{setup.WRIST_SWEEP[1]:g} N·m/rad):")
+      f"{experiments.WRIST_SWEEP[1]:g} N·m/rad):")
     w("")
-    w("| ω | kg | " + " | ".join(f"{k:.0f} N·m/rad" for k in setup.WRIST_SWEEP) + " | spread (max − min) |")
-    w("|---|---|" + "---|" * (len(setup.WRIST_SWEEP) + 1))
-    for (om, m) in setup.TABLE_I_CONDITIONS:
+    w("| ω | kg | " + " | ".join(f"{k:.0f} N·m/rad" for k in experiments.WRIST_SWEEP) + " | spread (max − min) |")
+    w("|---|---|" + "---|" * (len(experiments.WRIST_SWEEP) + 1))
+    for (om, m) in experiments.TABLE_I_CONDITIONS:
         vals, cells = [], []
-        for k in setup.WRIST_SWEEP:
-            over = {} if k == setup.WRIST_SWEEP[1] else {"wrist_stiffness": k}
+        for k in experiments.WRIST_SWEEP:
+            over = {} if k == experiments.WRIST_SWEEP[1] else {"wrist_stiffness": k}
             g = table_values(groups, "sea", d, variant=analyze.variant_label(over))[(om, m)]["of2_group"]
             cells.append(_cell(g, "error_norm"))
             if _mean(g, "error_norm") is not None:
                 vals.append(_mean(g, "error_norm"))
-        spread = f"{max(vals) - min(vals):.2f}" if len(vals) == len(setup.WRIST_SWEEP) else "—"
+        spread = f"{max(vals) - min(vals):.2f}" if len(vals) == len(experiments.WRIST_SWEEP) else "—"
         w(f"| {om:g} | {m:g} | " + " | ".join(cells) + f" | {spread} |")
     w("")
 
@@ -862,7 +862,7 @@ def _ratio_range(pairs: list[tuple[float | None, float | None]]) -> str:
     return f"×{lo:.2f}" if abs(hi - lo) < 0.005 else f"×{lo:.2f} to ×{hi:.2f}"
 
 
-def _decides(w, groups: dict, plan: setup.Plan) -> None:
+def _decides(w, groups: dict, plan: experiments.Plan) -> None:
     """Which robot properties decide the comparison: ratios of the sensitivity means above."""
     d = plan.sensitivity_duration
     sea = table_values(groups, "sea", d)
@@ -879,8 +879,8 @@ def _decides(w, groups: dict, plan: setup.Plan) -> None:
     w(f"* Series elasticity (SEA ÷ rigid, no payload): OF² {_ratio_range([(e(sea, k, 'of2'), e(rigid, k, 'of2')) for k in free])}, "
       f"PID {_ratio_range([(e(sea, k, 'pid'), e(rigid, k, 'pid')) for k in free])}.")
     w(f"* The PID's speed-ratio limiter (r = 0.3 ÷ r = 1.0, SEA): "
-      f"{_ratio_range([(e(sea, k, 'pid'), e(fast, k, 'pid')) for k in setup.TABLE_I_CONDITIONS])}; "
-      f"(r = 0.3 ÷ raw): {_ratio_range([(e(sea, k, 'pid'), e(raw, k, 'pid')) for k in setup.TABLE_I_CONDITIONS])}.")
+      f"{_ratio_range([(e(sea, k, 'pid'), e(fast, k, 'pid')) for k in experiments.TABLE_I_CONDITIONS])}; "
+      f"(r = 0.3 ÷ raw): {_ratio_range([(e(sea, k, 'pid'), e(raw, k, 'pid')) for k in experiments.TABLE_I_CONDITIONS])}.")
     w(f"* The 1 kg payload (with ÷ without, SEA): OF² "
       f"{_ratio_range([(e(sea, (om, 1.0), 'of2'), e(sea, (om, 0.0), 'of2')) for om in (1.0, 2.0)])}, PID "
       f"{_ratio_range([(e(sea, (om, 1.0), 'pid'), e(sea, (om, 0.0), 'pid')) for om in (1.0, 2.0)])}.")
@@ -1028,10 +1028,10 @@ def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
           "the paper:", "",
           "| row (ω, m) | OF² error | paper | OF² torque | paper | PID−OF² error | PID/OF² torque |",
           "|---|---|---|---|---|---|---|"]
-    for (w, m) in setup.TABLE_I_CONDITIONS:
+    for (w, m) in experiments.TABLE_I_CONDITIONS:
         row = f"{w:g},{m:g}"
         iv = cal["intervals"][row]
-        p = setup.PAPER_TABLE_I[(w, m)]
+        p = experiments.PAPER_TABLE_I[(w, m)]
 
         def q(x):
             return "—" if not x else f"{_v(x[1])} [{_v(x[0])}, {_v(x[2])}]"
@@ -1041,7 +1041,7 @@ def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
     pp = cal["intervals"].get(cb.PICK_PLACE_ROW)
     if pp:
         t = pp["torque"]
-        paper = setup.PAPER_PICK_PLACE_TORQUE
+        paper = experiments.PAPER_PICK_PLACE_TORQUE
         L += ["", f"Predicted pick-and-place torques (Eq. 34 averaged over each sample's replays, {t['n']} samples; "
               "the paper averages ten replays):", "",
               "| controller | twin | paper |", "|---|---|---|",

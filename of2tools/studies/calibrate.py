@@ -59,7 +59,7 @@ from typing import Any, Callable
 import numpy as np
 
 from of2tools.studies import params as P
-from of2tools.paper.setup import PAPER_PICK_PLACE_TORQUE, PAPER_TABLE_I, TABLE_I_CONDITIONS
+from of2tools.paper.experiments import PAPER_PICK_PLACE_TORQUE, PAPER_TABLE_I, TABLE_I_CONDITIONS
 from of2tools.studies.sweep import Param, Runner, SweepError, TrialJob
 
 KINDS = ("sign", "ratio", "contains")
@@ -237,7 +237,7 @@ def _pick_place_replays(plan: Plan, log: Callable[[str], None]) -> dict[str, lis
     demo = demo_from_data(res.data, res.trial_id, TeachSpec(seed=plan.teach_seed))
     if demo.grasp_t is None or demo.release_t is None:
         raise PlanError("the in-process demonstration did not grasp and release the object; "
-                        "see of2tools/paper/setup.py teach_scenario")
+                        "see of2tools/paper/experiments.py teach_scenario")
     log(f"demonstration: {demo.duration:.1f} s, grasp at {demo.grasp_t:.2f} s, release at {demo.release_t:.2f} s")
     return {c: pick_place_specs(demo, c, plan.pick_place_replays) for c in ("pid", "of2")}
 

@@ -32,7 +32,7 @@ from of2.bus import Bus
 from of2.errors import InvalidMessage
 from of2.service import GcPauses, Service, serve_until_stopped
 
-from . import of2_law  # noqa: F401  (the default law's compiled step loads at start-up, not inside a configure)
+from . import of2_equations  # noqa: F401  (the default law's compiled step loads at start-up, not inside a configure)
 from .core import Answerer, configure
 
 PID_MODES = {"position": wire.POSITION_MODE, "raw": wire.RAW_POSITION_MODE}  # vocab.PID_MODE → JointCommand mode

@@ -1,4 +1,4 @@
-"""OF² as a plug-in: :class:`services.controller.of2_law.OF2Law` behind the controller contract.
+"""OF² as a plug-in: :class:`services.controller.of2_equations.OF2Law` behind the controller contract.
 
 The numbers are the law's own: :meth:`OF2Controller.step` is one :meth:`OF2Law.step` on the
 measured positions and q_d, nothing added. Reads joint positions only.
@@ -12,7 +12,7 @@ from of2.controllers import ControllerContext, ControllerError, Param
 from of2.robot import PAPER_K1, PAPER_K2, PAPER_KD
 from of2.wire import TORQUE_MODE
 
-from ..of2_law import OF2Gains, OF2Law
+from ..of2_equations import OF2Gains, OF2Law
 
 
 class OF2Controller:

@@ -34,7 +34,7 @@ with Φ, Γ_a, Γ_b the blocks of expm([[A, b, 0], [0, 0, 1], [0, 0, 0]]·dt) (t
 its constant slope appended to the state). The integral in (15) is part of x, so it is
 exact for the same interpolated e, consistent with e_f and p. The only discretisation
 error is the first-order-hold interpolation of e, so the samples agree with the
-continuous filter to O(dt²) (see ``tests/test_of2_law.py``). The matrix exponential is
+continuous filter to O(dt²) (see ``tests/test_of2_equations.py``). The matrix exponential is
 computed once, at construction, by scaling and squaring of a Taylor series
 (:func:`expm`). r_f,k, τ̂_d,k and τ_k then follow from (4), (15), (13) at t_k: their
 linear parts are one product with the rows of :func:`output_matrix` (written out there

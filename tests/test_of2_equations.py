@@ -15,7 +15,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm as scipy_expm
 
 from of2.robot import DAMPING, PAPER_K1, PAPER_K2, PAPER_KD, PAPER_Q0, POSITION_LOWER, POSITION_UPPER
-from services.controller.of2_law import OF2Gains, OF2Law, discretise, expm
+from services.controller.of2_equations import OF2Gains, OF2Law, discretise, expm
 from services.controller.trajectories import ElbowSine
 
 # --------------------------------------------------------------------------- (a) filter vs ODE
