@@ -20,13 +20,13 @@ from typer.testing import CliRunner
 from of2 import controllers, recording
 from of2.controllers import ControllerContext, ControllerError
 from of2.robot import JOINTS
-from of2tools import params as P
-from of2tools import robot_params as RP
+from of2tools.studies import params as P
+from of2tools.run import robot_params as RP
 from of2tools.cli import app
-from of2tools.engine import engine_sim_config
-from of2tools.identify import NEUTRAL_POSE, fit_recording, identify_specs, response
-from of2tools.sweep import SweepSpec
-from of2tools.trial import TrialSpec, trial_metadata
+from of2tools.run.inprocess import engine_sim_config
+from of2tools.studies.identify import NEUTRAL_POSE, fit_recording, identify_specs, response
+from of2tools.studies.sweep import SweepSpec
+from of2tools.run.trial import TrialSpec, trial_metadata
 from services.controller.laws.excite import Excitation, step_torque
 
 runner = CliRunner()

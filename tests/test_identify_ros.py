@@ -16,10 +16,10 @@ import pytest
 from of2 import recording
 from of2.bus import BusConfig
 from of2tools.commands.ros import command_mode
-from of2tools.identify import NEUTRAL_POSE, fit_recording, identify_specs
+from of2tools.studies.identify import NEUTRAL_POSE, fit_recording, identify_specs
 from services.controller.laws._common import pd_gains
-from of2tools.ros_local import RosServices, ros_available
-from of2tools.trial import Session
+from of2tools.deploy.ros_local import RosServices, ros_available
+from of2tools.run.trial import Session
 
 REASON = ros_available()
 pytestmark = [pytest.mark.integration, pytest.mark.slow,

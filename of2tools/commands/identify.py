@@ -16,13 +16,13 @@ from of2 import recording
 from of2.errors import OF2Error
 from of2.robot import EFFORT_LIMIT, JOINTS
 
-from ..options import (DEFAULT_NS, Actuator, Connect, GainsFile, Interface, Json, Mode, Namespace, RobotParamsFile,
+from of2tools.commands.options import (DEFAULT_NS, Actuator, Connect, GainsFile, Interface, Json, Mode, Namespace, RobotParamsFile,
                        Spawn, ZConfig, compact_table, console, fail, gains_for, print_json, robot_params_for,
                        trial_bus_config)
-from .. import robot_params as robot_params_mod
-from . import ros as ros_cmd
-from .ros import ConfirmTorque, DryRun, RobotKind, RosMaster
-from ..trial import Session
+from of2tools.run import robot_params as robot_params_mod
+from of2tools.commands import ros as ros_cmd
+from of2tools.commands.ros import ConfirmTorque, DryRun, RobotKind, RosMaster
+from of2tools.run.trial import Session
 
 
 class Engine(str, Enum):
@@ -110,7 +110,7 @@ def identify_cmd(
     the amplitudes, the hold's gains, the guards).
     """
     logging.basicConfig(level=logging.WARNING)
-    from .. import identify as ident  # numba kernels and scipy: only this command needs them
+    from of2tools.studies import identify as ident  # numba kernels and scipy: only this command needs them
 
     tested = _joints(joints)
     q0 = _pose(pose) or ident.NEUTRAL_POSE
@@ -197,7 +197,7 @@ def _run(specs: list, engine: Engine, out: Path, cfg, spawn: str, session_kw: di
         with prog:
             tasks = [prog.add_task(s.label, total=s.duration) for s in specs]
             if engine == Engine.inprocess:
-                from ..engine import run_inprocess  # compiles the sim's kernels: only for this engine
+                from of2tools.run.inprocess import run_inprocess  # compiles the sim's kernels: only for this engine
 
                 for s, task in zip(specs, tasks):
                     r = run_inprocess(s, record=out / f"{s.label}-{int(time.time() * 1e3)}.mcap",

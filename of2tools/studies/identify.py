@@ -49,7 +49,7 @@ from of2.robot import JOINTS
 # AMPLITUDE: the default steps, which `of2 identify --amplitude-scale` scales
 from services.controller.laws.excite import AMPLITUDE, schedule_times, step_torque  # noqa: F401
 
-from .trial import TrialSpec
+from of2tools.run.trial import TrialSpec
 
 CONTROLLER = "excite"
 # Baxter's neutral pose (baxter_interface Limb.move_to_neutral: "the center of their joint ranges").
@@ -333,7 +333,7 @@ def robot_params_from(fits: list[JointFit], source: dict[str, Any]) -> tuple[dic
         joints[f.joint] = {"link_damping": round(f.damping, 6), "coulomb": round(f.coulomb, 6),
                            "inertia": round(f.inertia, 6), "spring": round(f.spring, 6)}
     src = {**source, "method": "of2 identify: torque steps against a virtual spring in zero-G torque mode, "
-                               "output-error least squares (of2tools/identify.py)",
+                               "output-error least squares (of2tools/studies/identify.py)",
            "fits": {f.joint: f.as_dict() for f in fits}, **({"unidentified": skipped} if skipped else {})}
     return joints, src
 
