@@ -201,6 +201,29 @@ def test_fit_recovers_the_model_it_assumes():
     assert np.allclose(got, truth, rtol=2e-3, atol=1e-4), got
 
 
+def test_the_fit_model_integrates_the_joint_equation():
+    """The model's integrator against scipy's solve_ivp (viscous only), and dry friction against
+    its closed form: a spring released from x0 with friction F_c and no damping loses 2F_c/k of
+    amplitude each half cycle and sticks once k|x| ≤ F_c."""
+    from scipy.integrate import solve_ivp
+
+    t = np.arange(0.0, 8.0, 0.001)
+    u = step_torque(t, 1.5, 0.5, 1.5, 2)
+    th = np.array([0.6, 2.0, 0.0, 15.0, 0.01])
+    x = response(th, t, u, (0.0, 0.0))
+
+    def rhs(tt, y):
+        return [y[1], (float(step_torque(tt, 1.5, 0.5, 1.5, 2)) + th[4] - th[3] * y[0] - th[1] * y[1]) / th[0]]
+
+    ref = solve_ivp(rhs, (0.0, t[-1]), [0.0, 0.0], t_eval=t, max_step=1e-3, rtol=1e-9, atol=1e-12).y[0]
+    assert np.max(np.abs(x - ref)) < 5e-4  # measured 8.8e-5 rad on a 0.135 rad response (semi-implicit Euler)
+    k, fc, x0 = 10.0, 0.3, 0.1
+    x = response(np.array([0.2, 0.0, fc, k, 0.0]), t, np.zeros_like(t), (x0, x0))
+    # 0.1 → −(0.1 − 0.06) = −0.04 after the first half cycle → −0.04 + 0.02 = −0.02, where k|x| = 0.2 ≤ F_c: stuck
+    assert x.min() == pytest.approx(-(x0 - 2 * fc / k), abs=2e-4)
+    assert x[-1] == pytest.approx(x0 - 4 * fc / k, abs=2e-4) and np.all(np.diff(x[-1000:]) == 0.0)
+
+
 @pytest.mark.slow
 def test_identify_recovers_injected_damping_and_friction_on_the_twin(tmp_path):
     injected = _file(tmp_path, {j: {"link_damping": b, "coulomb": c} for j, (b, c) in INJECTED.items()},
