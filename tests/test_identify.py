@@ -281,3 +281,31 @@ def test_identify_through_the_services_is_the_in_process_identification(tmp_path
     for name in ("damping", "coulomb", "inertia", "spring"):
         assert fits["services"][name] == fits["inprocess"][name], name
     assert abs(fits["services"]["damping"] - 1.2) <= DAMPING_TOL * 1.2
+
+
+def test_sweep_and_calibrate_take_the_robot_parameters(tmp_path):
+    """`of2 sweep --robot-params`: the trials carry the file and the parameters it fixes are not
+    sampled; `of2 calibrate`'s plan gets the same (its declared text unchanged)."""
+    import tomllib
+
+    from of2tools.commands.sweep import _with_robot
+    from of2tools.studies.calibrate import Plan
+
+    rp_path = _file(tmp_path, {j: {"link_damping": 2.0} for j in ("w0", "w1", "w2")})
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('[sweep]\nname = "t"\ndesign = "random"\nsamples = 2\n'
+                     '[[param]]\nname = "effects.link_damping[wrist]"\nlow = 1.0\nhigh = 5.0\n'
+                     '[[param]]\nname = "omega"\nlow = 1.0\nhigh = 2.0\n')
+    res = runner.invoke(app, ["sweep", str(sweep), "--dry-run", "--json", "--robot-params", str(rp_path),
+                              "--out", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    rows = json.loads(res.stdout)["trials"]
+    assert len(rows) == 2 and all(set(r) == {"key", "sample", "omega"} for r in rows)
+    assert "effects.link_damping[wrist]: not sampled" in " ".join(res.output.split())
+    text = (Path(__file__).resolve().parents[1] / "examples" / "calibrate-pid-total.toml").read_text()
+    d = tomllib.loads(text)
+    d["predict"]["param"].append({"name": "effects.link_damping[wrist]", "low": 0.7, "high": 10.0})
+    plan = _with_robot(Plan.from_dict(d, text), RP.load(rp_path))
+    assert "effects.link_damping[wrist]" not in [p.name for p in plan.predict_params]
+    assert plan.base["robot_params"]["joints"]["w1"] == {"link_damping": 2.0}
+    assert plan.sha256 == Plan.from_dict(tomllib.loads(text), text).sha256
