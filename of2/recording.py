@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 import numpy as np
-from mcap.exceptions import EndOfFile
+from mcap.exceptions import EndOfFile, InvalidMagic
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata
 from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -80,6 +80,16 @@ def decode_metadata(rec: Metadata) -> dict[str, Any]:
         except json.JSONDecodeError:
             out[k] = v
     return out
+
+
+def _first_bytes(path: Path) -> str:
+    """`` (it begins with "…")``: the file's first bytes, when they are printable text."""
+    try:
+        with open(path, "rb") as f:
+            text = f.read(16).decode("utf-8").split("\n")[0].strip()
+    except (OSError, UnicodeDecodeError):
+        return ""
+    return f' (it begins with "{text}")' if text.isprintable() else ""
 
 
 def records(path: str | Path, log_time_window: tuple[int, int] | None = None) -> Iterator[Any]:
@@ -135,6 +145,9 @@ def records(path: str | Path, log_time_window: tuple[int, int] | None = None) ->
             raise RecordingError(f"{path}: the file ends early (no footer); {_RECOVER_HINT}") from None
         except RecordingError:
             raise
+        except InvalidMagic:
+            raise RecordingError(f"{path}: not a readable MCAP file: it does not begin with MCAP's magic bytes"
+                                 f"{_first_bytes(path)}") from None
         except Exception as exc:  # mcap, struct, zstd/lz4 and CRC errors all mean the same here
             if not started:
                 raise RecordingError(f"{path}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None

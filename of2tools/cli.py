@@ -227,6 +227,8 @@ _data.register(app)
 ros_cmd.register(app)  # bridge
 from of2tools.commands import secure as _secure  # noqa: E402  (secure init)
 _secure.register(app)
+from of2tools.commands import helptext  # noqa: E402  (after every command: their help and usage errors)
+helptext.apply(app)
 
 
 def main() -> None:

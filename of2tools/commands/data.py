@@ -171,9 +171,9 @@ def plot_cmd(
     idx = parse_joints(joints)
     target = out or paths[0].with_suffix(".png")
     if target.parent and not target.parent.exists():
-        raise fail(f"the folder of {target} does not exist")
+        raise fail(f"the folder of {target} does not exist", code=2)
     if len(paths) > 12:
-        raise fail(f"{len(paths)} recordings in one figure would be unreadable; plot at most 12 at a time")
+        raise fail(f"{len(paths)} recordings in one figure would be unreadable; plot at most 12 at a time", code=2)
     trials: dict[str, object] = {}
     try:
         for p in paths:

@@ -12,6 +12,7 @@ import typer
 import zenoh
 from rich import box
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from of2 import controllers, recording, vocab, wire
@@ -22,19 +23,25 @@ from of2tools.run import gains_file
 
 console = Console(stderr=True, soft_wrap=True)  # no hard wraps in messages; human output on stderr, so --json stdout stays machine-readable
 
-Mode = Annotated[str, typer.Option("--mode", envvar="OF2_MODE",
+# Help panels (typer's rich_help_panel): a command's own options stay under "Options".
+BUS_PANEL = "Services and bus"
+OUTPUT_PANEL = "Output"
+TWIN_PANEL = "Twin and robot interface"
+ROS_PANEL = "Real robot (ROS 1)"
+
+Mode = Annotated[str, typer.Option("--mode", envvar="OF2_MODE", rich_help_panel=BUS_PANEL,
                                    help="Zenoh mode of this process: peer or client (router only for `of2 router`).")]
 Connect = Annotated[Optional[list[str]], typer.Option(
-    "--connect", "-e", envvar="OF2_CONNECT",
+    "--connect", "-e", envvar="OF2_CONNECT", rich_help_panel=BUS_PANEL,
     help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable). With it, running services are used.")]
 Listen = Annotated[Optional[list[str]], typer.Option(
-    "--listen", "-l", envvar="OF2_LISTEN", help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).")]
+    "--listen", "-l", envvar="OF2_LISTEN", rich_help_panel=BUS_PANEL, help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).")]
 ZConfig = Annotated[Optional[Path], typer.Option(
-    "--config", envvar="OF2_ZENOH_CONFIG", exists=True, dir_okay=False, readable=True,
+    "--config", envvar="OF2_ZENOH_CONFIG", exists=True, dir_okay=False, readable=True, rich_help_panel=BUS_PANEL,
     help="Zenoh JSON5 configuration file (e.g. deploy/secure/client-operator.json5); the flags above apply on top.")]
-Namespace = Annotated[str, typer.Option("--namespace", envvar="OF2_NAMESPACE",
+Namespace = Annotated[str, typer.Option("--namespace", envvar="OF2_NAMESPACE", rich_help_panel=BUS_PANEL,
                                         help="Key-expression prefix shared by every service of one robot.")]
-Json = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of tables.")]
+Json = Annotated[bool, typer.Option("--json", rich_help_panel=OUTPUT_PANEL, help="Print one JSON object on stdout instead of tables.")]
 
 
 RecordingPaths = Annotated[list[Path], typer.Argument(
@@ -139,7 +146,7 @@ def _default(o: Any) -> Any:
 
 def fail(message: str, code: int = 1) -> "typer.Exit":
     """Print an error that says what to do, and return the Exit to raise."""
-    console.print(f"[bold red]error:[/] {message}")
+    console.print(f"[bold red]error:[/] {escape(message)}")  # a message is text: "[NAME]" is not markup
     return typer.Exit(code)
 
 

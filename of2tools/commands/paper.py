@@ -26,7 +26,7 @@ from of2.recording import read_trial
 
 from of2tools.commands.options import RecordingPaths, compact_table, one_recording, recording_files
 from of2tools.commands.options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Json, Mode, Namespace, Spawn,
-                       ZConfig, console, fail, gains_for, print_json, trial_bus_config)
+                       ZConfig, BUS_PANEL, OUTPUT_PANEL, console, fail, gains_for, print_json, trial_bus_config)
 from of2tools.paper import setup
 from of2tools.paper.compare import COLUMNS, Prefetch, compare_files, flag_sentence, fmt
 from of2tools.run.trial import Session
@@ -35,8 +35,9 @@ from of2tools.commands.trial import trial_app
 Recordings = RecordingPaths  # files or folders of them; expand with recording_files()
 
 
-SpawnOpt = Annotated[Spawn, typer.Option(help="auto: use running services if found, else start our own; always; never.")]
-OutDir = Annotated[Path, typer.Option(file_okay=False, help="Folder for the MCAP files (and service logs).")]
+SpawnOpt = Annotated[Spawn, typer.Option(help="auto: use running services if found, else start our own; always; never.",
+                                         rich_help_panel=BUS_PANEL)]
+OutDir = Annotated[Path, typer.Option(file_okay=False, rich_help_panel=OUTPUT_PANEL, help="Folder for the MCAP files (and service logs).")]
 
 
 _cfg = trial_bus_config

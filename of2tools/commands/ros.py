@@ -15,7 +15,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from of2tools.commands.options import DEFAULT_NS, Connect, Listen, Mode, Namespace, Timing, ZConfig, fail
+from of2tools.commands.options import DEFAULT_NS, ROS_PANEL, Connect, Listen, Mode, Namespace, Timing, ZConfig, fail
 
 
 class RobotKind(str, Enum):
@@ -25,15 +25,15 @@ class RobotKind(str, Enum):
 
 
 RosMaster = Annotated[Optional[str], typer.Option(
-    "--ros-master", envvar="OF2_ROS_MASTER",
+    "--ros-master", envvar="OF2_ROS_MASTER", rich_help_panel=ROS_PANEL,
     help="ROS master URI of the robot, e.g. http://baxter.local:11311. Without it, --robot ros starts a private "
          "roscore on 127.0.0.1 and the sim posing as a Baxter.")]
 ConfirmTorque = Annotated[bool, typer.Option(
-    "--confirm-torque",
+    "--confirm-torque", rich_help_panel=ROS_PANEL,
     help="--robot ros: the operator confirms a torque-mode trial (OF²): workspace clear, e-stop in hand. "
          "Without it the bridge refuses torque mode.")]
 DryRun = Annotated[bool, typer.Option(
-    "--dry-run", help="--robot ros: the bridge subscribes and logs what it would send, and sends nothing.")]
+    "--dry-run", rich_help_panel=ROS_PANEL, help="--robot ros: the bridge subscribes and logs what it would send, and sends nothing.")]
 
 
 def check_timing(robot: RobotKind, timing: Timing) -> Timing:

@@ -57,8 +57,8 @@ def sweep_cmd(
     try:
         spec = SweepSpec.load(spec_file)
         jobs = spec.trials()
-    except SweepError as exc:
-        raise fail(str(exc))
+    except SweepError as exc:  # the spec file is the command's input: a usage error
+        raise fail(str(exc), code=2)
     folder = out / spec.name
     if dry_run:
         rows = [{"key": j.key, "sample": j.sample, **{k: v for k, v in j.values.items()}} for j in jobs]
@@ -117,8 +117,8 @@ def calibrate_cmd(
 
     try:
         plan = Plan.load(plan_file)
-    except PlanError as exc:
-        raise fail(str(exc))
+    except PlanError as exc:  # the plan file is the command's input: a usage error
+        raise fail(str(exc), code=2)
     folder = out / plan.name
     with _bar(plan.name) as bar:
         task = bar.add_task(f"calibrate {plan.name}", total=plan.trial_count(), failed=0)

@@ -18,8 +18,8 @@ from of2 import vocab
 from of2.bus import BusConfig
 from of2.errors import OF2Error
 
-from of2tools.commands.options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Interface, Json, Mode, Namespace,
-                       PidVelocity, Spawn, Timing, VelocityGuard, VelocityLimits, ZConfig, compact_table, console, fail, gains_for,
+from of2tools.commands.options import (BUS_PANEL, DEFAULT_NS, OUTPUT_PANEL, ROS_PANEL, TWIN_PANEL, Actuator, Connect,
+                       ControllerName, GainsFile, Interface, Json, Mode, Namespace, PidVelocity, Spawn, Timing, VelocityGuard, VelocityLimits, ZConfig, compact_table, console, fail, gains_for,
                        print_json, range_option, trial_bus_config)
 from of2tools.run.trial import Session, TrialSpec
 from of2tools.commands import ros as ros_cmd  # --robot ros: the Baxter bridge
@@ -58,33 +58,33 @@ def trial_tracking(
     speed: Annotated[float, range_option(vocab.OMEGA, "--speed")] = vocab.OMEGA.default,
     payload: Annotated[float, range_option(vocab.PAYLOAD, "--payload")] = vocab.PAYLOAD.default,
     duration: Annotated[float, range_option(vocab.DURATION, "--duration")] = vocab.DURATION.default,
-    out: Annotated[Path, typer.Option(file_okay=False, help="Folder for the MCAP file (and service logs).")] = Path("runs"),
-    actuator: Annotated[Actuator, typer.Option(help=vocab.ACTUATOR.help)] = vocab.ACTUATOR.default,
-    speed_ratio: Annotated[float, range_option(vocab.SPEED_RATIO, "--speed-ratio")] = vocab.SPEED_RATIO.default,
-    raw: Annotated[bool, typer.Option("--raw", help="PID: raw position mode (4), bypassing the speed-ratio limiter.")] = False,
+    out: Annotated[Path, typer.Option(file_okay=False, rich_help_panel=OUTPUT_PANEL, help="Folder for the MCAP file (and service logs).")] = Path("runs"),
+    actuator: Annotated[Actuator, typer.Option(rich_help_panel=TWIN_PANEL, help=vocab.ACTUATOR.help)] = vocab.ACTUATOR.default,
+    speed_ratio: Annotated[float, range_option(vocab.SPEED_RATIO, "--speed-ratio", rich_help_panel=TWIN_PANEL)] = vocab.SPEED_RATIO.default,
+    raw: Annotated[bool, typer.Option("--raw", rich_help_panel=TWIN_PANEL, help="PID: raw position mode (4), bypassing the speed-ratio limiter.")] = False,
     timing: Annotated[Timing, typer.Option(help=vocab.TIMING.help)] = vocab.TIMING.default,
     seed: Annotated[int, range_option(vocab.SEED, "--seed")] = vocab.SEED.default,
-    encoder_noise: Annotated[float, range_option(vocab.ENCODER_NOISE, "--encoder-noise")] = vocab.ENCODER_NOISE.default,
-    command_timeout: Annotated[float, range_option(vocab.COMMAND_TIMEOUT, "--command-timeout")] = vocab.COMMAND_TIMEOUT.default,
-    velocity_guard: Annotated[VelocityGuard, typer.Option(help=vocab.VELOCITY_GUARD.help)] = vocab.VELOCITY_GUARD.default,
-    interface: Annotated[Interface, typer.Option(help=vocab.INTERFACE.help)] = vocab.INTERFACE.default,
-    state_rate: Annotated[float, range_option(vocab.STATE_RATE, "--state-rate")] = vocab.STATE_RATE.default,
-    pid_velocity: Annotated[PidVelocity, typer.Option(help=vocab.PID_VELOCITY.help)] = vocab.PID_VELOCITY.default,
-    velocity_filter: Annotated[float, range_option(vocab.VELOCITY_FILTER, "--velocity-filter")] = vocab.VELOCITY_FILTER.default,
-    velocity_limits: Annotated[VelocityLimits, typer.Option(help=vocab.VELOCITY_LIMITS.help)] = vocab.VELOCITY_LIMITS.default,
+    encoder_noise: Annotated[float, range_option(vocab.ENCODER_NOISE, "--encoder-noise", rich_help_panel=TWIN_PANEL)] = vocab.ENCODER_NOISE.default,
+    command_timeout: Annotated[float, range_option(vocab.COMMAND_TIMEOUT, "--command-timeout", rich_help_panel=TWIN_PANEL)] = vocab.COMMAND_TIMEOUT.default,
+    velocity_guard: Annotated[VelocityGuard, typer.Option(rich_help_panel=TWIN_PANEL, help=vocab.VELOCITY_GUARD.help)] = vocab.VELOCITY_GUARD.default,
+    interface: Annotated[Interface, typer.Option(rich_help_panel=TWIN_PANEL, help=vocab.INTERFACE.help)] = vocab.INTERFACE.default,
+    state_rate: Annotated[float, range_option(vocab.STATE_RATE, "--state-rate", rich_help_panel=TWIN_PANEL)] = vocab.STATE_RATE.default,
+    pid_velocity: Annotated[PidVelocity, typer.Option(rich_help_panel=TWIN_PANEL, help=vocab.PID_VELOCITY.help)] = vocab.PID_VELOCITY.default,
+    velocity_filter: Annotated[float, range_option(vocab.VELOCITY_FILTER, "--velocity-filter", rich_help_panel=TWIN_PANEL)] = vocab.VELOCITY_FILTER.default,
+    velocity_limits: Annotated[VelocityLimits, typer.Option(rich_help_panel=TWIN_PANEL, help=vocab.VELOCITY_LIMITS.help)] = vocab.VELOCITY_LIMITS.default,
     limiter_feedforward: Annotated[bool, typer.Option(
-        "--limiter-feedforward/--no-limiter-feedforward",
+        "--limiter-feedforward/--no-limiter-feedforward", rich_help_panel=TWIN_PANEL,
         help="PID position mode: the speed-ratio limiter's setpoint rate feeds the derivative (default), "
              "or the derivative acts on the measured velocity only.")] = True,
     gravity_payload: Annotated[bool, typer.Option(
-        "--gravity-payload", help="Put the payload into the robot's own gravity model (Baxter's URDF "
+        "--gravity-payload", rich_help_panel=TWIN_PANEL, help="Put the payload into the robot's own gravity model (Baxter's URDF "
                                   "configuration allows it); default: outside it, as in the paper.")] = False,
     s1_spring: Annotated[bool, typer.Option(
-        "--s1-spring", help="Add Baxter's S1 gravity-assist spring (and the robot's spring model) to the twin.")] = False,
-    wrist_stiffness: Annotated[float, range_option(vocab.WRIST_STIFFNESS, "--wrist-stiffness")] = vocab.WRIST_STIFFNESS.default,
-    spawn: Annotated[Spawn, typer.Option(help=vocab.SPAWN.help)] = vocab.SPAWN.default,
+        "--s1-spring", rich_help_panel=TWIN_PANEL, help="Add Baxter's S1 gravity-assist spring (and the robot's spring model) to the twin.")] = False,
+    wrist_stiffness: Annotated[float, range_option(vocab.WRIST_STIFFNESS, "--wrist-stiffness", rich_help_panel=TWIN_PANEL)] = vocab.WRIST_STIFFNESS.default,
+    spawn: Annotated[Spawn, typer.Option(help=vocab.SPAWN.help, rich_help_panel=BUS_PANEL)] = vocab.SPAWN.default,
     mode: Mode = "peer", connect: Connect = None, config: ZConfig = None, namespace: Namespace = DEFAULT_NS,
-    robot: Annotated[RobotKind, typer.Option(help="sim: the MuJoCo sim over Zenoh; ros: a Baxter over ROS 1 through "
+    robot: Annotated[RobotKind, typer.Option(rich_help_panel=ROS_PANEL, help="sim: the MuJoCo sim over Zenoh; ros: a Baxter over ROS 1 through "
                                                   "the Baxter bridge, always in realtime (docs/real-robot.md).")] = RobotKind.sim,
     ros_master: RosMaster = None, confirm_torque: ConfirmTorque = False, dry_run: DryRun = False,
     json_out: Json = False,
