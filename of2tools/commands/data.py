@@ -33,6 +33,11 @@ class ExportFormat(str, Enum):
     csv = "csv"
 
 
+class YScale(str, Enum):
+    shared = "shared"
+    own = "own"
+
+
 class PlotKind(str, Enum):
     both = "both"
     tracking = "tracking"
@@ -159,12 +164,16 @@ def plot_cmd(
         "--out", "-o", dir_okay=False, help="The PNG to write; default: FILE.png beside the first recording.")] = None,
     kind: Annotated[PlotKind, typer.Option(
         "--kind", help="tracking (q_d against q), torque (controller and total) or both, per joint.")] = PlotKind.both,
+    y_scale: Annotated[YScale, typer.Option(
+        "--y-scale", help="shared: the recordings of a row share its y-axis, so their sizes compare at a glance; "
+                          "own: each plot scaled to its own data.")] = YScale.shared,
     t_start: TStart = None, t_end: TEnd = None,
     json_out: Json = False,
 ) -> None:
     """Tracking and torque of each joint over time for one or more recordings (one column each): a PNG to look at.
 
-    The same drawing as the paper report's Figures 2–5 (of2 paper), from the files alone.
+    The same drawing as the paper report's Figures 2–5 (of2 paper), from the files alone. The columns of a
+    row share its y-axis (--y-scale own scales each plot to itself); legends sit right of the last column.
     """
     from of2tools.report.build import joint_figure  # here: the figure code imports the engine (numba)
     paths = recording_files(files)
@@ -191,7 +200,7 @@ def plot_cmd(
     names = ", ".join(JOINTS[j] for j in idx)
     title = f"{'tracking and torque' if kind is PlotKind.both else kind.value} of {names}"
     try:
-        joint_figure(target, trials, title, joints=idx, kinds=kinds)
+        joint_figure(target, trials, title, joints=idx, kinds=kinds, share_y=y_scale is YScale.shared)
     except OSError as exc:
         raise fail(f"cannot write {target}: {exc.strerror or exc}")
     if json_out:

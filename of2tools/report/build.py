@@ -15,7 +15,7 @@ import os
 import platform
 import time
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -130,18 +130,32 @@ def _fig_joints(path: Path, recs: dict[str, Recording], title: str, torque: bool
                  error_panel=flags or {})
 
 
-def joint_figure(path: Path, trials: dict[str, TrialData], title: str, *, joints: Sequence[int] = FIG_JOINTS,
-                 kinds: Sequence[str] = ("q", "tau"), stride: int = 5,
-                 error_panel: dict[str, list[list[str]]] | None = None) -> Path:
-    """Tracking and/or torque of some joints of one or more recordings, as one PNG.
+def joint_figure(path: Path, trials: dict[str, TrialData], title: str, **kw: Any) -> Path:
+    """:func:`draw_joint_figure` written to ``path`` (a PNG; its folder must exist)."""
+    import matplotlib.pyplot as plt  # Agg where there is no display; a notebook keeps its own backend
+
+    fig = draw_joint_figure(trials, title, **kw)
+    try:
+        fig.savefig(path, dpi=110)
+    finally:
+        plt.close(fig)
+    return Path(path)
+
+
+def draw_joint_figure(trials: dict[str, TrialData], title: str, *, joints: Sequence[int] = FIG_JOINTS,
+                      kinds: Sequence[str] = ("q", "tau"), stride: int = 5,
+                      error_panel: dict[str, list[list[str]]] | None = None, share_y: bool = True) -> Any:
+    """Tracking and/or torque of some joints of one or more recordings: a matplotlib Figure.
 
     One column per recording (its label as the column title), one row per joint and kind:
     ``"q"`` plots desired q_d (dashed) against measured q (rad), ``"tau"`` the total joint
     torque (with the robot's gravity compensation) and the controller's own torque (N·m),
     over simulated time (s). The report's Figures 2–5 and ``of2 plot`` both draw with it.
+    The columns of a row share its y-scale (one look compares recordings), tick labels are
+    plain values (no "+3.05" offset) and each row's legend sits right of the last column,
+    off the data.
 
     Args:
-        path: the PNG to write (its folder must exist).
         trials: label → the recording's arrays (:func:`of2.recording.read_trial`).
         joints: joint indices in the order [s0 … w2]; default s1, e1, w1 as in the paper.
         kinds: which rows to draw for each joint, among ``"q"`` and ``"tau"``.
@@ -149,6 +163,7 @@ def joint_figure(path: Path, trials: dict[str, TrialData], title: str, *, joints
         error_panel: when given, a last row with every joint's tracking error e = q_d − q,
             each line labelled with its share of Σ‖eᵢ‖₂ and, from this map (label → per-joint
             list of words), the flags of that recording's cell.
+        share_y: one y-scale per row across the columns; False gives each plot its own.
     """
     import matplotlib.pyplot as plt  # Agg where there is no display; a notebook keeps its own backend
 
@@ -163,7 +178,7 @@ def joint_figure(path: Path, trials: dict[str, TrialData], title: str, *, joints
     n_rows = len(rows) + (1 if error_panel is not None else 0)
     ncol = len(trials)
     fig, axes = plt.subplots(n_rows, ncol, figsize=(5.5 * ncol, max(3.0, 2.33 * n_rows)), sharex=True,
-                             squeeze=False)
+                             sharey="row" if share_y else False, squeeze=False, layout="constrained")
     letters = "abcdefghijklmnopqrstuvwxyz"
     for col, (label, d) in enumerate(trials.items()):
         s = slice(None, None, max(1, int(stride)))
@@ -177,30 +192,30 @@ def joint_figure(path: Path, trials: dict[str, TrialData], title: str, *, joints
             for j, name in enumerate(JOINT_LABELS):
                 tag = f"{name} {100 * norms[j] / total:.0f} %" + (f" — {'; '.join(words[j])}" if words[j] else "")
                 ax.plot(d.t[s], err[s, j], lw=0.8, label=tag)
-            ax.set_ylabel("error e (rad)")
+            ax.set_ylabel("error e (rad)" if col == 0 or not share_y else "")
             ax.set_xlabel("t (s)")
-            ax.legend(loc="upper right", fontsize=6, title="joint: share of Σ‖eᵢ‖₂", title_fontsize=6)
+            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0, fontsize=6,
+                      title="joint: share of Σ‖eᵢ‖₂", title_fontsize=6)
         for row, (j, kind) in enumerate(rows):
             ax = axes[row][col]
             if kind == "tau":
                 ax.plot(d.t[s], d.effort[s, j], lw=1.0, label="total joint torque (with gravity comp.)")
                 ax.plot(d.t[s], d.commanded_effort[s, j], lw=1.0, label="controller torque")
-                ax.set_ylabel(f"{JOINT_LABELS[j]} (N·m)")
+                ax.set_ylabel(f"{JOINT_LABELS[j]} (N·m)" if col == 0 or not share_y else "")
             else:
                 ax.plot(d.t[s], d.q_d[s, j], "k--", lw=1.0, label="desired q_d")
                 ax.plot(d.t[s], d.q[s, j], lw=1.2, label="measured q")
-                ax.set_ylabel(f"{JOINT_LABELS[j]} (rad)")
+                ax.set_ylabel(f"{JOINT_LABELS[j]} (rad)" if col == 0 or not share_y else "")
             if row == 0:
                 ax.set_title(f"({letters[col % 26]}) {label}")
             if row == len(rows) - 1 and error_panel is None:
                 ax.set_xlabel("t (s)")
-        for row in range(min(len(kinds), len(rows))):  # one legend per kind of row
-            axes[row][col].legend(loc="upper right", fontsize=8)
+    for row in range(min(len(kinds), len(rows))):  # one legend per kind of row, right of the last column
+        axes[row][-1].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0, fontsize=8)
+    for ax in axes.flat:
+        ax.yaxis.get_major_formatter().set_useOffset(False)  # e0 at 3.05 ± 0.001 reads as 3.050, not "+3.05"
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return fig
 
 
 def _fig_disturbance(path: Path, recs: dict[str, tuple[Recording, dict]]) -> None:
