@@ -108,7 +108,8 @@ def router(
 def up(
     listen: Annotated[str, typer.Option("--listen", "-l", help="Where the local router listens.")] = DEFAULT_ROUTER_ENDPOINT,
     namespace: Namespace = DEFAULT_NS,
-    out: Annotated[Path, typer.Option("--out", file_okay=False, help="Folder for recordings.")] = Path("runs"),
+    out: Annotated[Path, typer.Option("--out", file_okay=False, help=(
+        "The recorder's folder. A trial run with another --out finds its file moved there."))] = Path("runs"),
     config: ZConfig = None,
 ) -> None:
     """Run a local Zenoh router and the three services in the foreground until Ctrl-C.

@@ -10,9 +10,10 @@ from pathlib import Path
 from typing import Annotated, Any, Optional
 
 import typer
-from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
 from of2tools.commands.options import Json, console, fail, print_json
 
 
@@ -167,8 +168,8 @@ def bench_cmd(
     except ValueError as exc:
         raise typer.BadParameter(str(exc))
     tasks: dict[str, TaskID] = {}
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f} %"),
-                  TimeElapsedColumn(), console=console, transient=True) as prog:
+    with make_progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f} %"),
+                       TimeElapsedColumn()) as prog:
         def progress(stage: str, fraction: float) -> None:
             if stage not in tasks:
                 for tid in tasks.values():

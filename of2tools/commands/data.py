@@ -24,6 +24,7 @@ from of2.errors import OF2Error
 from of2.recording import METADATA_TRIAL
 from of2.robot import JOINTS
 
+from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
 from of2tools.commands.options import Json, RecordingPaths, console, fail, print_json, recording_files
 from of2tools.paper.analyze import controller_key, controller_label
 
@@ -49,8 +50,8 @@ TEnd = Annotated[Optional[float], typer.Option("--t-end", help="Only steps up to
 
 
 def _files_progress() -> Progress:
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=console, transient=True)
+    return make_progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TimeRemainingColumn(), unit=" files")
 
 
 def _trial(path: Path, t_start: float | None, t_end: float | None) -> api.Trial:
@@ -184,25 +185,30 @@ def plot_cmd(
     if len(paths) > 12:
         raise fail(f"{len(paths)} recordings in one figure would be unreadable; plot at most 12 at a time", code=2)
     trials: dict[str, object] = {}
-    try:
-        for p in paths:
-            tr = _trial(p, t_start, t_end)
-            label = controller_label(controller_key(tr.spec)) if tr.spec.get("controller") else p.stem
-            if label in trials:  # two recordings of one controller: tell them apart by file
-                label = f"{label} ({p.stem})"
-            k = 2
-            while label in trials:
-                label, k = f"{label} #{k}", k + 1
-            trials[label] = tr.data
-    except OF2Error as exc:
-        raise fail(str(exc))
     kinds = {"both": ("q", "tau"), "tracking": ("q",), "torque": ("tau",)}[kind.value]
     names = ", ".join(JOINTS[j] for j in idx)
     title = f"{'tracking and torque' if kind is PlotKind.both else kind.value} of {names}"
-    try:
-        joint_figure(target, trials, title, joints=idx, kinds=kinds, share_y=y_scale is YScale.shared)
-    except OSError as exc:
-        raise fail(f"cannot write {target}: {exc.strerror or exc}")
+    with _files_progress() as prog:
+        task = prog.add_task("plot: reading", total=len(paths) + 1)  # the files, then the drawing
+        try:
+            for p in paths:
+                tr = _trial(p, t_start, t_end)
+                label = controller_label(controller_key(tr.spec)) if tr.spec.get("controller") else p.stem
+                if label in trials:  # two recordings of one controller: tell them apart by file
+                    label = f"{label} ({p.stem})"
+                k = 2
+                while label in trials:
+                    label, k = f"{label} #{k}", k + 1
+                trials[label] = tr.data
+                prog.advance(task)
+        except OF2Error as exc:
+            raise fail(str(exc))
+        prog.update(task, description="plot: drawing")
+        try:
+            joint_figure(target, trials, title, joints=idx, kinds=kinds, share_y=y_scale is YScale.shared)
+        except OSError as exc:
+            raise fail(f"cannot write {target}: {exc.strerror or exc}")
+        prog.advance(task)
     if json_out:
         print_json({"path": str(target), "recordings": [str(p) for p in paths], "joints": [JOINTS[j] for j in idx],
                     "kind": kind.value})

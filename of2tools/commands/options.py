@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
@@ -13,6 +14,7 @@ import zenoh
 from rich import box
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import Progress, ProgressColumn, TaskID
 from rich.table import Table
 
 from of2 import controllers, recording, vocab, wire
@@ -84,6 +86,69 @@ def recording_files(paths: list[Path]) -> list[Path]:
         return recording.find_recordings(paths)
     except RecordingError as exc:
         raise typer.BadParameter(str(exc)) from None
+
+
+OUT_HELP = ("Folder the MCAP file ends up in (created if needed). Beside running services (`of2 up`, --connect) "
+            "their recorder writes into its own folder and the file is moved here; a recorder in a container "
+            "needs this folder bind-mounted as its own (docker-compose.yml). Service logs go here too when "
+            "the command starts its own services.")
+
+
+# Off a terminal (a CI log, a notebook's pipe) rich draws no bar: a plain line this often instead.
+PLAIN_PROGRESS_EVERY_S = 5.0
+
+
+def progress(*columns: str | ProgressColumn, transient: bool = True, unit: str = "") -> Progress:
+    """The progress display of a command: rich's bar on a terminal; elsewhere
+    :class:`PlainProgress`'s lines (``unit`` follows the counts there, e.g. " s sim")."""
+    if console.is_terminal:
+        return Progress(*columns, console=console, transient=transient)
+    return PlainProgress(unit=unit)
+
+
+class PlainProgress(Progress):
+    """rich's Progress without a live display: a plain line per task on stderr when it is
+    added, every :data:`PLAIN_PROGRESS_EVERY_S` as it advances, and once when it finishes."""
+
+    def __init__(self, unit: str = ""):
+        super().__init__(console=console, disable=True)
+        self.unit = unit
+        self._said: dict[TaskID, tuple[float, bool]] = {}  # task → (when last said, said finished)
+
+    def add_task(self, description: str, *args: Any, **kwargs: Any) -> TaskID:
+        task_id = super().add_task(description, *args, **kwargs)
+        self._say(task_id, force=True)
+        return task_id
+
+    def update(self, task_id: TaskID, *args: Any, **kwargs: Any) -> None:
+        super().update(task_id, *args, **kwargs)
+        self._say(task_id)
+
+    def advance(self, task_id: TaskID, advance: float = 1) -> None:
+        super().advance(task_id, advance)
+        self._say(task_id)
+
+    def _say(self, task_id: TaskID, force: bool = False) -> None:
+        task = next((t for t in self.tasks if t.id == task_id), None)
+        if task is None:
+            return
+        now = time.monotonic()
+        finished = task.total is not None and task.completed >= task.total
+        last, said_finished = self._said.get(task_id, (None, False))
+        due = last is None or now - last >= PLAIN_PROGRESS_EVERY_S or (finished and not said_finished)
+        if not (force or due) or (said_finished and not force):
+            return
+        self._said[task_id] = (now, finished)
+        count = (f"{task.completed:g}/{task.total:g}{self.unit} ({100 * task.completed / task.total:.0f} %)"
+                 if task.total else f"{task.completed:g}{self.unit}")
+        extra = "".join(f", {v}" for v in task.fields.values() if v not in (None, ""))
+        console.print(f"{task.description}: {count}{extra}, {task.elapsed or 0.0:.0f} s elapsed",
+                      markup=False, highlight=False)
+
+
+def announce(text: str) -> None:
+    """A line of plain text on stderr (what a command is about to use or do)."""
+    console.print(text, markup=False, highlight=False)
 
 
 def compact_table(title: str, **kw: Any) -> Table:

@@ -14,19 +14,20 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from of2 import robot
 from of2.errors import OF2Error, RecordingError
 from of2.recording import read_trial
 
+from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
 from of2tools.commands.options import RecordingPaths, compact_table, one_recording, recording_files
 from of2tools.commands.options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Json, Mode, Namespace, Spawn,
-                       ZConfig, BUS_PANEL, OUTPUT_PANEL, console, fail, gains_for, print_json, trial_bus_config)
+                       ZConfig, BUS_PANEL, OUT_HELP, OUTPUT_PANEL, announce, console, fail, gains_for, print_json, trial_bus_config)
 from of2tools.paper import setup
 from of2tools.paper.compare import COLUMNS, Prefetch, compare_files, flag_sentence, fmt
 from of2tools.run.trial import Session
@@ -37,7 +38,7 @@ Recordings = RecordingPaths  # files or folders of them; expand with recording_f
 
 SpawnOpt = Annotated[Spawn, typer.Option(help="auto: use running services if found, else start our own; always; never.",
                                          rich_help_panel=BUS_PANEL)]
-OutDir = Annotated[Path, typer.Option(file_okay=False, rich_help_panel=OUTPUT_PANEL, help="Folder for the MCAP files (and service logs).")]
+OutDir = Annotated[Path, typer.Option(file_okay=False, rich_help_panel=OUTPUT_PANEL, help=OUT_HELP)]
 
 
 _cfg = trial_bus_config
@@ -47,8 +48,8 @@ class _Bar:
     """A rich progress bar: one line for the trials done, one for the trial under way."""
 
     def __init__(self, total: int, title: str = "trials"):
-        self.prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
-                             TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False)
+        self.prog = make_progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
+                             TimeElapsedColumn(), TimeRemainingColumn(), transient=False)
         self.n, self.done_n = total, 0
         self.total = self.prog.add_task(title, total=total, info=f"0/{total} trials")
         self.current = None
@@ -84,7 +85,7 @@ def _run_specs(specs: list, cfg, out: Path, spawn: str) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths, problems = [], []
     try:
-        with Session(cfg, out, spawn=spawn) as session, _Bar(len(specs)) as bar:
+        with Session(cfg, out, spawn=spawn, announce=announce) as session, _Bar(len(specs)) as bar:
             for spec in specs:
                 bar.start(spec.name(), spec.duration)
                 res = session.run(spec, progress=bar.advance)
@@ -156,10 +157,12 @@ def teach_cmd(
     folder = out.parent if str(out.parent) else Path(".")
     folder.mkdir(parents=True, exist_ok=True)
     try:
-        with Session(_cfg(mode, connect, config, namespace), folder, spawn=spawn.value) as session, _Bar(1, "demonstration") as bar:
+        with Session(_cfg(mode, connect, config, namespace), folder, spawn=spawn.value, announce=announce) as session, \
+                _Bar(1, "demonstration") as bar:
             bar.start(spec.label, spec.duration)
             res = run_teach(spec, session.bus, record_name=out.name, out_dir=folder, progress=bar.advance,
                             service_check=session.check_local, overwrite=overwrite)
+            res = dataclasses.replace(res, path=session.deliver(res.path, overwrite=overwrite))
             bar.done(spec.label, res.path, res.problems)
     except OF2Error as exc:
         raise fail(str(exc))
@@ -278,20 +281,30 @@ def gains_check_cmd(
     from of2tools.paper.teach import load_demo
     checks = []
     files = recording_files(files) if files else files
+    n_checks = (len(files) if files else len(setup.TABLE_I_CONDITIONS) + 1) + (demo is not None)
     try:
-        if files:
-            for f in files:
-                checks.append(gains.check_recording(f.name, read_trial(f).trial))
-        else:
-            for (w, m) in setup.TABLE_I_CONDITIONS:
-                traj = {"kind": "elbow_sine", "q0": list(robot.PAPER_Q0), "amplitude": math.pi / 6, "omega": w, "joint": 3}
-                checks.append(gains.check(f"tracking ω={w:g}, {m:g} kg", traj, duration, m))
-            plan = setup.Plan("cli")
-            dspec = setup.disturbance_spec("of2", plan)
-            checks.append(gains.check("disturbance (s0 → −π/6)", dspec.trajectory, dspec.duration))
-        if demo is not None:
-            d = load_demo(demo)
-            checks.append(gains.check(f"replay of {demo.name}", d.trajectory_spec(), d.duration))
+        with make_progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                           TimeElapsedColumn(), unit=" trajectories") as prog:
+            task = prog.add_task("gains check", total=n_checks)
+
+            def add(check: Any) -> None:
+                checks.append(check)
+                prog.advance(task)
+
+            if files:
+                for f in files:
+                    add(gains.check_recording(f.name, read_trial(f).trial))
+            else:
+                for (w, m) in setup.TABLE_I_CONDITIONS:
+                    traj = {"kind": "elbow_sine", "q0": list(robot.PAPER_Q0), "amplitude": math.pi / 6, "omega": w,
+                            "joint": 3}
+                    add(gains.check(f"tracking ω={w:g}, {m:g} kg", traj, duration, m))
+                plan = setup.Plan("cli")
+                dspec = setup.disturbance_spec("of2", plan)
+                add(gains.check("disturbance (s0 → −π/6)", dspec.trajectory, dspec.duration))
+            if demo is not None:
+                d = load_demo(demo)
+                add(gains.check(f"replay of {demo.name}", d.trajectory_spec(), d.duration))
     except (OF2Error, ValueError) as exc:
         raise fail(str(exc))
     if json_out:
@@ -367,7 +380,7 @@ def paper_cmd(
     wall0 = time.monotonic()
     try:
         with Prefetch() as prefetch:
-            with Session(_cfg(mode, connect, config, namespace), rec_dir, spawn=spawn.value) as session, \
+            with Session(_cfg(mode, connect, config, namespace), rec_dir, spawn=spawn.value, announce=announce) as session, \
                     _Bar(planned_trials(plan, extra), f"of2 paper ({plan.name})") as bar:
                 run = run_all(session, plan, bar, prefetch, controllers=extra, gains=extra_gains)
             if extra:

@@ -24,7 +24,8 @@ from of2 import wire
 from of2.recording import read_trial
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import OF2Error
-from of2tools.commands.options import (Connect, Json, Listen, Spawn, Mode, ZConfig, bus_config, connected_mode, console, fail,
+from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
+from of2tools.commands.options import (OUT_HELP, announce, Connect, Json, Listen, Spawn, Mode, ZConfig, bus_config, connected_mode, console, fail,
                        one_recording, print_json, trial_bus_config)
 from of2 import analysis
 from of2tools.run.trial import Session, TrialSpec
@@ -47,9 +48,9 @@ def _client_config(mode: str, connect: list[str] | None, listen: list[str] | Non
 
 
 def _sim_progress() -> Progress:
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+    return make_progress(TextColumn("[bold]{task.description}"), BarColumn(),
                     TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=console, transient=True)
+                    TimeRemainingColumn(), unit=" s sim")
 
 
 def _stop_on_signals(stop: threading.Event) -> None:
@@ -152,7 +153,7 @@ def replay_cmd(
 
 def rerun_cmd(
     recording: Recording,
-    out: Annotated[Path, typer.Option(file_okay=False, help="Folder for the new recording (and service logs).")] = Path("runs"),
+    out: Annotated[Path, typer.Option(file_okay=False, help=OUT_HELP)] = Path("runs"),
     spawn: Annotated[Spawn, typer.Option(help="auto: use running services if found, else start our own; always; never.")] = Spawn.auto,
     mode: Mode = "peer", connect: Connect = None, config: ZConfig = None,
     namespace: Annotated[str, typer.Option("--namespace", envvar="OF2_NAMESPACE",
@@ -180,7 +181,7 @@ def rerun_cmd(
         old = analysis.tracking_metrics(read_trial(recording))
         out.mkdir(parents=True, exist_ok=True)
         cfg = trial_bus_config(mode, connect, config, namespace)
-        with Session(cfg, out, spawn=spawn.value) as session, _sim_progress() as prog:
+        with Session(cfg, out, spawn=spawn.value, announce=announce) as session, _sim_progress() as prog:
             task = prog.add_task(f"rerun {spec.name()}", total=spec.duration)
             new = session.run(spec, progress=lambda t, d: prog.update(task, completed=t))
     except OF2Error as exc:

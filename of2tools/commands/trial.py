@@ -11,16 +11,20 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from of2 import metrics as of2_metrics
 from of2 import vocab
+from of2.robot import JOINTS
 from of2.bus import BusConfig
 from of2.errors import OF2Error
 
+from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
 from of2tools.commands.options import (BUS_PANEL, DEFAULT_NS, OUTPUT_PANEL, ROS_PANEL, TWIN_PANEL, Actuator, Connect,
                        ControllerName, GainsFile, Interface, Json, Mode, Namespace, PidVelocity, Spawn, Timing, VelocityGuard, VelocityLimits, ZConfig, compact_table, console, fail, gains_for,
-                       print_json, range_option, trial_bus_config)
+                       OUT_HELP, announce, print_json, range_option, trial_bus_config)
 from of2tools.run.trial import Session, TrialSpec
 from of2tools.commands import ros as ros_cmd  # --robot ros: the Baxter bridge
 from of2tools.commands.ros import ConfirmTorque, DryRun, RobotKind, RosMaster
@@ -29,8 +33,8 @@ trial_app = typer.Typer(help="Run a trial through the services and record it to 
 
 
 def _progress() -> Progress:
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.0f} s sim"),
-                    TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=True)
+    return make_progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.0f} s sim"),
+                    TimeElapsedColumn(), TimeRemainingColumn(), unit=" s sim")
 
 
 def metrics_table(results: list) -> Table:
@@ -51,6 +55,36 @@ def metrics_table(results: list) -> Table:
     return t
 
 
+# Limit cycles are worth a line under the table when the joints in them carry this share of Eq. (33):
+# the PID's 0.2 mrad ringing of e0 is flagged by the diagnostics but carries under 1 %.
+NOTE_CYCLE_SHARE = 0.25
+
+
+def diagnosis(metrics: dict, spec: TrialSpec) -> str | None:
+    """One line on what dominates a trial's Eq. (33), from its diagnostics
+    (of2.metrics.joint_diagnostics): the joints whose torque is saturated, and the joints in
+    a limit cycle with the share of Eq. (33) they carry; None when neither matters. For OF²
+    with the paper's gains it says that this is the expected behaviour of the twin."""
+    d = metrics.get("diagnostics")
+    if not d:
+        return None
+    sat = [(JOINTS[j], f) for j, f in enumerate(d["saturation"]) if f >= of2_metrics.SATURATION_DOMINANT_FRACTION]
+    cyc = d["totals"].get("limit_cycle_joints", [])
+    share = d["totals"].get("limit_cycle_error_norm_share", 0.0)
+    parts = []
+    if sat:
+        parts.append("torque saturated in " + ", ".join(f"{n} {100 * f:.0f} %" for n, f in sat) + " of the steps")
+    if cyc and share >= NOTE_CYCLE_SHARE:
+        parts.append("a limit cycle in " + ", ".join(
+            f"{JOINTS[j]} ({d['limit_cycle'][j]['error']['freq_hz']:.0f} Hz)" for j in cyc)
+            + f" carries {100 * share:.0f} % of Eq. (33)")
+    if not parts:
+        return None
+    why = (" With the paper's gains this is what the twin does (README, \"Your first trial\")."
+           if spec.controller == "of2" and not spec.gains else "")
+    return f"{spec.controller}: " + "; ".join(parts) + "." + why + " `--json` has every joint's diagnostics."
+
+
 @trial_app.command("tracking")
 def trial_tracking(
     controller: ControllerName = vocab.CONTROLLER.default,
@@ -58,7 +92,7 @@ def trial_tracking(
     speed: Annotated[float, range_option(vocab.OMEGA, "--speed")] = vocab.OMEGA.default,
     payload: Annotated[float, range_option(vocab.PAYLOAD, "--payload")] = vocab.PAYLOAD.default,
     duration: Annotated[float, range_option(vocab.DURATION, "--duration")] = vocab.DURATION.default,
-    out: Annotated[Path, typer.Option(file_okay=False, rich_help_panel=OUTPUT_PANEL, help="Folder for the MCAP file (and service logs).")] = Path("runs"),
+    out: Annotated[Path, typer.Option(file_okay=False, rich_help_panel=OUTPUT_PANEL, help=OUT_HELP)] = Path("runs"),
     actuator: Annotated[Actuator, typer.Option(rich_help_panel=TWIN_PANEL, help=vocab.ACTUATOR.help)] = vocab.ACTUATOR.default,
     speed_ratio: Annotated[float, range_option(vocab.SPEED_RATIO, "--speed-ratio", rich_help_panel=TWIN_PANEL)] = vocab.SPEED_RATIO.default,
     raw: Annotated[bool, typer.Option("--raw", rich_help_panel=TWIN_PANEL, help="PID: raw position mode (4), bypassing the speed-ratio limiter.")] = False,
@@ -136,7 +170,7 @@ def run_cli_trials(specs: list, cfg: BusConfig, out: Path, spawn: str, json_out:
         raise fail(f"cannot create the output folder {out}: {exc.strerror or exc}")
     results = []
     try:
-        with Session(cfg, out, spawn=spawn, **session_kw) as session, _progress() as prog:
+        with Session(cfg, out, spawn=spawn, announce=announce, **session_kw) as session, _progress() as prog:
             for spec in specs:
                 task = prog.add_task(spec.name(), total=spec.duration)
                 results.append(session.run(spec, progress=lambda t, d, task=task: prog.update(task, completed=t)))
@@ -147,6 +181,10 @@ def run_cli_trials(specs: list, cfg: BusConfig, out: Path, spawn: str, json_out:
         print_json(results[0].as_dict() if len(results) == 1 else [r.as_dict() for r in results])
     else:
         console.print(metrics_table(results))
+        for r in results:
+            note = diagnosis(r.metrics, r.spec)
+            if note:
+                console.print(f"[yellow]note:[/] {escape(note)}")
         for r in results:
             console.print(f"recording: [bold]{r.path}[/]")
     return results

@@ -12,6 +12,7 @@ import dataclasses
 import math
 import platform
 import queue
+import shutil
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -690,18 +691,35 @@ def _follow_sim(bus: Bus, duration: float, progress, service_check, rearm, watch
         time.sleep(0.1)
 
 
+# How long a trial waits for running services (a router at the default endpoint, or
+# --connect) to show their liveliness tokens: on a loaded machine a token query can take
+# seconds to be answered (a 1 s probe missed there), and a missing service must still be
+# named within seconds.
+RUNNING_WAIT_S = 8.0
+
+
 class Session:
     """The services a CLI command works with: running ones, or its own.
 
-    With ``connect`` endpoints given, or a router answering at the default
-    endpoint, the running services are used; otherwise (``spawn`` allowed)
-    LocalServices starts them for the duration of the ``with`` block.
+    Which, decided by a condition, never by a timing race: with ``connect`` endpoints or a
+    Zenoh config file given, the services there; else, when a router answers at the default
+    endpoint (`of2 up`, docker compose), that router's; else (``spawn`` allowed)
+    LocalServices starts them for the duration of the ``with`` block. Running services are
+    waited for (:data:`RUNNING_WAIT_S`) and the ones missing are named; ``spawn="always"``
+    starts our own whatever runs, ``"never"`` refuses to.
+
+    ``announce(text)`` gets one line saying which services the session uses, as soon as
+    that is decided (before our own services' slow start). Recordings end up in
+    ``out_dir``: a running recorder writes into its own folder, and :meth:`deliver` moves
+    each file from there into ``out_dir`` when this machine sees it.
     """
 
     def __init__(self, bus_config: BusConfig, out_dir: Path, *, spawn: str = "auto", quiet: bool = False,
                  local_factory: Callable[[str, Path], LocalServices] | None = None,
-                 start_extra: Callable[[TrialSpec], dict] | None = None):
+                 start_extra: Callable[[TrialSpec], dict] | None = None,
+                 announce: Callable[[str], None] | None = None, router: str = DEFAULT_ROUTER_ENDPOINT):
         vocab.SPAWN.check(spawn)
+        self.router = router  # where `of2 up` and docker compose put their router
         self.bus_config = bus_config
         self.out_dir = Path(out_dir)
         self.spawn = spawn
@@ -710,29 +728,39 @@ class Session:
         # each trial adds to the robot's start request.
         self.local_factory = local_factory or (lambda ns, out: LocalServices(ns, out))
         self.start_extra = start_extra
+        self.announce = announce or (lambda text: None)
         self.bus: Bus | None = None
         self._stack = ExitStack()
 
-    def _use_running(self) -> BusConfig | None:
+    def _running(self) -> tuple[BusConfig, str] | None:
+        """The running services' bus and where they are, or None to start our own."""
         cfg = self.bus_config
         if self.spawn == "always":
             return None
         if cfg.connect or cfg.config_file:
-            return cfg
-        if endpoint_reachable(DEFAULT_ROUTER_ENDPOINT):
-            probe = cfg.with_(mode="client", connect=(DEFAULT_ROUTER_ENDPOINT,))
-            with Bus(probe) as b:
-                if set(wire.SERVICES) <= b.alive(timeout=1.0):
-                    return probe
+            where = ", ".join(cfg.connect) if cfg.connect else f"the endpoints of {cfg.config_file}"
+            return cfg, f"the running services at {where}"
+        if endpoint_reachable(self.router):
+            return (cfg.with_(mode="client", connect=(self.router,)),
+                    f"the running services (`of2 up` or docker compose) at the router {self.router}")
         if self.spawn == "never":
-            return cfg
+            raise ServiceUnavailable(
+                f"service(s) not running on namespace {cfg.namespace!r}: {', '.join(wire.SERVICES)} (no router "
+                f"answers at {self.router}, and --spawn never forbids starting them); start them "
+                "(`of2 up`), pass --connect ENDPOINT, or use --spawn auto")
         return None
 
     def __enter__(self) -> "Session":
-        cfg = self._use_running()
-        if cfg is None:
-            self.local = self._stack.enter_context(self.local_factory(self.bus_config.namespace, self.out_dir))
+        ns = self.bus_config.namespace
+        running = self._running()
+        if running is None:
+            self.announce(f"services: this trial's own sim, controller and recorder on loopback "
+                          f"(namespace {ns!r}), started now and stopped afterwards")
+            self.local = self._stack.enter_context(self.local_factory(ns, self.out_dir))
             cfg = self.local.bus
+        else:
+            cfg, where = running
+            self.announce(f"services: {where}, namespace {ns!r}")
         self.bus = self._stack.enter_context(Bus(cfg))
         if self.local is not None:
             missing = self.bus.wait_alive(wire.SERVICES, timeout=LOCAL_START_TIMEOUT_S)
@@ -740,6 +768,15 @@ class Session:
                 tails = "\n".join(f"--- {m}.log ---\n{self.local.log_tail(m)}" for m in sorted(missing))
                 self._stack.close()
                 raise ServiceUnavailable(f"local service(s) did not come up: {', '.join(sorted(missing))}\n{tails}")
+        else:
+            missing = self.bus.wait_alive(wire.SERVICES, timeout=RUNNING_WAIT_S)
+            if missing:
+                self._stack.close()
+                raise ServiceUnavailable(
+                    f"service(s) not running on namespace {ns!r}: {', '.join(sorted(missing))}; waited "
+                    f"{RUNNING_WAIT_S:g} s for their liveliness tokens at {where}. Start them (`of2 up`, "
+                    "`of2 serve NAME`, docker compose up), check --namespace, or pass --spawn always to start "
+                    "this trial's own.")
         return self
 
     def check_local(self) -> None:
@@ -749,10 +786,36 @@ class Session:
                 raise ServiceUnavailable("service process(es) exited: " +
                                          ", ".join(f"{n} (code {c})" for n, c in dead.items()))
 
+    def deliver(self, path: Path, *, overwrite: bool = False) -> Path:
+        """Move a finished recording into ``out_dir`` (the folder the command was asked to
+        write to) when a running recorder wrote it elsewhere; its path there.
+
+        A recorder in a container writes to its own folder; when that folder is mounted here
+        as ``out_dir`` the file is there already. A file of that name in ``out_dir`` is
+        replaced only with ``overwrite``; else the recording stays where the recorder wrote
+        it, and that is said.
+
+        Raises:
+            TrialFailed: the file could not be moved (its path says where it is).
+        """
+        path = Path(path)
+        target = self.out_dir / path.name
+        if path.resolve().parent == self.out_dir.resolve():
+            return path
+        if target.exists() and not overwrite:
+            raise TrialFailed(f"{target} exists already; the recording stays where the recorder wrote it: {path}")
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            return Path(shutil.move(str(path), str(target)))
+        except OSError as exc:
+            raise TrialFailed(f"cannot move the recording {path} into {self.out_dir}: {exc.strerror or exc}; "
+                              "it stays where the recorder wrote it") from None
+
     def run(self, spec: TrialSpec, **kw) -> TrialResult:
         if self.start_extra is not None:
             kw.setdefault("start_extra", self.start_extra(spec))
-        return run_trial(spec, self.bus, out_dir=self.out_dir, service_check=self.check_local, **kw)
+        res = run_trial(spec, self.bus, out_dir=self.out_dir, service_check=self.check_local, **kw)
+        return dataclasses.replace(res, path=self.deliver(res.path))
 
     def __exit__(self, *exc: object) -> None:
         self._stack.close()
