@@ -96,6 +96,11 @@ def test_a_bad_spec_file_is_a_usage_error(tmp_path, command):
     assert "bad.toml" in res.output
 
 
+def test_an_unknown_controller_name_is_a_usage_error():
+    res = runner.invoke(app, ["controllers", "nosuch"])
+    assert res.exit_code == 2 and "no controller named 'nosuch'" in res.output, res.output
+
+
 def test_plot_usage_errors_exit_2(tmp_path):
     rec = tmp_path / "x.mcap"
     rec.write_bytes(b"")

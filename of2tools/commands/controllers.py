@@ -34,8 +34,8 @@ def controllers_cmd(
     """
     try:
         infos = [controllers.describe(name)] if name else controllers.available()
-    except controllers.UnknownController as exc:
-        raise fail(str(exc))
+    except controllers.UnknownController as exc:  # a name on the command line: a usage error
+        raise fail(str(exc), code=2)
     if json_out:
         print_json([i.as_dict() for i in infos])
         return

@@ -129,8 +129,9 @@ def trial_tracking(
     the fraction of steps each joint's torque is saturated, each joint's limit cycle (dominant spectral
     peak above a few Hz: frequency, amplitude, share of the error energy), totals without the wrists.
 
-    Uses running services if there are any (--connect, or a router at tcp/127.0.0.1:7447);
-    otherwise starts sim, controller and recorder as separate processes on loopback and stops them after.
+    With --connect, or a router answering at tcp/127.0.0.1:7447 (`of2 up`, docker compose), it uses those
+    services (waiting a few seconds for them and naming any that is missing); otherwise it starts sim,
+    controller and recorder as separate processes on loopback and stops them after. Its first line says which.
     With --robot ros the trial goes through the Baxter bridge to the robot at --ros-master or, without it,
     to a private roscore and the sim posing as a Baxter on ROS.
     """
