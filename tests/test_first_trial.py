@@ -59,9 +59,10 @@ def test_no_diagnosis_line_when_nothing_dominates(first_trials):
 
 
 def test_a_first_trial_talks_from_its_first_second(tmp_path):
-    """stderr a pipe (not a terminal): the first line comes as soon as the CLI is up, says
-    that the trial starts its own services, plain progress lines follow, the note under the
-    table names what dominates Eq. (33)."""
+    """stderr a pipe (not a terminal): the first line says what the trial is (printed before
+    anything slow), the second that it starts its own services (before they are started:
+    test_running_services checks that order), plain progress lines follow, the note under the table names what dominates
+    Eq. (33). How long the first line took is printed, not asserted (no timed assertions)."""
     env_cmd = [sys.executable, "-m", "of2tools.cli"]
     t0 = time.monotonic()
     subprocess.run([*env_cmd, "--version"], capture_output=True, check=True, cwd=ROOT)
@@ -83,8 +84,10 @@ def test_a_first_trial_talks_from_its_first_second(tmp_path):
     text = "\n".join(ln for _, ln in lines)
     assert proc.returncode == 0, text
     first_at, first = lines[0]
-    assert first.startswith("services: this trial's own sim, controller and recorder on loopback"), text
-    assert first_at < cli_up_s + 1.0, (first_at, cli_up_s, text)
+    assert first.startswith("trial tracking: of2, 1 s of simulated time"), text
+    assert lines[1][1].startswith("services: this trial's own sim, controller and recorder on loopback"), text
+    print(f"\nFIGURE first line after {first_at:.2f} s; `of2 --version` alone took {cli_up_s:.2f} s; "
+          f"the table after {lines[-1][0]:.1f} s")
     progress = [ln for _, ln in lines if " s sim (" in ln]
     assert progress and progress[-1].endswith("s elapsed") and "1/1 s sim (100 %)" in progress[-1], text
     assert any(ln.startswith("note: of2: torque saturated in w0") for _, ln in lines), text

@@ -14,6 +14,7 @@ import pytest
 from of2 import recording, wire
 from of2.bus import Bus, BusConfig
 from of2.errors import ServiceUnavailable
+from of2tools.deploy.local import LocalServices
 from of2tools.run.trial import RUNNING_WAIT_S, Session, TrialSpec
 
 from .kit import ClientServices, RouterProcess, free_tcp_port, service_stack, unique_ns
@@ -66,16 +67,24 @@ def test_a_router_without_all_services_is_named_not_bypassed(tmp_path):
     text = str(err.value)
     assert "not running" in text and "controller" in text and router.endpoint in text, text
     assert "sim" not in text.split("not running")[1].split(";")[0], text  # only the missing one is named
-    assert took >= RUNNING_WAIT_S - 0.5 and took < RUNNING_WAIT_S + 10.0
+    assert took >= RUNNING_WAIT_S - 0.5  # it waited (a lower bound: load only lengthens a wait)
     assert len(said) == 1 and f"router {router.endpoint}" in said[0], said
 
 
 def test_without_a_router_the_trial_says_it_starts_its_own(tmp_path):
+    """The line comes before the services' slow start (their imports take seconds)."""
     said: list[str] = []
+    said_when_starting: list[int] = []
+
+    def start_own(ns, out):
+        said_when_starting.append(len(said))
+        return LocalServices(ns, out)
+
     nobody = f"tcp/127.0.0.1:{free_tcp_port()}"
     with Session(BusConfig(namespace=unique_ns("ownstack")), tmp_path, announce=said.append,
-                 router=nobody) as session:
+                 router=nobody, local_factory=start_own) as session:
         assert session.local is not None
         res = session.run(TrialSpec(duration=0.1))
     assert res.path.parent == tmp_path
     assert len(said) == 1 and "own sim, controller and recorder on loopback" in said[0], said
+    assert said_when_starting == [1]

@@ -136,6 +136,9 @@ def trial_tracking(
     to a private roscore and the sim posing as a Baxter on ROS.
     """
     logging.basicConfig(level=logging.WARNING)
+    # first, before the controller's module loads (most of a second of CPU) and services start
+    announce(f"trial tracking: {controller}, {duration:g} s of simulated time, ω = {speed:g} rad/s, "
+             f"payload {payload:g} kg")
     timing = ros_cmd.check_timing(robot, timing)
     session_kw = ros_cmd.session_options(robot, ros_master, confirm_torque, dry_run, connect)
     if session_kw:
