@@ -23,13 +23,14 @@ ENV PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PYTHONDONTWRITEBYTECODE=1 \
     PIP_CONFIG_FILE=/tmp/pip-build/pip.conf
 # The glob makes .pip-build/ optional (pyproject.toml always exists, so COPY has a source).
-COPY pyproject.toml .pip-buil[d] /tmp/pip-build/
-# From pyproject.toml alone (tomllib: Python 3.11), so a code change reuses this layer.
+COPY pyproject.toml constraints.txt .pip-buil[d] /tmp/pip-build/
+# From pyproject.toml alone (tomllib: Python 3.11), so a code change reuses this layer; every
+# version from constraints.txt, as the README's commands install them (docs/reproducibility.md).
 RUN python3 -m venv /opt/venv \
  && /opt/venv/bin/pip install --upgrade pip 'setuptools>=68' wheel \
  && /opt/venv/bin/python -c 'import sys, tomllib; print("\n".join(tomllib.load(open(sys.argv[1], "rb"))["project"]["dependencies"]))' \
         /tmp/pip-build/pyproject.toml > /tmp/requirements.txt \
- && /opt/venv/bin/pip install -r /tmp/requirements.txt
+ && /opt/venv/bin/pip install -c /tmp/pip-build/constraints.txt -r /tmp/requirements.txt
 
 # ---- the image
 FROM ${BASE_IMAGE}

@@ -5,7 +5,7 @@
 #   scripts/mutation.sh check "PYTEST ARGS" MUTANT...
 #
 # Writes mutants/ (git-ignored) and prints mutmut's results; the kill rate is
-# killed / (total - skipped). Needs `pip install -e '.[test,mutation]'`.
+# killed / (total - skipped). Needs `pip install -c constraints.txt -e '.[test,mutation]'`.
 #
 # `check` re-checks survivors of a run (mutants/ must be there) one at a time, each applied
 # (`mutmut apply`) to a fresh scratch copy of the tracked files as they are now, with the JIT

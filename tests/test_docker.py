@@ -64,7 +64,7 @@ CHANNELS = tuple(
     )
 )
 # Files and directories of the project that the Dockerfile copies.
-CONTEXT_ITEMS = ("pyproject.toml", "README.md", "of2", "of2tools", "services", "schemas", "Dockerfile", ".dockerignore")
+CONTEXT_ITEMS = ("pyproject.toml", "constraints.txt", "README.md", "of2", "of2tools", "services", "schemas", "Dockerfile", ".dockerignore")
 PROXY_VARS = ("HTTP_PROXY", "HTTPS_PROXY", "NO_PROXY", "http_proxy", "https_proxy", "no_proxy")
 
 HEALTHY_TIMEOUT_S = 240.0
