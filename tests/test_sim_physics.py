@@ -249,18 +249,52 @@ def test_gravity_comp_plus_command_is_clipped_too():
     np.testing.assert_allclose(out.gravity_effort, grav)
 
 
-@pytest.mark.parametrize("actuator", ACTUATORS)
-def test_hold_stops_the_arm_at_its_current_angles(actuator):
+HOLD_PUSH = np.array([3.0, -5.0, 0.0, 5.0, 0.0, 1.0, 0.0])  # N·m for 0.15 s: the arm moving at > 0.5 rad/s
+HOLD_S, HOLD_WINDOW_S = 1.5, 0.5
+
+
+def hold_measurement(actuator: str, *, check: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Set the arm moving in torque mode, hold it, and measure the last ``HOLD_WINDOW_S`` of
+    ``HOLD_S`` s of hold: per joint, max |q − held| (rad) and max |q̇| (rad/s) over that window.
+
+    The peak over a window, not a value at one instant: the held arm hunts within about one
+    encoder count (the position loop's integral against a quantised encoder), and a sample of
+    that dither at one instant depends on its phase, which any change of floating-point
+    rounding moves (scripts/known_answers.py measures this under each install)."""
     sim = BaxterSim(SimConfig(actuator=actuator))
     sim.reset(PAPER_Q0)
-    _run(sim, TORQUE_MODE, np.array([3.0, -5.0, 0.0, 5.0, 0.0, 1.0, 0.0]), 0.15)  # the arm is moving
-    assert np.abs(sim.state().velocity).max() > 0.5
+    _run(sim, TORQUE_MODE, HOLD_PUSH, 0.15)
+    moving = np.abs(sim.state().velocity).max()
     held = sim.hold()
-    assert sim.state().mode == POSITION_MODE
-    np.testing.assert_allclose(held, np.clip(sim.state().position, POSITION_LOWER, POSITION_UPPER))
-    q, _ = _run(sim, POSITION_MODE, held, 1.5)
-    assert np.abs(q[-1] - held).max() < 5e-3
-    assert np.abs(sim.state().velocity).max() < 1e-2
+    if check:
+        assert moving > 0.5
+        assert sim.state().mode == POSITION_MODE
+        np.testing.assert_allclose(held, np.clip(sim.state().position, POSITION_LOWER, POSITION_UPPER))
+    n, last = int(round(HOLD_S / DT)), int(round(HOLD_WINDOW_S / DT))
+    drift, speed = np.zeros(7), np.zeros(7)
+    for k in range(n):
+        sim.step(POSITION_MODE, held)
+        if k >= n - last:
+            drift = np.maximum(drift, np.abs(sim.true_position() - held))
+            speed = np.maximum(speed, np.abs(sim.state().velocity))
+    return drift, speed
+
+
+# Peaks over t = 1.0–1.5 s of hold, measured with scripts/known_answers.py (mujoco 4.1.0 / 4.2.0,
+# the same on both CPUs of docs/reproducibility.md): |q̇| sea 0.0304 / 0.0277 rad/s (w1), rigid
+# 4.54e-5 / 4.54e-5 rad/s (e1); |q − held| sea 2.09e-4 / 2.04e-4 rad (e1), rigid 1.75e-4 rad (w1),
+# about half an encoder count (2π/2¹⁴ = 3.8e-4 rad). Bounds: the larger velocity × 2.3 (sea 0.07,
+# rigid 1e-4 rad/s) and one encoder count for the position. The arm was moving at > 0.5 rad/s
+# when the hold began; without the hold it falls, failing both by orders of magnitude.
+HOLD_SPEED_BOUND = {"sea": 0.07, "rigid": 1e-4}
+HOLD_DRIFT_BOUND = ENCODER_RESOLUTION
+
+
+@pytest.mark.parametrize("actuator", ACTUATORS)
+def test_hold_stops_the_arm_at_its_current_angles(actuator):
+    drift, speed = hold_measurement(actuator, check=True)
+    assert drift.max() < HOLD_DRIFT_BOUND, drift
+    assert speed.max() < HOLD_SPEED_BOUND[actuator], speed
 
 
 def test_leaving_torque_mode_is_bumpless():
