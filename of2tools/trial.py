@@ -356,6 +356,7 @@ class TrialLifecycle:
         self.bus, self.plan = bus, plan
         self.progress, self.service_check, self.out_dir = progress, service_check, out_dir
         self._open = False
+        self._started = False  # the sim accepted start: from then on the recording holds the trial
         self._wall0 = 0.0
 
     def __enter__(self) -> "TrialLifecycle":
@@ -365,6 +366,12 @@ class TrialLifecycle:
                 f"service(s) not running on namespace {self.bus.namespace!r}: {', '.join(sorted(missing))}. "
                 "Start them with `of2 up` (or docker compose up), or run `of2 trial` without --connect "
                 "to let it start its own.")
+        # A robot that will refuse to start gets no recording: an e-stop engaged now refuses the
+        # trial before anything is written (engaged later, __exit__ removes the empty file).
+        if self.bus.request("sim", "status", {}).get("estop"):
+            raise ControlError(
+                f"the emergency stop is engaged on namespace {self.bus.namespace!r}: no trial starts and nothing "
+                "was recorded. Release it first (of2 estop --release) once the arm is safe.")
         self._wall0 = time.monotonic()
         p = self.plan
         opened = self.bus.request("recorder", "open", {
@@ -420,6 +427,7 @@ class TrialLifecycle:
         if p.controller is not None:
             bus.request("controller", "start", {})
         bus.request("sim", "start", {"trial_id": p.trial_id, **p.sim_start})
+        self._started = True
 
         def rearm() -> None:  # a restarted controller: the same trial, its law reset (e(0) at its first step)
             bus.request("controller", "configure", p.controller)
@@ -475,10 +483,22 @@ class TrialLifecycle:
             except Exception:
                 pass
             try:
-                self.bus.request("recorder", "close", {"expected": {}, "wait_s": 1.0,
-                                                       "extra": {"aborted": True}}, timeout=10.0)
+                closed = self.bus.request("recorder", "close", {"expected": {}, "wait_s": 1.0,
+                                                                "extra": {"aborted": True}}, timeout=10.0)
             except Exception:
-                pass
+                return
+            if not self._started:  # refused before its first step (e.g. the e-stop): the file holds no trial
+                self._discard(closed.get("path", self.recording))
+
+    def _discard(self, recorded: str) -> None:
+        """Remove the recording of a trial that never started, where this process sees it (a
+        recorder elsewhere keeps its file, finished and marked aborted)."""
+        for path in (Path(recorded), *([Path(self.out_dir) / Path(recorded).name] if self.out_dir else [])):
+            try:
+                path.unlink()
+                return
+            except OSError:
+                continue
 
 
 def trial_metadata(spec: TrialSpec, trial_id: str, t0_ns: int) -> dict:

@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 from of2 import robot, wire
 from of2tools.cli import app
 from of2.errors import ControlError
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.trial import TrialLifecycle, TrialSpec, plan_trial, run_trial
 
 from .kit import EventLog, FakeController, read_recording, start_sim_trial, unique_ns, wait_for, wait_sim_done
 
@@ -257,6 +257,29 @@ def test_estop_holds_at_once_blocks_new_trials_and_is_reported(rig, released):
     assert res.exit_code == 0, res.output
     clean = run_trial(TrialSpec(duration=0.3, label="after-estop"), bus, out_dir=out)
     assert clean.problems == []
+
+
+def test_a_trial_refused_by_the_estop_leaves_no_recording(rig, released):
+    """Refused with the e-stop engaged beforehand (no file is opened), and engaged between the
+    recording's open and the sim's start (the opened file is removed): nothing is left behind
+    for a folder command to trip over."""
+    local, bus, events, out = rig
+    before = set(out.rglob("*.mcap"))
+    assert bus.request("sim", "estop", {})["estop"] is True
+    assert bus.request("sim", "status", {})["estop"] is True
+    with pytest.raises(ControlError, match="emergency stop is engaged"):
+        run_trial(TrialSpec(duration=0.2, label="refused"), bus, out_dir=out)
+    assert set(out.rglob("*.mcap")) == before
+    bus.request("sim", "estop", {"release": True})
+    plan = plan_trial(TrialSpec(duration=0.2, label="refused-late"))
+    with pytest.raises(ControlError, match="emergency stop is engaged"):
+        with TrialLifecycle(bus, plan, out_dir=out) as life:
+            assert set(out.rglob("*.mcap")) != before  # the recording is open
+            bus.request("sim", "estop", {})
+            life.run()
+    assert set(out.rglob("*.mcap")) == before
+    bus.request("sim", "estop", {"release": True})
+    assert run_trial(TrialSpec(duration=0.2, label="after-refusal"), bus, out_dir=out).problems == []
 
 
 def test_estop_release_mid_trial_lets_the_next_command_move_the_arm(rig, released):

@@ -659,8 +659,8 @@ class BaxterBridge(Service):
     def op_status(self, params: dict) -> dict:
         base = super().op_status(params)
         q = self.robot_q
-        base.update({"running": self._active, "trial": {k: v for k, v in self.trial.items()
-                                                          if not isinstance(v, np.ndarray)},
+        base.update({"running": self._active, "estop": self._estop,
+                     "trial": {k: v for k, v in self.trial.items() if not isinstance(v, np.ndarray)},
                      "summary": self._public_summary(),
                      "robot": {"ros_master": self.config.resolved_master(), "master_ok": self.master_ok,
                                "enabled": self.robot_enabled, "position": None if q is None else q.tolist(),

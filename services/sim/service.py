@@ -212,7 +212,8 @@ class SimService(Service):
 
     def op_status(self, params: dict) -> dict:
         base = super().op_status(params)
-        base.update({"running": self.running, "trial": self.trial, "summary": self._public_summary()})
+        base.update({"running": self.running, "trial": self.trial, "summary": self._public_summary(),
+                     "estop": self._estop})
         return base
 
     def op_estop(self, params: dict) -> dict:
