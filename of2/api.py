@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -62,7 +63,7 @@ MAX_PARAM_TEXT = 200
 
 
 def load(path: str | Path | Iterable[str | Path], *, t_start: float | None = None,
-         t_end: float | None = None) -> "Trial | Trials":
+         t_end: float | None = None, strict: bool = False) -> "Trial | Trials":
     """Open a recording (a :class:`Trial`) or a folder or list of them (:class:`Trials`).
 
     Args:
@@ -70,6 +71,8 @@ def load(path: str | Path | Iterable[str | Path], *, t_start: float | None = Non
             of files and folders.
         t_start, t_end: keep only the steps with ``t_start ≤ t ≤ t_end`` (simulated s);
             None = from the start / to the end.
+        strict: for many recordings: raise on the first that is not readable, instead of
+            leaving it out of :meth:`Trials.table` / :meth:`Trials.steps` with a warning.
 
     Raises:
         RecordingError: a path that does not exist, a folder without recordings; a file
@@ -80,7 +83,7 @@ def load(path: str | Path | Iterable[str | Path], *, t_start: float | None = Non
         if not Path(path).exists():
             raise RecordingError(f"{path}: no such file or folder")
         return Trial(path, t_start=t_start, t_end=t_end)
-    return Trials([Trial(f, t_start=t_start, t_end=t_end) for f in recording.find_recordings(path)])
+    return Trials([Trial(f, t_start=t_start, t_end=t_end) for f in recording.find_recordings(path)], strict=strict)
 
 
 def _check_window(t_start: float | None, t_end: float | None) -> None:
@@ -371,13 +374,20 @@ class Trial:
 
 class Trials(Sequence):
     """Several recordings (a folder, a list): index or iterate for each :class:`Trial`;
-    :meth:`table` is one row per trial, :meth:`steps` one row per step of all of them."""
+    :meth:`table` is one row per trial, :meth:`steps` one row per step of all of them.
 
-    def __init__(self, trials: list[Trial]):
+    A file that is not a readable recording (empty, damaged, not of2's) is left out of
+    :meth:`table` and :meth:`steps` with a warning naming it, and listed in :attr:`skipped`
+    (``[Skipped(path, reason)…]``, of the last table or steps); they raise
+    :class:`~of2.errors.RecordingError` only when no file is readable, or with ``strict``."""
+
+    def __init__(self, trials: list[Trial], *, strict: bool = False):
         self._trials = list(trials)
+        self.strict = strict
+        self.skipped: list[recording.Skipped] = []
 
     def __getitem__(self, i):  # type: ignore[override]
-        return Trials(self._trials[i]) if isinstance(i, slice) else self._trials[i]
+        return Trials(self._trials[i], strict=self.strict) if isinstance(i, slice) else self._trials[i]
 
     def __len__(self) -> int:
         return len(self._trials)
@@ -392,8 +402,14 @@ class Trials(Sequence):
         """One row per trial (:meth:`Trial.row`): parameters and every metric side by side
         (a column missing from a kind of trial is NaN there), ready for
         ``groupby(["kind", "controller", "omega"])``."""
-        return _pd().DataFrame([t.row() for t in self._trials])
+        return _pd().DataFrame(self._each(Trial.row))
 
     def steps(self, telemetry: bool = True) -> pd.DataFrame:
         """:meth:`Trial.steps` of every trial, stacked (columns that a trial lacks are NaN)."""
-        return _pd().concat([t.steps(telemetry) for t in self._trials], ignore_index=True)
+        return _pd().concat(self._each(lambda t: t.steps(telemetry)), ignore_index=True)
+
+    def _each(self, read) -> list:
+        done, self.skipped = recording.read_each(self._trials, read, strict=self.strict, path_of=lambda t: t.path)
+        for s in self.skipped:
+            warnings.warn(f"skipped {s.reason}", stacklevel=3)
+        return [r for _t, r in done]

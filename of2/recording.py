@@ -49,6 +49,9 @@ MODEL_MEDIA_TYPE = "application/xml"
 VIZ_PREFIX = "viz/"  # Foxglove channels: <ns>/viz/...
 
 TRIAL_SCENE = "scene"  # key in METADATA_TRIAL: Scene.to_dict() of the sim's scene (since issue 18)
+TRIAL_SOFTWARE = "software"  # key in METADATA_TRIAL: {package or "machine": version} the trial ran with
+# The TRIAL_SOFTWARE entries that change a lockstep trial's numbers (docs/reproducibility.md).
+PHYSICS_VERSIONS = ("mujoco", "numpy", "numba", "machine")
 CONTACT_FIELDS = ("arm_table", "object_table", "arm_object", "arm_floor")  # N, ContactState force fields
 _RECOVER_HINT = "if the recorder was killed, run `of2 recover IN OUT` on it first"
 
@@ -190,6 +193,23 @@ def iter_messages(path: str | Path, suffixes: Iterable[str] | None = None,
             suffix = channels.get(rec.channel_id)
             if suffix is not None and lo <= rec.log_time <= hi:
                 yield suffix, rec.log_time, json.loads(rec.data)
+
+
+def physics_versions(trial: dict[str, Any]) -> dict[str, str]:
+    """The :data:`PHYSICS_VERSIONS` a recording states in its :data:`METADATA_TRIAL` map
+    (``trial``; an entry it does not state is left out)."""
+    sw = trial.get(TRIAL_SOFTWARE)
+    sw = sw if isinstance(sw, dict) else {}
+    return {k: str(sw[k]) for k in PHYSICS_VERSIONS if k in sw}
+
+
+def recovered_fragment(metadata: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """The :data:`METADATA_RECOVERY` record of a file ``of2 recover`` rebuilt from one cut short
+    (its ``source_complete`` false), else None: a fragment, shorter than the trial its spec says."""
+    rec = metadata.get(METADATA_RECOVERY)
+    if isinstance(rec, dict) and not rec.get("source_complete", False):
+        return rec
+    return None
 
 
 @dataclass
@@ -462,6 +482,43 @@ def scene_of(data: TrialData) -> Scene:
     except ValueError as exc:
         raise RecordingError(f"{data.path}: {exc}") from None
     return Scene()
+
+
+@dataclass(frozen=True)
+class Skipped:
+    """A file a command over many recordings left out, and why (the reader's message)."""
+
+    path: Path
+    reason: str
+
+    def as_dict(self) -> dict[str, str]:
+        return {"path": str(self.path), "reason": self.reason}
+
+
+def read_each(items: Iterable[Any], read: Any, *, strict: bool = False,
+              path_of: Any = Path) -> tuple[list[tuple[Any, Any]], list[Skipped]]:
+    """``read(item)`` of every item (a path, or what ``path_of`` turns into one); an item whose
+    read raises :class:`RecordingError` is skipped and named, unless ``strict``. Returns
+    ``([(item, result)...], [Skipped...])``: what every command over many recordings
+    (``of2 compare``, ``plot``, ``export``, :func:`of2.load` of a folder) does with a bad file.
+
+    Raises:
+        RecordingError: with ``strict``, the first unreadable file; otherwise when not one of
+            them was readable (each named, with why).
+    """
+    done: list[tuple[Any, Any]] = []
+    skipped: list[Skipped] = []
+    for item in items:
+        try:
+            done.append((item, read(item)))
+        except RecordingError as exc:
+            if strict:
+                raise
+            skipped.append(Skipped(Path(path_of(item)), str(exc)))
+    if skipped and not done:
+        raise RecordingError(f"none of the {len(skipped)} file(s) is a readable recording:\n  "
+                             + "\n  ".join(s.reason for s in skipped))
+    return done, skipped
 
 
 SUFFIX = ".mcap"  # the file name ending of a recording; folders are searched for it

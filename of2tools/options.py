@@ -79,6 +79,16 @@ def recording_files(paths: list[Path]) -> list[Path]:
         raise typer.BadParameter(str(exc)) from None
 
 
+Strict = Annotated[bool, typer.Option(
+    "--strict", help="Stop at the first file that is not a readable recording (default: skip it, name it, go on).")]
+
+
+def print_skipped(skipped: list[dict]) -> None:
+    """Name each file a command over many recordings left out, and why."""
+    for s in skipped:
+        console.print(f"[yellow]skipped[/] {s['reason']}", highlight=False)
+
+
 def compact_table(title: str, **kw: Any) -> Table:
     """A table for 80-column terminals: a rule under the header, no side borders, no edge
     padding, adjacent paddings collapsed (the trial table fits in 69 columns this way; in

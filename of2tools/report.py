@@ -303,7 +303,7 @@ def write_report(out: Path, run: PaperRun, *, command: str = "of2 paper",
         for f in files:
             prefetch.submit(f, str(f) in keep.want)
     try:
-        result = compare.compare_files(files, on_loaded=keep, keep=keep.want, prefetch=prefetch)
+        result = compare.compare_files(files, on_loaded=keep, keep=keep.want, prefetch=prefetch, strict=True)
     finally:
         if own is not None:
             own.close()

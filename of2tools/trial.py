@@ -9,6 +9,7 @@ published message has reached it, then read the file back.
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import math
 import platform
 import queue
@@ -183,11 +184,15 @@ class TrialResult:
 
 
 def software_versions() -> dict[str, str]:
+    """What a recording's numbers depend on besides its spec (metadata ``of2.trial`` → ``software``;
+    :data:`of2.recording.PHYSICS_VERSIONS` names the entries that change a trial's physics)."""
     import mujoco
     import zenoh
 
     return {"of2": of2.__version__, "python": platform.python_version(), "mujoco": mujoco.__version__,
-            "zenoh": getattr(zenoh, "__version__", "1.x"), "numpy": np.__version__}
+            "zenoh": getattr(zenoh, "__version__", "1.x"), "numpy": np.__version__,
+            "numba": importlib.metadata.version("numba"),  # the version without importing numba (~0.6 s)
+            "machine": platform.machine()}
 
 
 def view_model(spec: TrialSpec) -> str:
@@ -504,7 +509,7 @@ class TrialLifecycle:
 def trial_metadata(spec: TrialSpec, trial_id: str, t0_ns: int) -> dict:
     """The ``of2.trial`` metadata of a trial."""
     info = controllers.describe(spec.controller)
-    return {"spec": spec.to_dict(), "trial_id": trial_id, "software": software_versions(),
+    return {"spec": spec.to_dict(), "trial_id": trial_id, recording.TRIAL_SOFTWARE: software_versions(),
             # every parameter of the controller, defaults filled in (for OF²: k2, kd, k1)
             "gains": controllers.validate_params(controllers.load(spec.controller), spec.controller_params()),
             "controller": {"name": spec.controller, "target": info.target, "distribution": info.distribution,

@@ -6,7 +6,8 @@
 * ``plot FILES… [--joints s1,e1,w1] [--out fig.png]`` draws tracking and torque per joint
   with the report's figure code (:func:`of2tools.report.joint_figure`).
 
-Both take folders wherever they take files (every ``*.mcap`` under a folder).
+Both take folders wherever they take files (every ``*.mcap`` under a folder), and skip and name
+files that are not readable recordings (``--strict``: stop at the first).
 """
 
 from __future__ import annotations
@@ -21,10 +22,10 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from of2 import api
 from of2.errors import OF2Error
-from of2.recording import METADATA_TRIAL
+from of2.recording import METADATA_TRIAL, read_each
 from of2.robot import JOINTS
 
-from ..options import Json, RecordingPaths, console, fail, print_json, recording_files
+from ..options import Json, RecordingPaths, Strict, console, fail, print_json, print_skipped, recording_files
 from ..paper.analyze import controller_key, controller_label
 
 
@@ -86,13 +87,14 @@ def export_cmd(
                                            "(the largest stream; leaving it out is faster).")] = True,
     force: Annotated[bool, typer.Option("--force", help="Overwrite tables that exist already.")] = False,
     t_start: TStart = None, t_end: TEnd = None,
+    strict: Strict = False,
     json_out: Json = False,
 ) -> None:
     """Write each recording as a table: one row per step (t, q, q_d, e, τ, … per joint), the trial's parameters
     as columns, so it opens in pandas, polars, DuckDB or a spreadsheet without of2.
 
     RUN.mcap becomes RUN.parquet (or RUN.csv) beside it, or in --out. Column names and units:
-    docs/python-api.md.
+    docs/python-api.md. Unreadable files are skipped and named (exit 1 only when none is readable, or with --strict).
     """
     paths = recording_files(files)
     if out is not None:
@@ -108,22 +110,30 @@ def export_cmd(
     if len(set(targets)) < len(targets):
         raise fail("two recordings of the same name would be written to one table; export them into separate "
                    "folders (--out)")
-    written = []
+    target_of = dict(zip(paths, targets))
+    written: list[dict] = []
     try:
         with _files_progress() as prog:
             task = prog.add_task(f"export {fmt.value}", total=len(paths))
-            for p, target in zip(paths, targets):
-                written.append(write_table(_trial(p, t_start, t_end), target, fmt, telemetry))
-                prog.advance(task)
+
+            def export_one(p: Path) -> dict:
+                try:  # the table is built (the file read) before its target is opened
+                    written.append(write_table(_trial(p, t_start, t_end), target_of[p], fmt, telemetry))
+                    return written[-1]
+                finally:
+                    prog.advance(task)
+
+            _done, skipped = read_each(paths, export_one, strict=strict)
     except OF2Error as exc:
         raise fail(str(exc) + (f" ({len(written)} table(s) written before it)" if written else ""))
     except OSError as exc:
-        raise fail(f"cannot write {target}: {exc.strerror or exc}")
+        raise fail(f"cannot write {exc.filename or 'a table'}: {exc.strerror or exc}")
     if json_out:
-        print_json({"format": fmt.value, "tables": written})
+        print_json({"format": fmt.value, "tables": written, "skipped": [s.as_dict() for s in skipped]})
         return
     for w in written:
         console.print(f"{w['rows']} rows × {w['columns']} columns: [bold]{w['path']}[/]")
+    print_skipped([s.as_dict() for s in skipped])
 
 
 # ---------------------------------------------------------------------------- plot
@@ -160,24 +170,31 @@ def plot_cmd(
     kind: Annotated[PlotKind, typer.Option(
         "--kind", help="tracking (q_d against q), torque (controller and total) or both, per joint.")] = PlotKind.both,
     t_start: TStart = None, t_end: TEnd = None,
+    strict: Strict = False,
     json_out: Json = False,
 ) -> None:
     """Tracking and torque of each joint over time for one or more recordings (one column each): a PNG to look at.
 
-    The same drawing as the paper report's Figures 2–5 (of2 paper), from the files alone.
+    The same drawing as the paper report's Figures 2–5 (of2 paper), from the files alone. Unreadable files are
+    skipped and named (exit 1 only when none is readable, or with --strict).
     """
     from ..report import joint_figure  # here: the figure code imports the engine (numba)
     paths = recording_files(files)
     idx = parse_joints(joints)
-    target = out or paths[0].with_suffix(".png")
-    if target.parent and not target.parent.exists():
-        raise fail(f"the folder of {target} does not exist")
+    if out is not None and out.parent and not out.parent.exists():
+        raise fail(f"the folder of {out} does not exist")
     if len(paths) > 12:
         raise fail(f"{len(paths)} recordings in one figure would be unreadable; plot at most 12 at a time")
+
+    def read(p: Path) -> api.Trial:
+        tr = _trial(p, t_start, t_end)
+        _ = tr.data  # read the file now, so that an unreadable one is skipped here
+        return tr
+
     trials: dict[str, object] = {}
     try:
-        for p in paths:
-            tr = _trial(p, t_start, t_end)
+        done, skipped = read_each(paths, read, strict=strict)
+        for p, tr in done:
             label = controller_label(controller_key(tr.spec)) if tr.spec.get("controller") else p.stem
             if label in trials:  # two recordings of one controller: tell them apart by file
                 label = f"{label} ({p.stem})"
@@ -187,6 +204,7 @@ def plot_cmd(
             trials[label] = tr.data
     except OF2Error as exc:
         raise fail(str(exc))
+    target = out or done[0][0].with_suffix(".png")
     kinds = {"both": ("q", "tau"), "tracking": ("q",), "torque": ("tau",)}[kind.value]
     names = ", ".join(JOINTS[j] for j in idx)
     title = f"{'tracking and torque' if kind is PlotKind.both else kind.value} of {names}"
@@ -195,10 +213,11 @@ def plot_cmd(
     except OSError as exc:
         raise fail(f"cannot write {target}: {exc.strerror or exc}")
     if json_out:
-        print_json({"path": str(target), "recordings": [str(p) for p in paths], "joints": [JOINTS[j] for j in idx],
-                    "kind": kind.value})
+        print_json({"path": str(target), "recordings": [str(p) for p, _tr in done], "joints": [JOINTS[j] for j in idx],
+                    "kind": kind.value, "skipped": [s.as_dict() for s in skipped]})
         return
     console.print(f"figure: [bold]{target}[/]")
+    print_skipped([s.as_dict() for s in skipped])
 
 
 def register(app: typer.Typer) -> None:

@@ -18,13 +18,14 @@ from typing import Annotated, Optional
 
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.markup import escape
 from rich.table import Table
 
 from of2 import robot
 from of2.errors import OF2Error, RecordingError
 from of2.recording import read_trial
 
-from ..options import RecordingPaths, compact_table, one_recording, recording_files
+from ..options import RecordingPaths, Strict, compact_table, one_recording, print_skipped, recording_files
 from ..options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Json, Mode, Namespace, Spawn,
                        ZConfig, console, fail, gains_for, print_json, trial_bus_config)
 from ..paper import setup
@@ -114,15 +115,25 @@ def _print_compare(result: dict, json_out: bool) -> None:
         for _m, head in cols:
             t.add_column(head, justify="right", overflow="fold")
         for g in groups:
-            t.add_row(g["controller"], str(g["n"]), *[fmt(g["metrics"].get(m)) for m, _h in cols])
+            # escape: labels hold [N=…] marks, which rich would read as markup
+            t.add_row(escape(g["label"]), str(g["n"]), *[fmt(g["metrics"].get(m)) for m, _h in cols])
         console.print(t)
+        if len({g["samples"] for g in groups}) > 1:
+            console.print("  rows of different N (steps) are not averaged together: Eq. (33) sums over the steps "
+                          "and grows like √N")
         for g in groups:
             if "error_norm_s0" in g["metrics"]:
                 per = "  ".join(f"{j} {fmt(g['metrics'].get(f'error_norm_{j}'))}" for j in robot.JOINTS)
-                console.print(f"  {g['controller']} Eq33 per joint (rad): {per}")
+                console.print(f"  {g['label']} Eq33 per joint (rad): {per}", markup=False)
             words = flag_sentence(g)
             if words:
-                console.print(f"  [yellow]{g['controller']}: {words}[/]")
+                console.print(f"  {g['label']}: {words}", style="yellow", markup=False)
+            for rec in g["recovered"]:
+                console.print(f"  {g['label']}: {rec} is a fragment rebuilt by of2 recover ({g['samples']} steps)",
+                              markup=False)
+            for w in g["warnings"]:
+                console.print(f"[yellow]warning:[/] {w}")
+    print_skipped(result["skipped"])
 
 
 # --- commands --------------------------------------------------------------------------------
@@ -201,7 +212,7 @@ def pick_place_cmd(
     except (RecordingError, ValueError) as exc:
         raise typer.BadParameter(str(exc), param_hint="--demo") from None
     paths = _run_specs(specs, _cfg(mode, connect, config, namespace), out, spawn.value)
-    _print_compare(compare_files(paths), json_out)
+    _print_compare(compare_files(paths, strict=True), json_out)
     if not json_out:
         for p in paths:
             console.print(f"recording: [bold]{p}[/]")
@@ -239,22 +250,26 @@ def disturbance_cmd(
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     paths = _run_specs([spec], _cfg(mode, connect, config, namespace), out, spawn.value)
-    _print_compare(compare_files(paths), json_out)
+    _print_compare(compare_files(paths, strict=True), json_out)
     if not json_out:
         console.print(f"recording: [bold]{paths[0]}[/]")
 
 
-def compare_cmd(files: Recordings, json_out: Json = False) -> None:
-    """Every metric of each recording, from the files alone, grouped by condition and controller (mean ± sd)."""
+def compare_cmd(files: Recordings, strict: Strict = False, json_out: Json = False) -> None:
+    """Every metric of each recording, from the files alone, grouped by condition and controller (mean ± sd).
+
+    Trials of different length (N steps) are never averaged together; fragments rebuilt by `of2 recover`
+    are marked. Unreadable files are skipped and named (exit 1 only when none is readable, or with --strict).
+    """
     files = recording_files(files)
     try:
         if len(files) > 4:  # read in worker processes, one per core (up to two)
             with Prefetch(workers=max(1, min(2, os.cpu_count() or 1))) as pre:
                 for f in files:
                     pre.submit(f)
-                result = compare_files(files, prefetch=pre)
+                result = compare_files(files, prefetch=pre, strict=strict)
         else:
-            result = compare_files(files)
+            result = compare_files(files, strict=strict)
     except OF2Error as exc:
         raise fail(str(exc))
     _print_compare(result, json_out)

@@ -5,10 +5,18 @@ report from, so every number in a report can be regenerated from the files it li
 Standard deviations are sample standard deviations (ddof = 1) over the files of a group;
 a group of one file has sd 0. A metric that is undefined (None) in any file of a group
 has mean None there: e.g. a push the joint never returned from within the record.
+
+A group holds files of one condition, one controller and one number of steps N: Eq. (33)
+sums ‖eᵢ‖₂ over the steps and grows like √N, so a trial cut short (a fragment rebuilt by
+``of2 recover``, a trial stopped early) is never averaged with full-length ones; it is a
+group of its own, marked. A group whose files were made with different physics versions
+(:data:`of2.recording.PHYSICS_VERSIONS`) carries a warning naming them. Unreadable files
+are skipped and named (``skipped``), unless ``strict``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +25,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from of2 import metrics as of2_metrics
+from of2 import recording
 from of2.errors import RecordingError
 from of2.robot import JOINTS
 
@@ -53,10 +62,14 @@ class FileResult:
     metrics: dict[str, float | None]
     condition_key: tuple = ()
     controller_key: tuple = ()
+    samples: int | None = None  # the steps Eq. (33) sums over; None for a demonstration (no reference)
+    recovered: dict | None = None  # of2.recording.recovered_fragment: rebuilt from a file cut short
+    physics: dict[str, str] = dataclasses.field(default_factory=dict)  # of2.recording.physics_versions
 
     def as_dict(self) -> dict:
         return {"path": str(self.path), "kind": self.kind, "condition": self.condition,
                 "controller": self.controller, "params": self.params, "trial_id": self.trial_id,
+                "samples": self.samples, "recovered": self.recovered is not None, "physics": self.physics,
                 "metrics": self.metrics}
 
 
@@ -80,9 +93,13 @@ def analyse_file(path: str | Path, keep: bool = False) -> tuple[FileResult, anal
     except (KeyError, TypeError, ValueError) as exc:  # a spec of another version, or hand-made
         raise RecordingError(f"{rec.path}: its stored trial configuration lacks or garbles {exc} "
                              f"(kind {rec.kind!r}); was it written by this version of of2?") from None
+    metrics = analyze.file_metrics(rec)
+    samples = metrics.get("samples") if rec.kind != "teach" else None
     fr = FileResult(rec.path, desc["kind"], desc["condition"], desc["controller"], desc["params"],
-                    str(rec.data.trial.get("trial_id", "")), analyze.file_metrics(rec),
-                    desc["condition_key"], desc["controller_key"])
+                    str(rec.data.trial.get("trial_id", "")), metrics, desc["condition_key"], desc["controller_key"],
+                    samples=None if samples is None else int(samples),
+                    recovered=recording.recovered_fragment(rec.data.metadata),
+                    physics=recording.physics_versions(rec.data.trial))
     return fr, (rec if keep else None)
 
 
@@ -121,7 +138,8 @@ class Prefetch:
 
 def compare_files(paths: Iterable[str | Path],
                   on_loaded: Callable[[analyze.Recording | None, FileResult], None] | None = None, *,
-                  keep: Iterable[str | Path] = (), prefetch: Prefetch | None = None) -> dict[str, Any]:
+                  keep: Iterable[str | Path] = (), prefetch: Prefetch | None = None,
+                  strict: bool = False) -> dict[str, Any]:
     """Metrics of every file and their groups.
 
     Args:
@@ -131,45 +149,97 @@ def compare_files(paths: Iterable[str | Path],
             file is read twice.
         keep: paths whose recordings ``on_loaded`` receives.
         prefetch: results already computed (or under way) in a worker process.
+        strict: raise on the first unreadable file instead of skipping it.
 
     Returns:
-        ``{"files": [FileResult.as_dict()...], "groups": [{"kind", "condition", "controller",
-        "n", "files", "metrics": {name: {"mean", "sd", "n"}}}...]}``, groups ordered by kind,
-        condition, then controller.
+        ``{"files": [FileResult.as_dict()...], "skipped": [{"path", "reason"}...], "groups":
+        [{"kind", "condition", "controller", "samples", "n", "files", "recovered",
+        "physics_versions", "warnings", "metrics": {name: {"mean", "sd", "n"}}}...]}``, groups
+        ordered by kind, condition, controller, then N (the longest first). ``recovered``
+        lists the group's fragments; ``physics_versions`` is ``{package: {version: files}}``
+        for each package whose version differs within the group.
 
     Raises:
-        RecordingError: a file is not a readable recording of this project.
+        RecordingError: no file is a readable recording of this project (or, with ``strict``,
+            one is not).
     """
     keep = {str(k) for k in keep}
-    files: list[FileResult] = []
-    for p in paths:
+
+    def read(p: str | Path) -> FileResult:
         got = prefetch.get(p) if prefetch is not None else None
         if got is None or (got[1] is None and str(p) in keep):
             got = analyse_file(p, str(p) in keep)
         fr, rec = got
-        files.append(fr)
         if on_loaded is not None:
             on_loaded(rec, fr)
-    groups: dict[tuple[tuple, tuple], list[FileResult]] = {}
-    for fr in files:
-        groups.setdefault((fr.condition_key, fr.controller_key), []).append(fr)
+        return fr
 
-    def order(key: tuple[tuple, tuple]) -> tuple:
+    done, skipped = recording.read_each(list(paths), read, strict=strict)
+    files = [fr for _p, fr in done]
+    groups: dict[tuple[tuple, tuple, int | None], list[FileResult]] = {}
+    for fr in files:
+        groups.setdefault((fr.condition_key, fr.controller_key, fr.samples), []).append(fr)
+
+    def order(key: tuple[tuple, tuple, int | None]) -> tuple:
         first = groups[key][0]
         ctl = first.controller
         rank = CONTROLLER_ORDER.index(ctl) if ctl in CONTROLLER_ORDER else len(CONTROLLER_ORDER)
-        return analyze.KINDS.index(first.kind), first.condition, rank, ctl
+        return analyze.KINDS.index(first.kind), first.condition, rank, ctl, -(key[2] or 0)
 
     out_groups = []
     for key in sorted(groups, key=order):
         members = groups[key]
         first = members[0]
         names = sorted({m for fr in members for m in fr.metrics})
+        mixed = _mixed_versions(members)
         out_groups.append({"kind": first.kind, "condition": first.condition, "controller": first.controller,
-                           "condition_key": key[0], "controller_key": key[1], "n": len(members),
-                           "files": [str(fr.path) for fr in members], "params": first.params,
+                           "condition_key": key[0], "controller_key": key[1], "samples": key[2],
+                           "n": len(members), "files": [str(fr.path) for fr in members], "params": first.params,
+                           "recovered": [str(fr.path) for fr in members if fr.recovered is not None],
+                           "physics_versions": mixed, "warnings": _group_warnings(first, members, mixed),
                            "metrics": {m: aggregate([fr.metrics.get(m) for fr in members]) for m in names}})
-    return {"files": [fr.as_dict() for fr in files], "groups": out_groups}
+    _mark_lengths(out_groups)
+    return {"files": [fr.as_dict() for fr in files], "skipped": [s.as_dict() for s in skipped],
+            "groups": out_groups}
+
+
+def _mixed_versions(members: list[FileResult]) -> dict[str, dict[str, int]]:
+    """``{package: {version: files}}`` of each physics package whose stated version differs
+    between the files of a group."""
+    out: dict[str, dict[str, int]] = {}
+    for name in recording.PHYSICS_VERSIONS:
+        seen: dict[str, int] = {}
+        for fr in members:
+            v = fr.physics.get(name, "not stated")
+            seen[v] = seen.get(v, 0) + 1
+        if len(seen) > 1:
+            out[name] = seen
+    return out
+
+
+def _group_warnings(first: FileResult, members: list[FileResult], mixed: dict[str, dict[str, int]]) -> list[str]:
+    words = []
+    if mixed:
+        what = "; ".join(f"{name} " + ", ".join(f"{v} ×{n}" for v, n in seen.items()) for name, seen in mixed.items())
+        words.append(f"{first.controller}, {first.condition}: the {len(members)} files were made with different "
+                     f"physics versions ({what}); lockstep results are bit-identical only on the same versions "
+                     "(docs/reproducibility.md)")
+    return words
+
+
+def _mark_lengths(groups: list[dict]) -> None:
+    """Give each group a ``label``: its controller, with its N and "recovered" when its condition
+    holds groups of another N or the group holds fragments (so no two rows look alike)."""
+    lengths: dict[tuple, set] = {}
+    for g in groups:
+        lengths.setdefault((g["condition_key"],), set()).add(g["samples"])
+    for g in groups:
+        marks = []
+        if len(lengths[(g["condition_key"],)]) > 1 and g["samples"] is not None:
+            marks.append(f"N={g['samples']}")
+        if g["recovered"]:
+            marks.append("recovered" if len(g["recovered"]) == g["n"] else f"{len(g['recovered'])} recovered")
+        g["label"] = g["controller"] + (f" [{', '.join(marks)}]" if marks else "")
 
 
 def fmt(agg: dict[str, Any] | None, digits: int = 2) -> str:

@@ -88,7 +88,7 @@ def run_teach(spec: TeachSpec, bus: Bus, *, record_name: str | None = None, out_
     """
     trial_id = new_trial_id(spec.label)
     t0_ns = time.time_ns()
-    meta = {"spec": spec.to_dict(), "trial_id": trial_id, "software": software_versions(), "t0_ns": t0_ns,
+    meta = {"spec": spec.to_dict(), "trial_id": trial_id, recording.TRIAL_SOFTWARE: software_versions(), "t0_ns": t0_ns,
             "scenario": spec.scenario, recording.TRIAL_SCENE: scene(table=True, pick_object=True).to_dict(),
             "readings": {"teaching": "zero-G teaching: torque mode, no controller torque, the robot's gravity "
                                      "compensation only; a simulated operator pushes the hand"}}
