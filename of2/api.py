@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import warnings
 from collections.abc import Sequence
 from dataclasses import replace
@@ -44,7 +45,7 @@ from .robot import JOINTS, N_JOINTS
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["load", "Trial", "Trials", "flat_params"]
+__all__ = ["load", "Trial", "Trials", "flat_params", "column_name"]
 
 
 def _pd():
@@ -97,6 +98,13 @@ def _check_window(t_start: float | None, t_end: float | None) -> None:
 def _joint_columns(name: str, a: np.ndarray) -> dict[str, np.ndarray]:
     """``{name_s0: a[:, 0], …}`` of an (N, 7) array."""
     return {f"{name}_{j}": a[:, i] for i, j in enumerate(JOINTS)}
+
+
+def column_name(name: str) -> str:
+    """A name as a table column of this project (docs/python-api.md, "Column names"): every
+    run of characters other than letters, digits and ``_`` becomes one ``_``, none at the
+    ends, so ``sea.spring_stiffness[w2]`` → ``sea_spring_stiffness_w2``."""
+    return re.sub(r"[^0-9A-Za-z_]+", "_", name).strip("_")
 
 
 def flat_params(spec: dict[str, Any] | None) -> dict[str, Any]:

@@ -56,7 +56,7 @@ def outputs_by_point(rows: list[dict], n_points: int) -> dict[str, np.ndarray]:
     for r in rows:
         if r["status"] != "ok":
             continue
-        w, m, c = r.get("spec.omega"), r.get("spec.payload_kg"), r.get("spec.controller")
+        w, m, c = r.get("omega"), r.get("payload_kg"), r.get("controller")
         cells.setdefault((r["sample"], w, m), {})[c] = r
     for (i, w, m), by_c in cells.items():
         for metric in OUTPUT_METRICS:

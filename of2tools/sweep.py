@@ -25,15 +25,22 @@ The spec file (TOML; examples in ``examples/``)::
     # values = [100, 250, 500]   # grid: the values
 
 One trial = one design point × one ``cross`` combination. Each trial becomes one row of
-the Parquet dataset ``OUT/rows/*.parquet`` (read it with ``pyarrow.parquet.read_table``
-or :func:`load_rows`): the key (a hash of the trial's spec and overrides: resuming skips
-keys already done), the design point, every parameter's value (``p.<name>``), the spec
-(``spec.<field>`` and the whole spec as JSON), the engine, seed, status and error, wall
-and CPU seconds, the worker, the software versions, and the metrics: Eq. 33/34 in total
-and per joint (``error_norm.s0`` …), the diagnostics (max |e|, RMS error per joint,
-holding steps). A failed trial is a row with ``status = "failed"`` and the error; the
-others go on. ``OUT/sweep.toml`` is the spec as run, ``OUT/summary.json`` the last
-run's wall time, counts and Ray overhead figures.
+the Parquet dataset ``OUT/rows/*.parquet`` (read it with :func:`load_rows`), its columns
+named as ``of2.load(...).table()`` and ``of2 export`` name theirs (docs/python-api.md,
+"Column names"): the key (a hash of the trial's spec and overrides: resuming skips keys
+already done), ``sample`` (the design point's index), the spec flattened as
+:func:`of2.api.flat_params` does (``controller``, ``omega``, ``q0_e1``, ``gains_k2`` …;
+the whole spec as JSON in ``spec``), a column per design parameter that is not a spec field
+(:func:`of2.api.column_name`: ``sea.spring_stiffness[w2]`` → ``sea_spring_stiffness_w2``),
+the design point as JSON under the sweep file's names (``design``), the engine, seed, status
+and error, wall and CPU seconds, the worker, the software versions, and the metrics: Eq.
+33/34 in total and per joint (``error_norm_s0``, ``torque_controller_w1`` …) and the
+per-joint diagnostics as :func:`of2.analysis.diagnostic_metrics` names them (``error_rms_e1``,
+``saturation_w1``, ``cycle_hz_w1`` …). A failed trial is a row with ``status = "failed"``
+and the error; the others go on. ``OUT/sweep.toml`` is the spec as run, ``OUT/summary.json``
+the last run's wall time, counts and Ray overhead figures. Folders written before these
+names (``p.<name>``, ``spec.<field>``, ``error_norm.s0``) load with their columns renamed
+(:func:`current_names`).
 
 Trials run on Ray: a local Ray (all cores) by default, ``address`` joins a running cluster;
 ``workers = 0`` runs them one by one in this process (no Ray).
@@ -56,8 +63,8 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from of2 import metrics as eq
-from of2 import robot
+from of2 import analysis, robot
+from of2.api import column_name, flat_params
 from of2.errors import OF2Error
 
 from . import params as P
@@ -270,28 +277,22 @@ class TrialJob:
 
 
 def metric_columns(m: dict[str, Any]) -> dict[str, float]:
-    """The row's metric columns from :func:`of2tools.analysis.tracking_metrics` output (+ RMS)."""
-    out = {k: float(m[k]) for k in METRICS}
+    """The row's metric columns from :func:`of2.analysis.tracking_metrics` output, named as
+    ``of2.load(...).table()`` names them (:func:`of2.analysis.diagnostic_metrics`), plus Eq. 34
+    per joint (``torque_controller_<j>``, ``torque_total_<j>``), ``holding_steps`` and the
+    diagnostics' other numeric totals (``torque_abs_avg``, ``wrist_error_energy_share`` …)."""
+    out: dict[str, Any] = {k: float(m[k]) for k in METRICS}
+    out["duration_s"] = float(m["duration_s"])
+    diag = m["diagnostics"]
+    out.update(analysis.diagnostic_metrics(diag))
     out["samples"] = int(m["samples"])
     out["holding_steps"] = int(m["holding_steps"])
-    for name in ("error_norm", "torque_controller", "torque_total", "rms_error"):
+    for name in ("torque_controller", "torque_total"):
         for j, v in zip(robot.JOINTS, m[f"{name}_per_joint"]):
-            out[f"{name}.{j}"] = float(v)
-    return out
-
-
-def diagnostic_columns(diag: dict) -> dict[str, float]:
-    """Per-joint saturation and limit-cycle columns, and the numeric totals, from
-    :func:`of2.metrics.joint_diagnostics`."""
-    out: dict[str, float] = {}
-    for j, name in enumerate(robot.JOINTS):
-        out[f"saturation.{name}"] = float(diag["saturation"][j])
-        peak = diag["limit_cycle"][j]["error"]
-        out[f"limit_cycle_hz.{name}"] = float(peak["freq_hz"])
-        out[f"limit_cycle_share.{name}"] = float(peak["share_varying"])
+            out[f"{name}_{j}"] = float(v)
     for k, v in diag.get("totals", {}).items():
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            out[f"diag.{k}"] = float(v)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and k not in out:
+            out[k] = float(v)
     return out
 
 
@@ -304,13 +305,7 @@ def run_job(job: TrialJob, record_path: str | None = None) -> dict[str, Any]:
     try:
         res = run_inprocess(job.spec, sim_overrides=job.sim_overrides,
                             record=Path(record_path) if record_path else None)
-        m = dict(res.metrics)
-        ok = ~np.isnan(res.data.q_d).any(axis=1)
-        diag = eq.joint_diagnostics(res.data.q_d[ok] - res.data.q[ok], res.data.commanded_effort[ok],
-                                    robot.EFFORT_LIMIT, res.sim_config.timestep)
-        m["rms_error_per_joint"] = list(diag["error_rms"])
-        row.update(metric_columns(m))
-        row.update(diagnostic_columns(diag))
+        row.update(metric_columns(res.metrics))
         row["trial_wall_s"], row["cpu_s"] = res.wall_s, res.cpu_s
         if record_path:
             row["recording"] = record_path
@@ -321,12 +316,14 @@ def run_job(job: TrialJob, record_path: str | None = None) -> dict[str, Any]:
 
 
 def _row_static(job: TrialJob, versions: dict) -> dict[str, Any]:
-    """The columns known before the trial runs: parameters, spec, versions."""
-    row: dict[str, Any] = {f"p.{k}": v for k, v in job.values.items()}
+    """The columns known before the trial runs: the spec flattened, the design parameters
+    that are not spec fields, the design point, versions (the module docstring's names)."""
     d = job.spec.to_dict()
-    for k, v in d.items():
-        if isinstance(v, (int, float, str, bool)):
-            row[f"spec.{k}"] = v
+    row: dict[str, Any] = flat_params(d)
+    for k, v in job.values.items():
+        if k not in P.SPEC_FIELDS:
+            row[column_name(k)] = v
+    row["design"] = json.dumps(job.values, default=list)
     row["spec"] = json.dumps(d, default=list)
     row["sim_overrides"] = json.dumps(job.sim_overrides, default=list)
     row["versions"] = json.dumps(versions)
@@ -336,8 +333,49 @@ def _row_static(job: TrialJob, versions: dict) -> dict[str, Any]:
 # --------------------------------------------------------------------------- rows on disk
 
 
+# Per-joint metric columns of folders written before the one naming scheme: old prefix → new.
+_OLD_JOINT_METRICS = {"error_norm": "error_norm", "torque_controller": "torque_controller",
+                      "torque_total": "torque_total", "rms_error": "error_rms", "saturation": "saturation",
+                      "limit_cycle_hz": "cycle_hz", "limit_cycle_share": "cycle_share_varying"}
+
+
+def current_names(row: dict[str, Any]) -> dict[str, Any]:
+    """A row of a sweep folder in this version's column names (the module docstring).
+
+    A folder written before them said ``p.<param>``, ``spec.<field>``, ``<metric>.<joint>``
+    (``rms_error.e1``, ``limit_cycle_hz.w1`` …) and ``diag.<total>``: those become
+    ``column_name(param)`` (nothing for a spec field: its spec column holds the value),
+    ``<field>``, ``<metric>_<joint>`` (``error_rms_e1``, ``cycle_hz_w1``) and ``<total>``; the
+    design point becomes ``design``. Columns such a folder never had (the nested spec fields:
+    ``q0_<j>``, ``gains_<k>``) stay absent. A row in the current names comes back as it is.
+    """
+    if "design" in row or not any(k.startswith(("p.", "spec.")) for k in row):
+        return row
+    out: dict[str, Any] = {}
+    design: dict[str, Any] = {}
+    for k, v in row.items():
+        head, dot, tail = k.partition(".")
+        if not dot:
+            out[k] = v
+        elif head == "p":
+            design[tail] = v
+            if tail not in P.SPEC_FIELDS:
+                out[column_name(tail)] = v
+        elif head == "spec":
+            out[tail] = v
+        elif head == "diag":
+            out.setdefault(tail, v)
+        elif head in _OLD_JOINT_METRICS and tail in robot.JOINTS:
+            out[f"{_OLD_JOINT_METRICS[head]}_{tail}"] = v
+        else:
+            out[column_name(k)] = v
+    out["design"] = json.dumps(design, default=list)
+    return out
+
+
 def load_rows(out: Path) -> list[dict[str, Any]]:
-    """Every row of a sweep folder, the latest per key (a resumed failure replaces its old row)."""
+    """Every row of a sweep folder, the latest per key (a resumed failure replaces its old row),
+    in this version's column names (:func:`current_names`)."""
     import pyarrow.parquet as pq
 
     rows_dir = Path(out) / ROWS_DIR
@@ -346,7 +384,7 @@ def load_rows(out: Path) -> list[dict[str, Any]]:
     latest: dict[str, dict] = {}
     for part in sorted(rows_dir.glob("*.parquet")):
         for r in pq.read_table(part).to_pylist():
-            latest[r["key"]] = r
+            latest[r["key"]] = current_names(r)
     return sorted(latest.values(), key=lambda r: (r["sample"], r["spec"]))
 
 
@@ -639,6 +677,27 @@ class Runner:
         """Every job's row, in the order of ``jobs``."""
         by_key = {job.key: row for job, row in self.run(jobs)}
         return [by_key[j.key] for j in jobs]
+
+
+def result_table(rows: Iterable[dict], by: Iterable[str]) -> list[dict[str, Any]]:
+    """A sweep's result in a few lines: one per combination of the ``by`` columns (in the
+    order they first appear), with the trials ``ok`` and ``failed`` and, over the ok ones, the
+    median, min and max of Eq. 33 (``error_norm``, rad) and the median of Eq. 34
+    (``torque_controller``, N·m); None where no trial of the line succeeded."""
+    by = list(by)
+    lines: dict[tuple, list[dict]] = {}
+    for r in rows:
+        lines.setdefault(tuple(r.get(k) for k in by), []).append(r)
+    out = []
+    for key, rs in lines.items():
+        ok = [r for r in rs if r["status"] == "ok"]
+        e = np.array([r["error_norm"] for r in ok], dtype=float)
+        tau = np.array([r["torque_controller"] for r in ok], dtype=float)
+        out.append({**dict(zip(by, key)), "ok": len(ok), "failed": len(rs) - len(ok),
+                    "error_norm_median": float(np.median(e)) if ok else None,
+                    "error_norm_min": float(e.min()) if ok else None, "error_norm_max": float(e.max()) if ok else None,
+                    "torque_controller_median": float(np.median(tau)) if ok else None})
+    return out
 
 
 def table(rows: Iterable[dict], columns: Iterable[str]) -> list[list[Any]]:

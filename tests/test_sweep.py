@@ -22,7 +22,7 @@ from of2tools.global_sensitivity import analyse
 from of2tools.sweep import SweepError, SweepSpec, load_rows, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
-METRIC_COLS = ("error_norm", "torque_controller", "torque_total", "max_abs_error", "error_norm.w0", "rms_error.e1")
+METRIC_COLS = ("error_norm", "torque_controller", "torque_total", "max_abs_error", "error_norm_w0", "error_rms_e1")
 
 
 def grid(duration: float = 0.2, **extra) -> SweepSpec:
@@ -73,7 +73,7 @@ def test_serial_sweep_rows_resume_and_known_answers(tmp_path):
     rows = load_rows(tmp_path)
     assert len(rows) == 4 and {r["status"] for r in rows} == {"ok"}
     for r in rows:  # each row is the engine's own trial, recomputed here
-        res = run_inprocess(P.apply({"duration": 0.2}, {"controller": r["spec.controller"], "omega": r["p.omega"]})[0])
+        res = run_inprocess(P.apply({"duration": 0.2}, {"controller": r["controller"], "omega": r["omega"]})[0])
         assert r["error_norm"] == res.metrics["error_norm"]
         assert r["torque_total"] == res.metrics["torque_total"]
         assert r["engine"] == "inprocess" and "mujoco" in r["versions"] and r["seed"] == 0
@@ -91,7 +91,7 @@ def test_a_failing_trial_is_isolated_recorded_and_counted(tmp_path):
                                 "param": [{"name": "sea.spring_stiffness[w2]", "values": [250.0, -5.0]}]}, text="f")
     s = run_sweep(spec, tmp_path, workers=0)
     assert (s.ran, s.failed) == (2, 1)
-    rows = {r["p.sea.spring_stiffness[w2]"]: r for r in load_rows(tmp_path)}
+    rows = {r["sea_spring_stiffness_w2"]: r for r in load_rows(tmp_path)}
     assert rows[-5.0]["status"] == "failed" and "must be > 0" in rows[-5.0]["error"]
     assert rows[-5.0].get("error_norm") is None  # no metric invented for a failed trial
     ok = rows[250.0]

@@ -9,9 +9,10 @@ from typing import Annotated, Optional
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.markup import escape
 from rich.table import Table
 
-from ..options import Json, console, fail, print_json
+from ..options import Json, compact_table, console, fail, print_json
 
 
 class Record(str, Enum):
@@ -52,7 +53,7 @@ def sweep_cmd(
     Resumable: trials already done in OUT are skipped. A failing trial becomes a row with status "failed" and its error;
     the exit code is 3 when any trial failed.
     """
-    from ..sweep import SweepError, SweepSpec, run_sweep
+    from ..sweep import SweepError, SweepSpec, load_rows, result_table, run_sweep
 
     try:
         spec = SweepSpec.load(spec_file)
@@ -86,8 +87,11 @@ def sweep_cmd(
 
         sens = run_analysis(spec, folder)
     d = summary.as_dict()
+    by = list(spec.cross) or ["controller"]
+    rows = {r["key"]: r for r in load_rows(folder)}
+    result = result_table([rows[j.key] for j in jobs if j.key in rows], by)  # lines in the sweep file's order
     if json_out:
-        print_json({**d, "sensitivity": sens.to_dict() if sens else None})
+        print_json({**d, "result": result, "sensitivity": sens.to_dict() if sens else None})
     else:
         console.print(f"[bold]{summary.ran}[/] trials run, {summary.skipped} already done, "
                       f"[{'red' if summary.failed else 'green'}]{summary.failed} failed[/] → {folder / 'rows'}")
@@ -97,8 +101,34 @@ def sweep_cmd(
                           f"overhead {summary.overhead_per_trial_s * 1e3:.0f} ms per trial (load {summary.load_avg})")
         if sens is not None:
             console.print(f"sensitivity ({sens.method}): {folder / 'sensitivity.json'}")
+        _print_result(spec.name, by, result)
     if summary.failed:
         raise typer.Exit(3)
+
+
+RESULT_LINES = 20  # the summary table's longest; the rows hold the rest
+
+
+def _print_result(name: str, by: list[str], result: list[dict]) -> None:
+    """The sweep's result per combination of its [cross] values (:func:`of2tools.sweep.result_table`)."""
+    def num(v: float | None, digits: int) -> str:
+        return "—" if v is None else f"{v:.{digits}f}"
+
+    t = compact_table(f"sweep {name}: Eq. (33) and Eq. (34) over the design, per {', '.join(by)}",
+                      title_justify="left")
+    for k in by:
+        t.add_column(k, overflow="fold")
+    for head in ("ok", "failed", "Eq33 rad median", "Eq33 min–max", "Eq34 ctrl N·m median"):
+        t.add_column(head, justify="right", overflow="fold")
+    for line in result[:RESULT_LINES]:
+        t.add_row(*[escape(str(line[k])) for k in by], str(line["ok"]), str(line["failed"]),
+                  num(line["error_norm_median"], 3),
+                  "—" if line["error_norm_min"] is None else
+                  f"{line['error_norm_min']:.3f}–{line['error_norm_max']:.3f}",
+                  num(line["torque_controller_median"], 3))
+    console.print(t)
+    if len(result) > RESULT_LINES:
+        console.print(f"  … and {len(result) - RESULT_LINES} more lines (of2 sweep --json, or the rows)")
 
 
 def calibrate_cmd(
