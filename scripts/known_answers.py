@@ -27,8 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the project's tr
 
 
 def trials(duration: float) -> dict:
-    from of2tools.engine import run_inprocess
-    from of2tools.trial import TrialSpec
+    from of2tools.run.inprocess import run_inprocess
+    from of2tools.run.trial import TrialSpec
 
     out = {}
     for controller in ("of2", "pid"):

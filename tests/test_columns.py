@@ -19,8 +19,8 @@ import of2
 from of2.api import column_name
 from of2.robot import JOINTS
 from of2tools.cli import app
-from of2tools.global_sensitivity import outputs_by_point
-from of2tools.sweep import ROWS_DIR, SweepSpec, load_rows, run_sweep
+from of2tools.studies.global_sensitivity import outputs_by_point
+from of2tools.studies.sweep import ROWS_DIR, SweepSpec, load_rows, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEME = re.compile(r"^[a-z][a-z0-9_]*$")  # snake_case words; a joint's value ends in _<joint>

@@ -16,12 +16,12 @@ from typer.testing import CliRunner
 
 import of2
 from of2.errors import RecordingError
-from of2tools import trial as trial_mod
+from of2tools.run import trial as trial_mod
 from of2tools.cli import app
-from of2tools.engine import run_inprocess
+from of2tools.run.inprocess import run_inprocess
 from of2tools.paper import compare
-from of2tools.recover import recover_file
-from of2tools.trial import TrialSpec, trial_metadata
+from of2tools.recordings.recover import recover_file
+from of2tools.run.trial import TrialSpec, trial_metadata
 from services.recorder.writer import TrialWriter
 
 DURATION = 0.3

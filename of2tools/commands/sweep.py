@@ -12,7 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.markup import escape
 from rich.table import Table
 
-from ..options import Json, compact_table, console, fail, print_json
+from of2tools.commands.options import Json, compact_table, console, fail, print_json
 
 
 class Record(str, Enum):
@@ -38,7 +38,7 @@ def _bar(title: str) -> Progress:
 
 def sweep_cmd(
     spec_file: Annotated[Path, typer.Argument(metavar="SPEC.toml", exists=True, dir_okay=False, readable=True,
-                                              help="The sweep: design, parameters, base trial (format: of2tools/sweep.py, examples/).")],
+                                              help="The sweep: design, parameters, base trial (format: of2tools/studies/sweep.py, examples/).")],
     out: Annotated[Path, typer.Option("--out", file_okay=False, help="Parent folder; the rows go to OUT/<name>/rows/*.parquet.")] = Path("runs/sweeps"),
     address: Address = None,
     workers: Workers = None,
@@ -53,7 +53,7 @@ def sweep_cmd(
     Resumable: trials already done in OUT are skipped. A failing trial becomes a row with status "failed" and its error;
     the exit code is 3 when any trial failed.
     """
-    from ..sweep import SweepError, SweepSpec, load_rows, result_table, run_sweep
+    from of2tools.studies.sweep import SweepError, SweepSpec, load_rows, result_table, run_sweep
 
     try:
         spec = SweepSpec.load(spec_file)
@@ -83,7 +83,7 @@ def sweep_cmd(
             raise fail(str(exc))
     sens = None
     if analyse and spec.design in ("morris", "saltelli") and summary.ran + summary.skipped:
-        from ..global_sensitivity import analyse as run_analysis
+        from of2tools.studies.global_sensitivity import analyse as run_analysis
 
         sens = run_analysis(spec, folder)
     d = summary.as_dict()
@@ -110,7 +110,7 @@ RESULT_LINES = 20  # the summary table's longest; the rows hold the rest
 
 
 def _print_result(name: str, by: list[str], result: list[dict]) -> None:
-    """The sweep's result per combination of its [cross] values (:func:`of2tools.sweep.result_table`)."""
+    """The sweep's result per combination of its [cross] values (:func:`of2tools.studies.sweep.result_table`)."""
     def num(v: float | None, digits: int) -> str:
         return "—" if v is None else f"{v:.{digits}f}"
 
@@ -133,7 +133,7 @@ def _print_result(name: str, by: list[str], result: list[dict]) -> None:
 
 def calibrate_cmd(
     plan_file: Annotated[Path, typer.Argument(metavar="PLAN.toml", exists=True, dir_okay=False, readable=True,
-                                              help="The calibration plan, declared before the run (format: of2tools/calibrate.py, examples/).")],
+                                              help="The calibration plan, declared before the run (format: of2tools/studies/calibrate.py, examples/).")],
     out: Annotated[Path, typer.Option("--out", file_okay=False, help="Parent folder; results in OUT/<plan name>/ (calibration.json, figure).")] = Path("runs/calibrate"),
     address: Address = None,
     workers: Workers = None,
@@ -143,7 +143,7 @@ def calibrate_cmd(
 
     Every pre-declared criterion is reported passed or failed; nothing of OF² is tuned.
     """
-    from ..calibrate import Plan, PlanError, calibrate, plot
+    from of2tools.studies.calibrate import Plan, PlanError, calibrate, plot
 
     try:
         plan = Plan.load(plan_file)
