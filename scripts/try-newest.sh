@@ -48,7 +48,7 @@ echo "== newest releases into $venv" >&2
 "$venv/bin/pip" install -q --upgrade pip >&2
 # PIP_CONSTRAINT= lifts any constraint file of the environment too; a copy of the tree is
 # installed (not editable), so the tree's own egg-info and .venv stay as they are.
-cp -r pyproject.toml README.md of2 of2tools services schemas "$work/" 2>/dev/null
+cp -r pyproject.toml README.md of2 of2tools services schemas "$work/"
 PIP_CONSTRAINT="" "$venv/bin/pip" install -q --upgrade --upgrade-strategy eager "$work[test]" >&2
 "$venv/bin/pip" freeze --exclude of2 > "$work/newest.txt"
 
