@@ -398,7 +398,7 @@ def test_compare_tables_fit_80_columns_even_with_ten_metrics(monkeypatch):
     group = {"kind": "pick_place", "condition": "pick-place replay of demo 0123abcd, sea, 12.3 s",
              "controller": "PID r=0.3", "label": "PID r=0.3", "samples": 12300, "n": 10, "files": [],
              "recovered": [], "warnings": [], "params": {}, "metrics": metrics}
-    paper_cmd._print_compare({"files": [], "skipped": [], "groups": [group]}, json_out=False)
+    paper_cmd._print_compare({"files": [], "skipped": [], "physics_versions": {}, "groups": [group]}, json_out=False)
     text = con.export_text()
     assert max(len(line.rstrip()) for line in text.splitlines()) <= 80
     assert "…" not in text and "PID r=0.3" in text and "controller" in text

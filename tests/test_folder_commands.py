@@ -101,6 +101,11 @@ def test_compare_warns_when_a_group_mixes_physics_versions(recs):
     res = CliRunner().invoke(app, ["compare", str(recs["full1"]), str(recs["other"])])
     assert res.exit_code == 0, res.output
     assert "warning:" in res.output and "different physics versions" in res.output
+    # across groups (here: a full trial and a fragment of another version) one warning for the table
+    across = compare.compare_files([recs["full1"], recs["other"], recs["fragment"]])
+    assert across["physics_versions"] == {"mujoco": {installed: 2, "0.0.0-test": 1}}
+    res = CliRunner().invoke(app, ["compare", str(recs["other"]), str(recs["fragment"])])
+    assert res.exit_code == 0 and "the rows compare recordings made with different physics versions" in res.output
     meta = of2.load(recs["full1"]).metadata["of2.trial"]["software"]
     assert {"mujoco", "numpy", "numba", "machine"} <= set(meta)
 

@@ -134,6 +134,11 @@ def _print_compare(result: dict, json_out: bool) -> None:
                               markup=False)
             for w in g["warnings"]:
                 console.print(f"[yellow]warning:[/] {w}")
+    mixed = result["physics_versions"]
+    if mixed and not any(g["warnings"] for g in result["groups"]):  # rows side by side, each of one version
+        what = "; ".join(f"{name} " + ", ".join(seen) for name, seen in mixed.items())
+        console.print(f"[yellow]warning:[/] the rows compare recordings made with different physics versions "
+                      f"({what}); see docs/reproducibility.md")
     print_skipped(result["skipped"])
 
 

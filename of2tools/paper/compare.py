@@ -157,7 +157,7 @@ def compare_files(paths: Iterable[str | Path],
         "physics_versions", "warnings", "metrics": {name: {"mean", "sd", "n"}}}...]}``, groups
         ordered by kind, condition, controller, then N (the longest first). ``recovered``
         lists the group's fragments; ``physics_versions`` is ``{package: {version: files}}``
-        for each package whose version differs within the group.
+        for each package whose version differs within the group (at the top: among all files).
 
     Raises:
         RecordingError: no file is a readable recording of this project (or, with ``strict``,
@@ -200,7 +200,7 @@ def compare_files(paths: Iterable[str | Path],
                            "metrics": {m: aggregate([fr.metrics.get(m) for fr in members]) for m in names}})
     _mark_lengths(out_groups)
     return {"files": [fr.as_dict() for fr in files], "skipped": [s.as_dict() for s in skipped],
-            "groups": out_groups}
+            "physics_versions": _mixed_versions(files), "groups": out_groups}
 
 
 def _mixed_versions(members: list[FileResult]) -> dict[str, dict[str, int]]:
