@@ -339,9 +339,12 @@ class TrialLifecycle:
     sim → start both → follow → stop → close the recording once every published message
     has reached it.
 
-    Used as a context manager: entering opens the recording; :meth:`run` does the rest;
-    leaving on an exception stops the sim and still finishes the file, so nothing recorded
-    is lost. Every experiment (tracking, pick-and-place, disturbance, teaching) runs
+    Used as a context manager: entering opens the recording (unless the sim's e-stop is
+    engaged: then it refuses before any file exists); :meth:`run` does the rest; leaving on
+    an exception stops the sim and still finishes the file, so nothing recorded is lost. A
+    trial refused before the sim started (the e-stop, a configuration the controller or sim
+    refused, no route to the recorder) holds no step: its file is removed where this process
+    sees it. Every experiment (tracking, pick-and-place, disturbance, teaching) runs
     through it with its own :class:`TrialPlan`.
 
     Args:
