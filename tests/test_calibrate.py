@@ -118,7 +118,7 @@ def test_cli_calibrate_refuses_a_bad_plan_before_running(tmp_path):
     bad = tmp_path / "plan.toml"
     bad.write_text(TINY.replace('name = "speed_ratio"', 'name = "gains"'))
     r = CliRunner().invoke(app, ["calibrate", str(bad), "--out", str(tmp_path / "out"), "--workers", "0"])
-    assert r.exit_code == 1 and "not a model parameter" in r.output
+    assert r.exit_code == 2 and "not a model parameter" in r.output
     assert not (tmp_path / "out").exists()  # nothing ran, nothing written
     ok = Plan.load(__import__("pathlib").Path(__file__).resolve().parents[1] / "examples/calibrate-pid.toml")
     assert ok.trial_length is None and ok.trial_count() == 4 * 30 + 8 * 24

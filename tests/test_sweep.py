@@ -110,7 +110,7 @@ def test_cli_sweep_and_its_refusals(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[sweep]\ndesign = "grid"\n[[param]]\nname = "omega"\nlow = 1\nhigh = 2\n')
     r = runner.invoke(app, ["sweep", str(bad), "--workers", "0", "--out", str(tmp_path)])
-    assert r.exit_code == 1 and "grid needs values" in r.output
+    assert r.exit_code == 2 and "grid needs values" in r.output
     r = runner.invoke(app, ["sweep", str(bad), "--workers", "-1"])
     assert r.exit_code == 2
 
