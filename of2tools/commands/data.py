@@ -25,6 +25,7 @@ from of2.errors import OF2Error
 from of2.recording import METADATA_TRIAL, read_each
 from of2.robot import JOINTS
 
+from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
 from of2tools.commands.options import (Json, RecordingPaths, Strict, console, fail, print_json, print_skipped,
                                        recording_files)
 from of2tools.paper.analyze import controller_key, controller_label
@@ -33,6 +34,11 @@ from of2tools.paper.analyze import controller_key, controller_label
 class ExportFormat(str, Enum):
     parquet = "parquet"
     csv = "csv"
+
+
+class YScale(str, Enum):
+    shared = "shared"
+    own = "own"
 
 
 class PlotKind(str, Enum):
@@ -46,8 +52,8 @@ TEnd = Annotated[Optional[float], typer.Option("--t-end", help="Only steps up to
 
 
 def _files_progress() -> Progress:
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=console, transient=True)
+    return make_progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TimeRemainingColumn(), unit=" files")
 
 
 def _trial(path: Path, t_start: float | None, t_end: float | None) -> api.Trial:
@@ -170,49 +176,58 @@ def plot_cmd(
         "--out", "-o", dir_okay=False, help="The PNG to write; default: FILE.png beside the first recording.")] = None,
     kind: Annotated[PlotKind, typer.Option(
         "--kind", help="tracking (q_d against q), torque (controller and total) or both, per joint.")] = PlotKind.both,
+    y_scale: Annotated[YScale, typer.Option(
+        "--y-scale", help="shared: the recordings of a row share its y-axis, so their sizes compare at a glance; "
+                          "own: each plot scaled to its own data.")] = YScale.shared,
     t_start: TStart = None, t_end: TEnd = None,
     strict: Strict = False,
     json_out: Json = False,
 ) -> None:
     """Tracking and torque of each joint over time for one or more recordings (one column each): a PNG to look at.
 
-    The same drawing as the paper report's Figures 2–5 (of2 paper), from the files alone. Unreadable files are
-    skipped and named (exit 1 only when none is readable, or with --strict).
+    The same drawing as the paper report's Figures 2–5 (of2 paper), from the files alone. The columns of a
+    row share its y-axis (--y-scale own scales each plot to itself); legends sit right of the last column.
+    Unreadable files are skipped and named (exit 1 only when none is readable, or with --strict).
     """
     from of2tools.report.build import joint_figure  # here: the figure code imports the engine (numba)
     paths = recording_files(files)
     idx = parse_joints(joints)
     if out is not None and out.parent and not out.parent.exists():
-        raise fail(f"the folder of {out} does not exist")
+        raise fail(f"the folder of {out} does not exist", code=2)
     if len(paths) > 12:
-        raise fail(f"{len(paths)} recordings in one figure would be unreadable; plot at most 12 at a time")
-
-    def read(p: Path) -> api.Trial:
-        tr = _trial(p, t_start, t_end)
-        _ = tr.data  # read the file now, so that an unreadable one is skipped here
-        return tr
-
-    trials: dict[str, object] = {}
-    try:
-        done, skipped = read_each(paths, read, strict=strict)
-        for p, tr in done:
-            label = controller_label(controller_key(tr.spec)) if tr.spec.get("controller") else p.stem
-            if label in trials:  # two recordings of one controller: tell them apart by file
-                label = f"{label} ({p.stem})"
-            k = 2
-            while label in trials:
-                label, k = f"{label} #{k}", k + 1
-            trials[label] = tr.data
-    except OF2Error as exc:
-        raise fail(str(exc))
-    target = out or done[0][0].with_suffix(".png")
+        raise fail(f"{len(paths)} recordings in one figure would be unreadable; plot at most 12 at a time", code=2)
     kinds = {"both": ("q", "tau"), "tracking": ("q",), "torque": ("tau",)}[kind.value]
     names = ", ".join(JOINTS[j] for j in idx)
     title = f"{'tracking and torque' if kind is PlotKind.both else kind.value} of {names}"
-    try:
-        joint_figure(target, trials, title, joints=idx, kinds=kinds)
-    except OSError as exc:
-        raise fail(f"cannot write {target}: {exc.strerror or exc}")
+    with _files_progress() as prog:
+        task = prog.add_task("plot: reading", total=len(paths) + 1)  # the files, then the drawing
+
+        def read(p: Path) -> api.Trial:
+            tr = _trial(p, t_start, t_end)
+            _ = tr.data  # read the file now, so that an unreadable one is skipped here
+            prog.advance(task)
+            return tr
+
+        trials: dict[str, object] = {}
+        try:
+            done, skipped = read_each(paths, read, strict=strict)
+            for p, tr in done:
+                label = controller_label(controller_key(tr.spec)) if tr.spec.get("controller") else p.stem
+                if label in trials:  # two recordings of one controller: tell them apart by file
+                    label = f"{label} ({p.stem})"
+                k = 2
+                while label in trials:
+                    label, k = f"{label} #{k}", k + 1
+                trials[label] = tr.data
+        except OF2Error as exc:
+            raise fail(str(exc))
+        target = out or done[0][0].with_suffix(".png")
+        prog.update(task, description="plot: drawing", completed=len(paths))
+        try:
+            joint_figure(target, trials, title, joints=idx, kinds=kinds, share_y=y_scale is YScale.shared)
+        except OSError as exc:
+            raise fail(f"cannot write {target}: {exc.strerror or exc}")
+        prog.advance(task)
     if json_out:
         print_json({"path": str(target), "recordings": [str(p) for p, _tr in done], "joints": [JOINTS[j] for j in idx],
                     "kind": kind.value, "skipped": [s.as_dict() for s in skipped]})
