@@ -9,14 +9,15 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
 
 import of2
 from of2 import recording
 from of2.errors import OF2Error
 from of2.robot import EFFORT_LIMIT, JOINTS
 
-from of2tools.commands.options import (DEFAULT_NS, Actuator, Connect, GainsFile, Interface, Json, Mode, Namespace, RobotParamsFile,
+from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
+from of2tools.commands.options import (BUS_PANEL, DEFAULT_NS, OUTPUT_PANEL, ROS_PANEL, TWIN_PANEL, Actuator, Connect, GainsFile, Interface, Json, Mode, Namespace, RobotParamsFile,
                        Spawn, ZConfig, compact_table, console, fail, gains_for, print_json, robot_params_for,
                        trial_bus_config)
 from of2tools.run import robot_params as robot_params_mod
@@ -68,24 +69,27 @@ def identify_cmd(
                                            help="Seconds of each step and each release.")] = 2.0,
     levels: Annotated[int, typer.Option("--levels", min=1, max=4, help="Step amplitude levels (A·i/levels).")] = 2,
     gains: GainsFile = None,
-    out: Annotated[Path, typer.Option("--out", file_okay=False,
+    out: Annotated[Path, typer.Option("--out", file_okay=False, rich_help_panel=OUTPUT_PANEL,
                                       help="Folder for the recordings, the fit's plot and the parameters.")] = Path("runs/identify"),
     params_out: Annotated[Optional[Path], typer.Option(
-        "--params-out", dir_okay=False, help="Where to write the robot-parameters file (default OUT/robot-params.json).")] = None,
-    plot: Annotated[bool, typer.Option("--plot/--no-plot", help="Write OUT/identify.png: measured vs fitted "
+        "--params-out", dir_okay=False, rich_help_panel=OUTPUT_PANEL, help="Where to write the robot-parameters file (default OUT/robot-params.json).")] = None,
+    plot: Annotated[bool, typer.Option("--plot/--no-plot", rich_help_panel=OUTPUT_PANEL, help="Write OUT/identify.png: measured vs fitted "
                                                                 "response of every joint.")] = True,
     robot_params: RobotParamsFile = None,
-    actuator: Annotated[Actuator, typer.Option(help="The twin's actuator model (sim only).")] = "sea",
-    interface: Annotated[Interface, typer.Option(help="The twin's robot interface (sim only).")] = "ideal",
-    engine: Annotated[Engine, typer.Option(help="sim: run the trials through the services (default) or in this "
+    actuator: Annotated[Actuator, typer.Option(rich_help_panel=TWIN_PANEL,
+                                               help="The twin's actuator model (sim only).")] = "sea",
+    interface: Annotated[Interface, typer.Option(rich_help_panel=TWIN_PANEL,
+                                                 help="The twin's robot interface (sim only).")] = "ideal",
+    engine: Annotated[Engine, typer.Option(rich_help_panel=TWIN_PANEL, help="sim: run the trials through the services (default) or in this "
                                                 "process (faster, the same loop, the same MCAP).")] = Engine.services,
-    spawn: Annotated[Spawn, typer.Option(help="Use running services or start local ones.")] = "auto",
+    spawn: Annotated[Spawn, typer.Option(rich_help_panel=BUS_PANEL,
+                                         help="Use running services or start local ones.")] = "auto",
     mode: Mode = "peer", connect: Connect = None, config: ZConfig = None, namespace: Namespace = DEFAULT_NS,
-    robot: Annotated[RobotKind, typer.Option(help="sim: the twin; ros: a Baxter over ROS 1 through the Baxter bridge "
+    robot: Annotated[RobotKind, typer.Option(rich_help_panel=ROS_PANEL, help="sim: the twin; ros: a Baxter over ROS 1 through the Baxter bridge "
                                                   "(docs/real-robot.md).")] = RobotKind.sim,
     ros_master: RosMaster = None, confirm_torque: ConfirmTorque = False, dry_run: DryRun = False,
     state_rate: Annotated[int, typer.Option(
-        "--state-rate", min=10, max=1000,
+        "--state-rate", min=10, max=1000, rich_help_panel=ROS_PANEL,
         help="--robot ros: the joint-state rate the bridge asks of the robot (Hz). The default is the SDK's own "
              "100 Hz: plenty for joint dynamics of a few Hz, and it keeps a busy workstation's loop on time.")] = 100,
     json_out: Json = False,
@@ -189,9 +193,8 @@ def identify_cmd(
 
 def _run(specs: list, engine: Engine, out: Path, cfg, spawn: str, session_kw: dict) -> list[Path]:
     """Run the identification trials with a progress bar; their recordings."""
-    prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
-                    TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"), TimeElapsedColumn(), console=console,
-                    transient=True)
+    prog = make_progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                         TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"), TimeElapsedColumn(), unit=" s sim")
     paths: list[Path] = []
     try:
         with prog:
