@@ -26,6 +26,9 @@ from of2tools.commands.ros import ConfirmTorque, DryRun, RobotKind, RosMaster
 from of2tools.run.trial import Session
 
 
+LATE_S = 0.01  # a command lag above this is worth a note (the model applies each command at once)
+
+
 class Engine(str, Enum):
     """Where a twin's identification trials run."""
     services = "services"
@@ -181,6 +184,12 @@ def identify_cmd(
     if still:
         raise fail(f"joint(s) {', '.join(still)} did not move: their dry friction exceeds the steps; run again with "
                    "a larger --amplitude-scale (nothing was written for them)")
+    late = [f"{f.joint} ({f.command_lag_s * 1e3:.0f} ms)" for f in fits
+            if f.command_lag_s is not None and f.command_lag_s > LATE_S]
+    if late:
+        console.print(f"[yellow]note:[/] the robot applied the commands late on {', '.join(late)}: the model applies "
+                      "them at once, so a lag of tens of ms biases damping and friction; run the bridge on a quiet, "
+                      "wired workstation")
     bound = [f.joint for f in fits if f.inertia_at_bound]
     if bound:
         console.print(f"[yellow]note:[/] the inertia of {', '.join(bound)} sits on the fit's lower bound: the "

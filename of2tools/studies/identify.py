@@ -167,6 +167,10 @@ class JointFit:
         moved: the joint travelled at least :data:`MOVED_MIN_RAD`; when not, nothing but a lower
             bound on friction is known and the values are not usable.
         pose: the start angles (rad, 7); ``recording`` the MCAP it was fitted from.
+        command_lag_s, applied_share: how late the robot applied the commands (the lag at which the
+            torque the robot reports applying best matches one sent, s) and the share of states whose
+            reported torque is one sent; None where the recording has no reported torques. The model
+            applies each command at once: a lag of tens of ms (a loaded workstation) biases the fit.
     """
 
     joint: str
@@ -185,6 +189,8 @@ class JointFit:
     moved: bool
     pose: list[float]
     recording: str = ""
+    command_lag_s: float | None = None
+    applied_share: float | None = None
     curves: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
@@ -291,12 +297,30 @@ def fit_recording(data: TrialData) -> JointFit:
     except np.linalg.LinAlgError:
         se = np.full(sol.x.size, math.nan)
     theta = sol.x
-    return JointFit(joint=p["joint"], **{n: float(v) for n, v in zip(PARAM_NAMES, theta)},
+    lag, share = _command_lag(data, j, sel)
+    return JointFit(command_lag_s=lag, applied_share=share, joint=p["joint"], **{n: float(v) for n, v in zip(PARAM_NAMES, theta)},
                     stderr={n: float(v) for n, v in zip(PARAM_NAMES, se)}, virtual_spring=k_v,
                     rms_rad=float(np.sqrt(np.mean(r * r))), travel_rad=travel, samples=int(t.size),
                     window=(float(t[0]), float(t[-1])), stopped_at=stopped, moved=travel >= MOVED_MIN_RAD,
                     pose=pose, recording=str(data.path),
                     curves={"t": t, "measured": x, "fitted": x + r, "u": u})
+
+
+def _command_lag(data: TrialData, j: int, sel: np.ndarray) -> tuple[float | None, float | None]:
+    """(lag s, share) of the robot's reported commanded torque of joint ``j`` against the commands sent."""
+    reported = np.asarray(data.commanded_effort[:, j], dtype=float)
+    cmd = data.commands.get("command")
+    if cmd is None or len(cmd) != len(reported) or not np.all(np.isfinite(reported[sel])):
+        return None, None
+    sent = np.asarray(cmd[:, j], dtype=float)
+    best, share = 0, -1.0
+    for lag in range(0, min(20, len(sent) - 1)):
+        s = float(np.mean(np.isclose(reported[lag:], sent[:len(sent) - lag], rtol=0.0, atol=1e-9)))
+        if s > share:
+            best, share = lag, s
+    dt = float(np.median(np.diff(data.t))) if len(data.t) > 1 else 0.0
+    in_sent = np.isin(np.round(reported[sel], 12), np.round(sent, 12))
+    return best * dt, float(np.mean(in_sent))
 
 
 def _initial_guess(t: np.ndarray, x: np.ndarray, u: np.ndarray, k_v: float) -> np.ndarray:
