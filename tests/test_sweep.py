@@ -296,3 +296,91 @@ def test_a_raylet_that_dies_mid_run_costs_no_trial():
     assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
     assert any(r.get("ray_retried") for r in rows)
     assert {r["key"]: r["error_norm"] for r in rows} == out["serial"]
+
+
+MULTI_NODE = """
+import json, os, sys, time
+from pathlib import Path
+from ray.cluster_utils import Cluster
+from of2tools.studies.sweep import Runner, SweepSpec, load_rows, run_sweep
+
+
+def running_trial(raylet: int) -> bool:
+    # A worker of that raylet is inside a trial (Ray titles a busy worker ray::<task>).
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1]) == raylet \
+                    and (proc / "cmdline").read_bytes().startswith(b"ray::_ray_job"):
+                return True
+        except (OSError, ValueError, IndexError):
+            continue
+    return False
+
+
+out = sys.argv[1]
+spec = SweepSpec.from_dict({"sweep": {"name": "mn", "design": "grid"}, "base": {"duration": 1.0},
+                            "param": [{"name": "seed", "values": list(range(8))}]}, text="mn")
+# A dead node is noticed after 5 missed 1 s health checks instead of Ray's 5 x 3 s.
+cluster = Cluster(initialize_head=True, head_node_args={
+    "num_cpus": 1, "include_dashboard": False,
+    "_system_config": {"health_check_period_ms": 1000, "health_check_failure_threshold": 5}})
+try:
+    second = cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    summary = run_sweep(spec, out + "/cluster", address=cluster.address)
+    serial = run_sweep(spec, out + "/serial", workers=0)
+    killed, rows = None, []
+    with Runner(cluster.address) as runner:
+        for _job, row in runner.run(spec.trials()):  # the same trials again; the second node dies mid-run
+            rows.append(row)
+            if killed is None and row.get("ray_node") == second.node_id:
+                raylet = second.all_processes["raylet"][0].process.pid
+                deadline = time.monotonic() + 60
+                while not running_trial(raylet) and time.monotonic() < deadline:
+                    time.sleep(0.005)
+                killed = second.node_id if running_trial(raylet) else "idle"
+                cluster.remove_node(second, allow_graceful=False)  # its raylet and workers, SIGKILL
+    cols = ("key", "status", "error", "ray_node", "ray_retried", "error_norm", "torque_total")
+    print("RESULT " + json.dumps({
+        "workers": summary.workers, "backend": summary.backend, "ran": summary.ran,
+        "nodes": [cluster.head_node.node_id, second.node_id], "killed": killed,
+        "cluster": [{k: r.get(k) for k in cols} for r in load_rows(out + "/cluster")],
+        "serial": [{k: r.get(k) for k in cols} for r in load_rows(out + "/serial")],
+        "after_kill": [{k: r.get(k) for k in cols} for r in rows]}))
+finally:
+    cluster.shutdown()
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_a_sweep_spreads_over_two_ray_nodes_and_survives_losing_one(tmp_path):
+    """Ray's own multi-node harness (a head and a second node, one CPU each, separate raylets
+    on this machine): the sweep's rows name both nodes and equal the serial run's; with the
+    second node killed mid-run, its trial is run again on the head, none lost, none twice.
+    In a process of its own (Ray keeps per-process state)."""
+    import json
+
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    env.pop("RAY_ADDRESS", None)
+    env.pop("RAY_AUTH_TOKEN_PATH", None)
+    done = subprocess.run([sys.executable, "-c", MULTI_NODE, str(tmp_path)], env=env, capture_output=True,
+                          text=True, timeout=600)
+    line = [ln for ln in done.stdout.splitlines() if ln.startswith("RESULT ")]
+    assert done.returncode == 0 and line, done.stdout[-3000:] + done.stderr[-3000:]
+    out = json.loads(line[-1][len("RESULT "):])
+    head, second = out["nodes"]
+    assert (out["backend"], out["workers"], out["ran"]) == ("ray-cluster", 2, 8)
+    cluster, serial = out["cluster"], out["serial"]
+    assert [r["key"] for r in cluster] == [r["key"] for r in serial] and len(cluster) == 8
+    assert {r["ray_node"] for r in cluster} == {head, second}  # spread over both nodes
+    for a, b in zip(cluster, serial):
+        assert a["status"] == "ok" and (a["error_norm"], a["torque_total"]) == (b["error_norm"], b["torque_total"])
+    rows = out["after_kill"]
+    assert out["killed"] == second
+    assert sorted(r["key"] for r in rows) == sorted(r["key"] for r in serial)  # each once
+    assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
+    retried = [r for r in rows if r.get("ray_retried")]
+    assert retried and all(r["ray_node"] == head for r in retried)  # the lost trial ran again on the head
+    by_key = {r["key"]: r["error_norm"] for r in serial}
+    assert {r["key"]: r["error_norm"] for r in rows} == by_key

@@ -78,6 +78,9 @@ LOCAL_RAY_SYSTEM_CONFIG = {"health_check_period_ms": 5000, "health_check_timeout
 # Failures of Ray itself, not of the trial: the job is run again once on a fresh Ray.
 RAY_INFRA_ERRORS = ("LocalRayletDiedError", "NodeDiedError", "RaySystemError", "WorkerCrashedError",
                     "ObjectLostError", "OwnerDiedError")
+# A trial lost with a cluster node (the node died, its worker crashed) is submitted again to
+# the same cluster, at most this many times; the cluster itself is not restarted.
+CLUSTER_RESUBMITS = 3
 PER_JOINT = ("error_norm", "torque_controller", "torque_total", "rms_error")
 
 
@@ -499,7 +502,11 @@ def _extra_versions() -> dict[str, str]:
 
 
 def _ray_job(job: TrialJob, record_path: str | None) -> dict:
-    return run_job(job, record_path)
+    import ray  # only ever called inside a Ray worker
+
+    row = run_job(job, record_path)
+    row["ray_node"] = ray.get_runtime_context().get_node_id()
+    return row
 
 
 class _RayDown(Exception):
@@ -562,7 +569,10 @@ class Runner:
             self._started = True
         self.backend = "ray-cluster" if self.address else "ray-local"
         self.workers = int(ray.cluster_resources().get("CPU", 1))
-        self._remote = ray.remote(num_cpus=1, max_retries=0)(_ray_job)
+        # On a cluster the trials are spread over the nodes (Ray's default fills the driver's
+        # node first, and a node whose workers are still starting may get none).
+        strategy = "SPREAD" if self.address else "DEFAULT"
+        self._remote = ray.remote(num_cpus=1, max_retries=0, scheduling_strategy=strategy)(_ray_job)
 
     def __exit__(self, *exc: object) -> None:
         if self._started:
@@ -582,7 +592,7 @@ class Runner:
 
         retry: list[TrialJob] = []
         for job, row, infra in self._submit(jobs, record_paths):
-            if infra and self._started:
+            if infra and self._started and not self.address:
                 retry.append(job)  # Ray failed, not the trial: once more, on a fresh Ray
             else:
                 yield job, row
@@ -608,11 +618,14 @@ class Runner:
             return False
 
     def _submit(self, jobs: list[TrialJob], record_paths: dict[str, str]):
-        """(job, row, Ray itself failed) as each finishes; after an infrastructure failure
-        the rest are not waited for on that Ray (they are returned as such at once)."""
+        """(job, row, Ray itself failed) as each finishes. On a local Ray, after an
+        infrastructure failure the rest are not waited for (they are returned as such at
+        once). On a cluster, a trial lost with a node is submitted again to the cluster
+        (``CLUSTER_RESUBMITS`` times at most; its row says ``ray_retried``)."""
         import ray
 
         pending = {self._remote.remote(job, record_paths.get(job.key)): job for job in jobs}
+        resubmitted: dict[str, int] = {}
         dead = False
         while pending:
             ready = list(pending) if dead else ray.wait(list(pending), num_returns=1, timeout=1.0)[0]
@@ -630,9 +643,15 @@ class Runner:
                     infra = False
                 except Exception as exc:  # a worker or node that died: the trial failed, the sweep goes on
                     infra = isinstance(exc, _RayDown) or type(exc).__name__ in RAY_INFRA_ERRORS
-                    dead = dead or (infra and not isinstance(exc, _RayDown) and
+                    if infra and self.address and resubmitted.get(job.key, 0) < CLUSTER_RESUBMITS:
+                        resubmitted[job.key] = resubmitted.get(job.key, 0) + 1
+                        pending[self._remote.remote(job, record_paths.get(job.key))] = job
+                        continue
+                    dead = dead or (infra and not self.address and not isinstance(exc, _RayDown) and
                                     type(exc).__name__ in ("LocalRayletDiedError", "NodeDiedError"))
                     row = _failed_row(job, f"ray: {type(exc).__name__}: {exc}")
+                if job.key in resubmitted:
+                    row["ray_retried"] = True
                 yield job, row, infra
 
     def map(self, jobs: list[TrialJob]) -> list[dict]:
