@@ -42,19 +42,41 @@ def test_run_bench_reports_exactly_the_documented_keys(tmp_path):
     fig, det = bench.run_bench(cfg, progress=lambda stage, f: stages.append((stage, f)))
     assert tuple(fig) == bench.KEYS
     measured = {"of2_step_us", "pid_step_us", "inprocess_realtime_factor", "inprocess_step_us",
-                "inprocess_cpu_us_per_step", "inprocess_trials_per_hour_per_core"}
+                "inprocess_cpu_us_per_step", "inprocess_trials_per_hour_per_core", "inprocess_cpu_s_per_trial"}
     for key in measured:
         assert isinstance(fig[key], float) and fig[key] > 0
-    for key in set(bench.KEYS) - measured - {"cpu_count", "cpu_model", "machine"}:
+    # one 20 s trial's CPU: 20,000 steps of the in-process CPU per step
+    assert math.isclose(fig["inprocess_cpu_s_per_trial"], 20_000 * fig["inprocess_cpu_us_per_step"] * 1e-6)
+    assert [r["figure"] for r in fig["targets"]] == [t.key for t in bench.TARGETS]
+    for key in set(bench.KEYS) - measured - {"cpu_count", "cpu_model", "machine", "targets"}:
         assert fig[key] is None, key  # not run: None, never a made-up number
     assert isinstance(fig["cpu_count"], int) and fig["cpu_model"] and fig["machine"]
     assert {"steps", "inprocess"} <= set(det)
     assert stages and all(0.0 <= f <= 1.0 for _, f in stages)
     rows = bench.check_targets(fig)
-    assert [k for k, _, _ in rows] == [t[0] for t in bench.TARGETS]
+    assert [k for k, _, _ in rows] == [t.key for t in bench.TARGETS]
     met = dict((k, m) for k, _, m in rows)
     assert met["loop_rtt_us_p50"] is None and met["recorder_lost"] is None
     assert isinstance(met["of2_step_us"], bool)
+
+
+def test_targets_carry_this_runs_floor_and_the_ratio_to_it():
+    fig = {k: None for k in bench.KEYS}
+    fig.update(realtime_deadline_miss_ratio=0.03, realtime_floor_rtt_miss_ratio=0.02,
+               realtime_loop_rtt_us_p50=400.0, realtime_floor_rtt_us_p50=250.0,
+               cpu_us_per_step_total=700.0, inprocess_cpu_us_per_step=35.0, recorder_msgs_per_s=20000.0,
+               recorder_offered_msgs_per_s=50000.0)
+    rows = {r["figure"]: r for r in bench.target_rows(fig)}
+    miss = rows["realtime_deadline_miss_ratio"]
+    assert (miss["floor"], miss["ratio"], miss["met"]) == (0.02, 1.5, True)  # ≤ 2 × its floor
+    rtt = rows["realtime_loop_rtt_us_p50"]
+    assert (rtt["floor_key"], rtt["ratio"], rtt["met"]) == ("realtime_floor_rtt_us_p50", 1.6, False)  # > 1.3 ×
+    cpu = rows["cpu_us_per_step_total"]
+    assert (cpu["ratio"], cpu["met"]) == (20.0, False)  # an absolute bound; the floor only reported
+    assert rows["recorder_msgs_per_s"]["ratio"] == 0.4 and rows["recorder_msgs_per_s"]["met"] is False
+    assert rows["idle_cpu_percent"]["met"] is None  # not measured: never met
+    fig["realtime_floor_rtt_miss_ratio"] = None
+    assert {r["figure"]: r for r in bench.target_rows(fig)}["realtime_deadline_miss_ratio"]["met"] is None
 
 
 def test_the_table_renders_a_partial_run(tmp_path):
@@ -89,18 +111,18 @@ def test_sample_state_is_a_valid_joint_state():
 def test_derived_figures_follow_their_definitions():
     fig = {k: None for k in bench.KEYS}
     fig.update(zenoh_rtt_us_p50=200.0, loop_rtt_us_p50=300.0, inprocess_step_us=50.0, lockstep_realtime_factor=2.0)
-    bench._derived(fig, {})
+    bench.derive(fig, {})
     assert fig["loop_rtt_ratio"] == 1.5
     assert fig["lockstep_floor_factor"] == 1000.0 / 250.0  # 1 ms of sim time per (rtt + step)
     assert fig["lockstep_floor_ratio"] == 2.0 / 4.0
     # the in-process step's CPU time, where measured, is the step of the floor (see _derived)
     cpu = {k: None for k in bench.KEYS}
     cpu.update(zenoh_rtt_us_p50=200.0, inprocess_step_us=400.0, inprocess_cpu_us_per_step=50.0)
-    bench._derived(cpu, {})
+    bench.derive(cpu, {})
     assert cpu["lockstep_floor_factor"] == 1000.0 / 250.0
     partial = {k: None for k in bench.KEYS}
     partial.update(zenoh_rtt_us_p50=200.0)
-    bench._derived(partial, {})
+    bench.derive(partial, {})
     assert partial["lockstep_floor_factor"] is None and partial["loop_rtt_ratio"] is None
 
 
@@ -212,7 +234,9 @@ def test_the_ping_pong_takes_another_port_when_its_free_port_was_taken(monkeypat
         offered.append(p)
         return p
 
-    monkeypatch.setattr(bench, "free_tcp_port", next_port)
+    from of2tools.bench import helpers  # where zenoh_rtt takes its ports
+
+    monkeypatch.setattr(helpers, "free_tcp_port", next_port)
     try:
         r = bench.zenoh_rtt(n=20)
     finally:

@@ -13,39 +13,14 @@ import typer
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from of2tools.bench.figures import KEYS, NOT_NUMERIC, fmt, target_rows
 from of2tools.commands.options import Json, console, fail, print_json
 
 
-def _fmt(key: str, v: Any) -> str:
-    """A figure with its unit."""
-    if v is None:
-        return "—"
-    if key.endswith("miss_ratio"):  # realtime_deadline_miss_ratio, realtime_floor_miss_ratio
-        return f"{100 * v:.3f} %"
-    if isinstance(v, float) and key.startswith("cpu_us_per_step"):
-        return f"{v:.0f} µs"
-    if key.endswith("_factor"):
-        return f"{v:.1f}×"
-    if key.endswith("_ratio"):
-        return f"{v:.2f}×"
-    if key.startswith("rss_peak_mb"):
-        return f"{v:.0f} MB"
-    if key == "idle_cpu_percent":
-        return f"{v:.2f} % of a core"
-    if key == "inprocess_trials_per_hour_per_core":
-        return f"{v:,.0f} trials/h"
-    if key == "recorder_msgs_per_s":
-        return f"{v:,.0f} msg/s"
-    if key.endswith("_us") or "_us_" in key:
-        return f"{v:.1f} µs" if v >= 10 else f"{v:.2f} µs"
-    return str(v)
-
-
 def bench_table(fig: dict, det: dict) -> Table:
-    """The figures against their targets (issue #6), then the details behind them."""
-    from of2tools.bench.harness import KEYS, check_targets
-
-    targets = {k: (text, met) for k, text, met in check_targets(fig)}
+    """The figures against their targets (with this run's floor and the ratio to it), then the
+    details behind them."""
+    targets = {r["figure"]: r for r in (fig.get("targets") or target_rows(fig))}
     t = Table(title=f"of2 bench: {fig['cpu_count']} × {fig['cpu_model']}", caption=fig["machine"])
     t.add_column("figure", no_wrap=True, min_width=28)
     # The value column folds long detail rows, so target and mark keep their width on an
@@ -54,13 +29,16 @@ def bench_table(fig: dict, det: dict) -> Table:
     t.add_column("target", min_width=14)
     t.add_column("", justify="center", min_width=1)
     for key in KEYS:
-        if key in ("cpu_count", "cpu_model", "machine", "scheduling", "scale"):
+        if key in NOT_NUMERIC:
             continue
-        text, met = targets.get(key, ("", None))
-        mark = "" if key not in targets else ("—" if met is None else "[green]✓[/]" if met else "[red]✗[/]")
-        value = _fmt(key, fig[key])
-        if key == "loop_rtt_us_p50" and fig[key] is not None and fig.get("zenoh_rtt_us_p50"):
-            value = f"{fig[key] / fig['zenoh_rtt_us_p50']:.2f}× = " + value
+        row = targets.get(key)
+        met = row["met"] if row else None
+        mark = "" if row is None else ("—" if met is None else "[green]✓[/]" if met else "[red]✗[/]")
+        value = fmt(key, fig.get(key))
+        text = row["target"] if row else ""
+        if row and row["ratio"] is not None:
+            value = f"{row['ratio']:.2f}× = " + value  # the ratio to this run's floor, named beside the target
+            text += f" (floor {row['floor_key']})"
         t.add_row(key, value, text, mark)
     extra = []
     if "lockstep" in det:
@@ -242,7 +220,7 @@ def _print_ros(ros: dict) -> None:
         elif v is not None and key == "ros_state_rate_hz":
             text = f"{v:.0f} Hz"
         else:
-            text = _fmt(key, v)
+            text = fmt(key, v)
         t.add_row(key, text)
     console.print(t)
     for problem in ros.get("problems", []):
