@@ -44,13 +44,14 @@ from .kit import ROOT, unique_ns, wait_for
 
 pytestmark = pytest.mark.integration
 
-# Bounds for the soak, between the end of the first trial and the end of the last, from the
-# 200-trial run in docs/safety.md: there the fd counts grew by 0 (sim, controller) and 2
-# (recorder), RSS by 0.4 (sim), 2.5 (controller) and 40.4 MB (recorder, ≈ 0.2 MB a trial,
-# an open finding). The margins are 2× that: a leak of one file descriptor a trial breaks
-# the first, one of 0.4 MB a trial (twice the recorder's present growth) the second.
+# Bounds for the soak, between the end of the first trial and the end of the last (docs/safety.md).
+# The 200-trial soak on the shared 2-core machine: fds grew by 0 (sim, controller) and 2
+# (recorder); RSS by 0.5, 0.5 and 28.5 MB, the recorder's almost all within its first ten
+# trials (the C heap reaching its working size), then flat: tests/test_recorder_memory.py
+# finds no growth per trial in Python's heap or the C heap. A leak of one file descriptor a
+# trial breaks the first bound; one of 0.2 MB a trial (40 MB over 200, on top of that start) the second.
 FD_GROWTH_MAX = 4
-RSS_GROWTH_MAX_MB = 80.0
+RSS_GROWTH_MAX_MB = 40.0
 
 
 def _report(name: str, figures: dict) -> None:
