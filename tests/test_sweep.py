@@ -320,12 +320,24 @@ def running_trial(raylet: int) -> bool:
 out = sys.argv[1]
 spec = SweepSpec.from_dict({"sweep": {"name": "mn", "design": "grid"}, "base": {"duration": 1.0},
                             "param": [{"name": "seed", "values": list(range(8))}]}, text="mn")
+
+
+def started(make):
+    # Ray waits a fixed 30 s for a node's raylet: a loaded machine may need another go.
+    for attempt in range(3):
+        try:
+            return make()
+        except Exception as exc:
+            if "timed out during startup" not in str(exc) or attempt == 2:
+                raise
+
+
 # A dead node is noticed after 5 missed 1 s health checks instead of Ray's 5 x 3 s.
-cluster = Cluster(initialize_head=True, head_node_args={
+cluster = started(lambda: Cluster(initialize_head=True, head_node_args={
     "num_cpus": 1, "include_dashboard": False,
-    "_system_config": {"health_check_period_ms": 1000, "health_check_failure_threshold": 5}})
+    "_system_config": {"health_check_period_ms": 1000, "health_check_failure_threshold": 5}}))
 try:
-    second = cluster.add_node(num_cpus=1)
+    second = started(lambda: cluster.add_node(num_cpus=1))
     cluster.wait_for_nodes()
     summary = run_sweep(spec, out + "/cluster", address=cluster.address)
     serial = run_sweep(spec, out + "/serial", workers=0)
