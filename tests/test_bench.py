@@ -299,3 +299,17 @@ def test_a_repeat_keeps_the_runs_that_finished_and_names_the_lost_one(monkeypatc
     monkeypatch.setattr(bench, "run_bench", always_fail)
     res = CliRunner().invoke(app, ["bench", "--quick", "--repeat", "2"])
     assert res.exit_code != 0 and "no bench run could finish" in res.output
+
+
+def test_per_service_figures_are_read_from_the_parts_details():
+    """The table's rows: each per-service figure from where the trials part puts it."""
+    from of2tools.bench.figures import FIGURES, read
+
+    det = {"rss_peak_mb": {"sim": 200.0, "controller": 170.0, "recorder": 120.0},
+           "lockstep": {"cpu_us_per_step": {"sim": 240.0, "controller": 220.0, "recorder": 230.0}}}
+    fig = {f.key: read(det, f.row) for f in FIGURES if f.row is not None}
+    assert (fig["rss_peak_mb_sim"], fig["rss_peak_mb_controller"], fig["rss_peak_mb_recorder"]) == (200.0, 170.0, 120.0)
+    assert fig["cpu_us_per_step_recorder"] == 230.0 and fig["zenoh_rtt_us_p50"] is None
+    full = {k: None for k in bench.KEYS} | fig
+    bench.derive(full, det)
+    assert full["cpu_us_per_step_total"] == 690.0

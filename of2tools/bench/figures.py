@@ -29,8 +29,9 @@ class Figure:
     row: tuple[str, ...] | None = None
 
 
-def _per(part: str, field: str, names: tuple[str, ...]) -> tuple[Figure, ...]:
-    return tuple(Figure(f"{field}_{n}", "us" if "us" in field else "mb", (part, field, n)) for n in names)
+def _per(key: str, unit: str, row: tuple[str, ...], names: tuple[str, ...]) -> tuple[Figure, ...]:
+    """One figure per service: ``<key>_<name>``, read at ``row + (name,)``."""
+    return tuple(Figure(f"{key}_{n}", unit, (*row, n)) for n in names)
 
 
 SERVICES = ("sim", "controller", "recorder")
@@ -59,7 +60,7 @@ FIGURES: tuple[Figure, ...] = (
     Figure("recorder_msgs_per_s", "msg/s", ("recorder", "msgs_per_s")),
     Figure("recorder_lost", "count", ("recorder", "lost")),
     Figure("recorder_cpu_us_per_msg", "us", ("recorder", "cpu_us_per_msg")),
-    *_per("lockstep", "cpu_us_per_step", SERVICES),
+    *_per("cpu_us_per_step", "us", ("lockstep", "cpu_us_per_step"), SERVICES),
     Figure("cpu_us_per_step_total", "us"),
     Figure("loop_rtt_ratio", "ratio"),
     Figure("lockstep_floor_factor", "x"),
@@ -67,7 +68,7 @@ FIGURES: tuple[Figure, ...] = (
     Figure("inprocess_step_us", "us", ("inprocess", "step_us")),
     Figure("inprocess_cpu_us_per_step", "us", ("inprocess", "cpu_us_per_step")),
     Figure("inprocess_trials_per_hour_per_core", "trials/h", ("inprocess", "trials_per_hour_per_core")),
-    *_per("rss_peak_mb", "rss_peak_mb", SERVICES),
+    *_per("rss_peak_mb", "mb", ("rss_peak_mb",), SERVICES),
     Figure("idle_cpu_percent", "core%"),
     Figure("scheduling", ""),
     Figure("scale", ""),

@@ -32,7 +32,7 @@ def recorder_throughput(n: int = 100_000, out: Path | None = None, progress: Pro
 
     out = Path(out or tempfile.mkdtemp(prefix="of2-bench-"))
     ns = f"bench-rec-{os.getpid()}"
-    trial_id = f"bench-recorder-{os.getpid()}"
+    trial_id = f"bench-recorder-{os.getpid()}-{time.time_ns()}"  # a file of its own in each run of --repeat
     name = f"{trial_id}.mcap"
     with LocalServices(namespace=ns, out_dir=out, services=("recorder",)) as local:
         # The recorder connects to this endpoint: this process listens, as the sim would.
