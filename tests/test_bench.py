@@ -151,6 +151,8 @@ def test_median_figures_of_several_runs():
     assert fig["scheduling"] == {"sim": 2} and fig["scale"] == {"i": 2} and fig["cpu_count"] == 2
     assert fig["machine"] == "median of 3 runs; last run: run 2"
     assert fig["repeat"] == 3 and [r["zenoh_rtt_us_p50"] for r in fig["runs"]] == [100.0, 300.0, 150.0]
+    loop = {r["figure"]: r for r in fig["targets"]}["loop_rtt_us_p50"]
+    assert loop["floor"] == 150.0 and loop["met"] is None  # the median floor; no loop figure measured
     assert set(bench.KEYS) <= set(fig)
     with pytest.raises(ValueError, match="at least one run"):
         bench.median_figures([])

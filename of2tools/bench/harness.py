@@ -112,8 +112,8 @@ def run_bench(cfg: BenchConfig | None = None, progress: Progress = quiet) -> tup
 
 def median_figures(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """The figures of several bench runs as one: each numeric key the median over the runs
-    that measured it (None if none did); the rest (scheduling, scale, the machine) from the
-    last run, with ``machine`` saying how many runs the medians are of. ``runs`` keeps every
+    that measured it (None if none did); the targets judged on those medians; the rest
+    (scheduling, scale, the machine) from the last run, with ``machine`` saying how many runs the medians are of. ``runs`` keeps every
     run's numeric figures, ``repeat`` their number.
 
     Raises:
@@ -128,6 +128,7 @@ def median_figures(runs: list[dict[str, Any]]) -> dict[str, Any]:
         out[k] = float(np.median(vals)) if vals else None
     if len(runs) > 1:
         out["machine"] = f"median of {len(runs)} runs; last run: {runs[-1]['machine']}"
+    out["targets"] = target_rows(out)  # judged on the medians, each floor the median of its own runs
     out["runs"] = [{k: r.get(k) for k in numeric} | {"machine": r.get("machine")} for r in runs]
     out["repeat"] = len(runs)
     return out
