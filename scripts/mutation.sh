@@ -5,7 +5,7 @@
 #   scripts/mutation.sh check "PYTEST ARGS" MUTANT...
 #
 # Writes mutants/ (git-ignored) and prints mutmut's results; the kill rate is
-# killed / (total - skipped). Needs `pip install -e '.[test,mutation]'`.
+# killed / (total - skipped). Needs `pip install -c constraints.txt -e '.[test,mutation]'`.
 #
 # `check` re-checks survivors of a run (mutants/ must be there) one at a time, each applied
 # (`mutmut apply`) to a fresh scratch copy of the tracked files as they are now, with the JIT
@@ -41,7 +41,7 @@ fi
 case "${1:-}" in
   # The law's closed-loop and Hypothesis tests take minutes a mutant: its fast known-answer
   # tests (the filter against the ODE, observer-freeness, gains) decide.
-  law)       mod=services/controller/of2_law.py; tests="tests/test_of2_law.py"
+  law)       mod=services/controller/of2_equations.py; tests="tests/test_of2_equations.py"
              kexpr="not closed_loop and not any_in_range and not same_inputs and not second_order" ;;
   metrics)   mod=of2/metrics.py;     tests="tests/test_metrics.py tests/test_known_answers.py" ;;
   analysis)  mod=of2/analysis.py; tests="tests/test_known_answers.py tests/test_metrics.py" ;;

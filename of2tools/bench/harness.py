@@ -30,7 +30,7 @@ Every figure comes from the real code on the real transport:
   round trips as the loop's do; its misses are round trips longer than the deadline.
 - ``realtime_overruns`` — ticks of the realtime trial that started more than a period late,
   after which the loop restarted its grid (:class:`of2.service.TickGrid`).
-- ``of2_step_us`` / ``pid_step_us`` — one OF² law step (services/controller/of2_law.py)
+- ``of2_step_us`` / ``pid_step_us`` — one OF² law step (services/controller/of2_equations.py)
   and one step of the sim firmware's factory position PID as the sim runs it
   (services/sim/firmware.py: ``Firmware.step`` in raw position mode, gravity compensation
   off, so the PID without the limiter and the gravity model), median over batches.

@@ -38,7 +38,7 @@ def step_costs(n: int = 20_000) -> dict[str, float]:
     plus ``firmware_position_step_us`` (the whole position-mode firmware tick:
     rate limiter, PID and gravity model) for context."""
     # deferred (as below): importing the services' laws and physics loads their numba kernels
-    from services.controller.of2_law import OF2Law
+    from services.controller.of2_equations import OF2Law
     from services.sim.firmware import Firmware, tuned_pid_gains
 
     law = OF2Law()
@@ -86,7 +86,7 @@ def inprocess_trial(duration: float, progress: Progress = quiet) -> dict[str, fl
     """
     # deferred: importing the sim and the law loads their numba kernels (seconds), wanted only here
     from services.controller.core import clip_effort
-    from services.controller.of2_law import OF2Law
+    from services.controller.of2_equations import OF2Law
     from services.controller.trajectories import from_spec
     from services.sim.physics import BaxterSim, SimConfig
 
