@@ -174,9 +174,19 @@ def check_header(path: Path, rec: Any) -> Header:
     return rec
 
 
+def current_shape(suffix: str, msg: dict) -> dict:
+    """``msg`` of stream ``suffix`` in the shape today's schema has. An older recording's
+    Reference may hold ``qd_d: null`` for "not known"; the schema says that by leaving the
+    field out (a null, Foxglove-compatible viewers cannot parse), so the null field goes."""
+    if suffix == wire.REFERENCE and "qd_d" in msg and msg["qd_d"] is None:
+        del msg["qd_d"]
+    return msg
+
+
 def iter_messages(path: str | Path, suffixes: Iterable[str] | None = None,
                   log_time_window: tuple[int, int] | None = None) -> Iterator[tuple[str, int, dict]]:
-    """(suffix, log time ns, message) of the bus channels, in file (= receive) order; with
+    """(suffix, log time ns, message) of the bus channels, in file (= receive) order, each message
+    in today's shape (:func:`current_shape`); with
     ``log_time_window`` (ns, inclusive; see :func:`log_time_window`) only the messages logged in it."""
     want = tuple(suffixes) if suffixes is not None else wire.STREAM_KEYS
     lo, hi = log_time_window if log_time_window is not None else (0, 2**64 - 1)
@@ -189,7 +199,7 @@ def iter_messages(path: str | Path, suffixes: Iterable[str] | None = None,
         elif isinstance(rec, Message):
             suffix = channels.get(rec.channel_id)
             if suffix is not None and lo <= rec.log_time <= hi:
-                yield suffix, rec.log_time, json.loads(rec.data)
+                yield suffix, rec.log_time, current_shape(suffix, json.loads(rec.data))
 
 
 @dataclass

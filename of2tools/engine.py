@@ -37,7 +37,7 @@ import numpy as np
 from of2 import robot, wire
 from of2.errors import TrialFailed
 from of2.recording import TrialData
-from services.controller.core import Answerer, configure
+from services.controller.core import Answerer, configure, reference_message
 from services.recorder.writer import TrialWriter
 from services.sim.interface import InterfaceLink, InterfaceProfile
 from services.sim.physics import BaxterSim, SimConfig
@@ -216,8 +216,7 @@ class _Port(SimService):
                 base = {"seq": k, "t": tk, "trial_id": self.trial["trial_id"]}
                 w.write(wire.JOINT_COMMAND, {**base, "mode": ctl.mode, "names": NAMES, "command": cmd_l})
                 w.write(wire.TELEMETRY, {**base, **ctl.telemetry(pos, q_d, cmd_l)})
-                w.write(wire.REFERENCE, {**base, "q_d": q_d.tolist(),
-                                         "qd_d": None if ref.qd is None else ref.qd.tolist()})
+                w.write(wire.REFERENCE, reference_message(base, ref))
             ctl.prefetch(tk)
         if self._progress is not None and i % self._every == 0:
             self._progress(tk, float(self.trial["duration"]))

@@ -148,7 +148,7 @@ def inspect(path: str | Path) -> RecordingInfo:
                     raise RecordingError(f"{path}: message {n} on {suffix} is not JSON ({exc})") from None
                 if suffix in wire.MESSAGE_TYPE:
                     try:
-                        codec.validate(schema_name, msg)
+                        codec.validate(schema_name, recording.current_shape(suffix, msg))
                     except InvalidMessage as exc:
                         raise RecordingError(f"{path}: message {n} on {suffix}: {exc}") from None
                     first = rec.log_time if first is None else min(first, rec.log_time)

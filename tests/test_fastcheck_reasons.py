@@ -66,8 +66,9 @@ REASONS = [
     ("JointState", {"velocity": [0.0] * 6 + [-math.inf]}, "velocity: non-finite number (NaN or Inf)"),
     ("JointState", {"seq": _DROP}, "message must contain 'seq'"),
     ("JointState", {"extra": 1}, "message must not contain 'extra' (additional properties)"),
-    ("Reference", {"qd_d": "x"}, "qd_d must match exactly one of its 2 alternatives (0 match)"),
-    ("Reference", {"qd_d": [0.0] * 6}, "qd_d must match exactly one of its 2 alternatives (0 match)"),
+    ("Reference", {"qd_d": "x"}, "qd_d must be an array"),
+    ("Reference", {"qd_d": [0.0] * 6}, "qd_d must have exactly 7 items, not 6"),
+    ("Reference", {"qd_d": None}, "qd_d must be an array"),  # not known: the field is left out
     ("ControllerTelemetry", {"controller": "c" * 65}, "controller must be at most 64 characters"),
 ]
 
@@ -84,8 +85,7 @@ def test_a_message_that_is_not_a_map():
 @pytest.mark.parametrize("msg_type, changes", [
     ("JointState", {"seq": I64_MAX}), ("JointState", {"seq": 0}), ("JointState", {"t": 0.0}),
     ("JointState", {"trial_id": "x" * 128}), ("JointState", {"trial_id": ""}), ("JointState", {"seq": 3.0}),
-    ("JointState", {"holding": True}), ("JointState", {"mode": 4.0}), ("Reference", {"qd_d": None}),
-    ("Reference", {"qd_d": _DROP}), ("ControllerTelemetry", {"controller": "c" * 64}),
+    ("JointState", {"holding": True}), ("JointState", {"mode": 4.0}), ("Reference", {"qd_d": _DROP}), ("ControllerTelemetry", {"controller": "c" * 64}),
 ])
 def test_values_at_the_bounds_pass(msg_type, changes):
     msg = _msg(msg_type, **changes)

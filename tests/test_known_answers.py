@@ -50,7 +50,7 @@ def _write_recording(path, *, missing_ref: tuple[int, ...] = (), extra_holding: 
                 continue
             q_d = q.copy()
             q_d[E1] += C
-            w.write(wire.REFERENCE, {**base, "q_d": q_d.tolist(), "qd_d": None})
+            w.write(wire.REFERENCE, {**base, "q_d": q_d.tolist()})
     return path
 
 

@@ -12,12 +12,15 @@ import pytest
 from mcap.writer import Writer
 from typer.testing import CliRunner
 
+import of2
 from of2 import codec, recording, wire
 from of2.bus import Bus, BusConfig, free_tcp_port
 from of2tools.cli import app
 from of2.errors import RecordingError
 from services.recorder import foxglove as fx
 from of2tools import replay as rp
+from of2tools.paper.compare import compare_files
+from of2tools.trial import TrialSpec, trial_metadata
 from services.recorder.writer import TrialWriter
 from tests.recordings import ARM_MJCF, event, read_messages, synthetic_stream
 from tests.kit import unique_ns
@@ -172,18 +175,25 @@ def test_a_bad_file_publishes_nothing(tmp_path):
         assert col.total() == 0
 
 
-def test_replay_publishes_the_recorded_stream_as_live(tmp_path):
-    path = write_recording(tmp_path / "ok.mcap", n_steps=400)
-    recorded = read_messages(path)
-    ns = unique_ns("rp")
+def _replayed(path, tag: str) -> tuple[dict, "Collector"]:
+    """``of2 replay --json`` of ``path`` at full speed onto a fresh namespace: its output, and
+    a collector that received every published message."""
+    ns = unique_ns(tag)
     ep, bus = _listener(ns)
     with bus:
         col = Collector(bus)
         res = runner.invoke(app, ["replay", str(path), "--speed", "0", "--connect", ep, "--namespace", ns, "--json"])
         assert res.exit_code == 0, res.output
         out = json.loads(res.stdout)
-        assert out["messages"] == 4 * 400 + 2 and out["subscribers"] is True
         assert col.wait_for(out["messages"], timeout=30), col.total()
+    return out, col
+
+
+def test_replay_publishes_the_recorded_stream_as_live(tmp_path):
+    path = write_recording(tmp_path / "ok.mcap", n_steps=400)
+    recorded = read_messages(path)
+    out, col = _replayed(path, "rp")
+    assert out["messages"] == 4 * 400 + 2 and out["subscribers"] is True
     for suffix in wire.STREAM_KEYS:
         want = [json.loads(d) for _lt, d in recorded.get(wire.key("of2", suffix), [])]
         assert col.got.get(suffix, []) == want, suffix  # same messages, same order, msgpack-decoded, validated
@@ -203,6 +213,42 @@ def test_replay_only_selected_topics(tmp_path):
         assert col.wait_for(200, timeout=30)
         time.sleep(0.2)
         assert set(col.got) == {wire.JOINT_STATES}
+
+
+def _older_recording(path, n_steps=300):
+    """A recording as an earlier recorder wrote it: the Reference schema's ``qd_d`` a oneOf of
+    null and an array, and every Reference with ``qd_d: null``."""
+    old = json.loads(codec.schema_text("Reference"))  # a copy: codec.schema() is shared
+    old["properties"]["qd_d"] = {"description": "desired joint velocities (rad/s), where known",
+                                 "oneOf": [{"type": "null"}, {"type": "array", "items": {"type": "number"},
+                                                              "minItems": 7, "maxItems": 7}]}
+    with open(path, "wb") as f:
+        meta = trial_metadata(TrialSpec(duration=n_steps / 1000), "old", T0)
+        w = TrialWriter(f, "of2", T0, meta, model_mjcf=ARM_MJCF)
+        w._register(wire.REFERENCE, "Reference", json.dumps(old).encode())
+        for suffix, msg in synthetic_stream(n_steps):
+            w.write(suffix, {**msg, "qd_d": None} if suffix == wire.REFERENCE else msg)
+        w.finish({})
+    return path
+
+
+def test_an_older_recording_with_null_qd_d_reads_and_replays(tmp_path):
+    """Readers give today's shape (no null: the field is left out) and replay publishes it,
+    so today's strict subscribers take every message."""
+    path = _older_recording(tmp_path / "old.mcap", n_steps=300)
+    assert any(b'"qd_d":null' in d for _lt, d in read_messages(path)[wire.key("of2", wire.REFERENCE)])
+    info = rp.inspect(path)
+    assert info.counts[wire.REFERENCE] == 300
+    refs = [m for _s, _lt, m in recording.iter_messages(path, [wire.REFERENCE])]
+    assert len(refs) == 300 and not any("qd_d" in m for m in refs)
+    data = recording.read_trial(path)
+    assert data.q_d.shape == (300, 7) and not np.isnan(data.q_d).any()
+    assert of2.load(path).states["q_d_e1"].notna().all()
+    assert compare_files([path])["groups"][0]["n"] == 1
+    out, col = _replayed(path, "old")
+    assert out["messages"] == 4 * 300
+    assert [m["q_d"] for m in col.got[wire.REFERENCE]] == [m["q_d"] for m in refs]
+    assert not any("qd_d" in m for m in col.got[wire.REFERENCE])
 
 
 class _FakeTime:

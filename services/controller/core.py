@@ -132,6 +132,15 @@ def configure(params: dict) -> Configured:
                       trial_id=str(params.get("trial_id", ""))[:128], reply=reply)
 
 
+def reference_message(base: dict, ref) -> dict:
+    """The Reference message of one answer: ``base`` (seq, t, trial_id) with the sample's
+    ``q_d`` and, where the trajectory gives it, ``qd_d`` (absent, not null, otherwise: the
+    schema has no null, which Foxglove-compatible viewers cannot parse)."""
+    if ref.qd is None:
+        return {**base, "q_d": ref.q.tolist()}
+    return {**base, "q_d": ref.q.tolist(), "qd_d": ref.qd.tolist()}
+
+
 class Answerer:
     """Answers the states of one trial with a configured law.
 

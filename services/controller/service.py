@@ -33,7 +33,7 @@ from of2.errors import InvalidMessage
 from of2.service import GcPauses, Service, serve_until_stopped
 
 from . import of2_law  # noqa: F401  (the default law's compiled step loads at start-up, not inside a configure)
-from .core import Answerer, configure
+from .core import Answerer, configure, reference_message
 
 PID_MODES = {"position": wire.POSITION_MODE, "raw": wire.RAW_POSITION_MODE}  # vocab.PID_MODE → JointCommand mode
 NAMES = list(robot.JOINT_NAMES)
@@ -174,8 +174,7 @@ class ControllerService(Service):
         q_d = ref.q
         self._tel_pub.put({**base, **core.telemetry(q, q_d, cmd_l)})
         self.published += 1
-        qd_d = ref.qd
-        self._ref_pub.put({**base, "q_d": q_d.tolist(), "qd_d": None if qd_d is None else qd_d.tolist()})
+        self._ref_pub.put(reference_message(base, ref))
         core.prefetch(t)
 
 
