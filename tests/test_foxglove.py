@@ -322,7 +322,9 @@ def test_writer_without_foxglove_has_bus_channels_only():
     _write(buf, n=100, foxglove=False)
     buf.seek(0)
     topics = {c.topic for c in make_reader(buf).get_summary().channels.values()}
-    assert topics == {wire.key("of2", s) for s in wire.STREAM_KEYS}
+    # the streams that got a message (no contact states or robot efforts here: no empty channels)
+    assert topics == {wire.key("of2", s) for s in (wire.JOINT_STATES, wire.JOINT_COMMAND, wire.REFERENCE,
+                                                   wire.TELEMETRY, wire.EVENTS)}
 
 
 def test_writer_finishes_a_raw_unbuffered_file(tmp_path):
@@ -513,7 +515,10 @@ def test_every_recorded_message_validates_against_its_channel_schema(trial_recor
                 sdk_check(sch.name, msg)
     suffixes = {t.split("/", 1)[1] for t in seen}
     core = {wire.JOINT_STATES, wire.JOINT_COMMAND, wire.REFERENCE, wire.TELEMETRY, wire.EVENTS}
-    assert core | set(fx.VIZ_KEYS) <= suffixes  # (contact states only in trials whose scenario asks)
+    assert core | set(fx.VIZ_KEYS) == suffixes  # a tracking trial has no contact states or robot efforts
+    with open(trial_recording, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert len(summary.channels) == len(seen)  # every channel has messages
     ns = next(iter(seen)).split("/", 1)[0]
     assert seen[wire.key(ns, fx.VIZ_TRANSFORMS)] == 50  # 1 s of sim at 50 Hz
     assert seen[wire.key(ns, fx.VIZ_LOG)] == seen[wire.key(ns, wire.EVENTS)]

@@ -1,7 +1,7 @@
 """One MCAP file per trial, written from decoded bus messages.
 
-Channels: one per key expression, topic = the full key (``of2/events``),
-schema encoding ``jsonschema`` (the text of ``schemas/<Type>.json``), message
+Channels: one per key expression that carries a message, registered with its
+first message (no empty channels), topic = the full key (``of2/events``), schema encoding ``jsonschema`` (the text of ``schemas/<Type>.json``), message
 encoding ``json``. Timeline: ``log_time = t0_ns + round(t · 1e9)`` where ``t``
 is the message's simulated time, so a lockstep trial plays back at true speed.
 Messages without a simulated time (some events) take the latest one seen.
@@ -99,56 +99,52 @@ class TrialWriter:
         self._out: IO[bytes] = io.BufferedWriter(self.stream) if isinstance(self.stream, io.RawIOBase) else self.stream
         self._w = LeanWriter(self._out, chunk_size=self.chunk_size)
         self._w.start(profile=recording.PROFILE, library=LIBRARY)
-        self._channels: dict[str, int] = {}
-        self.stats: dict[str, ChannelStats] = {}
+        self._channels: dict[str, int] = {}  # registered on a stream's first message
+        self._schema_ids: dict[str, int] = {}
+        self.stats: dict[str, ChannelStats] = {suffix: ChannelStats() for suffix in wire.STREAM_KEYS}
         self.viz_stats: dict[str, int] = {}
         self._viz = None
+        self._viz_schemas: dict[str, bytes] = {}
         self._last_t = 0.0
         self._last_flush = time.monotonic()
         self._finished = False
-        for suffix in wire.STREAM_KEYS:
-            self._register(suffix, wire.MESSAGE_TYPE[suffix])
         if self.foxglove:
-            self._register_foxglove()
+            self._start_foxglove()
         if self.trial_metadata:
             self._w.add_metadata(recording.METADATA_TRIAL, recording.encode_metadata(self.trial_metadata))
         if self.model_mjcf:
             self._w.add_attachment(create_time=self.t0_ns, log_time=self.t0_ns, name=recording.ATTACHMENT_MODEL,
                                    media_type=recording.MODEL_MEDIA_TYPE, data=self.model_mjcf.encode())
-        # The header, the trial metadata and the model reach the disk at once; schemas and channels
-        # go out with the first chunk, in front of its messages (as mcap's Writer does).
+        # The header, the trial metadata and the model reach the disk at once; a channel and its
+        # schema go out in the chunk of the channel's first message, in front of it.
         self._w.flush()
 
-    def _register(self, suffix: str, msg_type: str, schema_encoding: str = wire.MCAP_SCHEMA_ENCODING,
-                  schema_data: bytes | None = None) -> int:
-        sid = self._w.register_schema(
-            name=msg_type, encoding=schema_encoding,
-            data=schema_data if schema_data is not None else codec.schema_text(msg_type).encode())
-        cid = self._w.register_channel(topic=recording.topic(self.namespace, suffix),
-                                       message_encoding=wire.MCAP_MESSAGE_ENCODING, schema_id=sid)
-        self._channels[suffix] = cid
-        self.stats[suffix] = ChannelStats()
+    def _register(self, suffix: str, schema_name: str, schema_data: bytes) -> int:
+        """The channel of stream ``suffix``, registered with its first message: a viewer lists
+        every channel as a topic, and one that never gets a message is a blank topic (a
+        tracking trial has no contact states, a sim no robot efforts)."""
+        sid = self._schema_ids.get(schema_name)
+        if sid is None:
+            sid = self._schema_ids[schema_name] = self._w.register_schema(
+                name=schema_name, encoding=wire.MCAP_SCHEMA_ENCODING, data=schema_data)
+        cid = self._channels[suffix] = self._w.register_channel(
+            topic=recording.topic(self.namespace, suffix), message_encoding=wire.MCAP_MESSAGE_ENCODING, schema_id=sid)
         return cid
 
-    def _register_foxglove(self) -> None:
+    def _bus_channel(self, suffix: str) -> int:
+        msg_type = wire.MESSAGE_TYPE[suffix]
+        return self._register(suffix, msg_type, codec.schema_text(msg_type).encode())
 
+    def _start_foxglove(self) -> None:
         try:
-            texts = {suffix: fx.schema_text(name).encode() for suffix, name in fx.FOXGLOVE_TYPES.items()}
+            self._viz_schemas = {name: fx.schema_text(name).encode() for name in set(fx.FOXGLOVE_TYPES.values())}
             self._viz = FoxgloveDeriver(self.trial_metadata, model_mjcf=self.model_mjcf, rate_hz=self.viz_rate_hz)
             self._viz.warm_up()
         except (fx.FoxgloveUnavailable, ValueError) as exc:
             log.warning("recording without Foxglove channels: %s", exc)
+            self._viz = None
             return
-        schema_ids: dict[str, int] = {}
-        for suffix, name in fx.FOXGLOVE_TYPES.items():
-            sid = schema_ids.get(name)
-            if sid is None:
-                sid = schema_ids[name] = self._w.register_schema(name=name, encoding=wire.MCAP_SCHEMA_ENCODING,
-                                                                 data=texts[suffix])
-            self._channels[suffix] = self._w.register_channel(topic=recording.topic(self.namespace, suffix),
-                                                              message_encoding=wire.MCAP_MESSAGE_ENCODING,
-                                                              schema_id=sid)
-            self.viz_stats[suffix] = 0
+        self.viz_stats = {suffix: 0 for suffix in fx.FOXGLOVE_TYPES}
 
     def log_time_ns(self, t: float | None) -> int:
         if t is not None:
@@ -161,7 +157,7 @@ class TrialWriter:
 
         The recorder's hot path (tens of thousands of calls a second): the arithmetic of
         :meth:`log_time_ns` and :meth:`maybe_flush` is written out here."""
-        cid = self._channels[suffix]
+        cid = self._channels.get(suffix) or self._bus_channel(suffix)
         t = msg.get("t")
         if t is None:
             lt = self.t0_ns + round(self._last_t * 1e9)
@@ -191,7 +187,11 @@ class TrialWriter:
             return
         for vsuffix, data in derived:
             n = self.viz_stats[vsuffix] = self.viz_stats[vsuffix] + 1
-            self._w.add_message(channel_id=self._channels[vsuffix], log_time=lt, publish_time=lt,
+            cid = self._channels.get(vsuffix)
+            if cid is None:
+                name = fx.FOXGLOVE_TYPES[vsuffix]
+                cid = self._register(vsuffix, name, self._viz_schemas[name])
+            self._w.add_message(channel_id=cid, log_time=lt, publish_time=lt,
                                 data=data, sequence=n & 0xFFFFFFFF)
 
     def maybe_flush(self) -> None:
