@@ -158,5 +158,8 @@ def test_the_layout_check_catches_display_settings_in_the_per_frame_map():
     layout["configById"][pid]["transforms"] = {"showLabel": False, "axisScale": 0.5}
     layout["configById"][pid]["scene"]["transforms"]["axisScal"] = 1
     problems = layout_problems(layout, topics, frames)
-    assert any("transforms['showLabel']: not a recorded frame" in p for p in problems)
+    assert any("transforms['showLabel']: not 'frame:' and a recorded frame" in p for p in problems)
+    layout["configById"][pid]["transforms"] = {"table": {"visible": False}, "frame:tabel": {"visible": False}}
+    problems = layout_problems(layout, topics, frames)
+    assert sum("not 'frame:' and a recorded frame" in p for p in problems) == 2
     assert any("scene.transforms: unknown key 'axisScal'" in p for p in problems)

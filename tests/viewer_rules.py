@@ -13,7 +13,7 @@ Two parts:
   a list of types, a ``oneOf`` of types or an array without ``items``, is refused.
 * :func:`layout_problems` reads a layout file the way the viewer's panels read their
   configs: the 3D panel's display settings under ``scene.transforms`` (its top-level
-  ``transforms`` maps frame names to per-frame settings), topics and frames that a
+  ``transforms`` maps ``frame:<name>`` to that frame's settings), topics and frames that a
   recording has, and Plot paths in the viewer's message-path syntax that resolve,
   through the datatypes above, to a numeric field.
 
@@ -235,11 +235,12 @@ def _three_d_problems(cfg: dict, topics: dict, frames: set[str]) -> list[str]:
     out += [f"scene: unknown key {k!r}" for k in sorted(set(scene) - SCENE_KEYS)]
     st = scene.get("transforms", {})
     out += [f"scene.transforms: unknown key {k!r}" for k in sorted(set(st) - SCENE_TRANSFORMS_KEYS)]
-    for frame, settings in cfg.get("transforms", {}).items():  # frame name → per-frame settings
-        if frame not in frames:
-            out.append(f"transforms[{frame!r}]: not a recorded frame (display settings go under scene.transforms)")
+    for key, settings in cfg.get("transforms", {}).items():  # "frame:<name>" → per-frame settings
+        if not key.startswith("frame:") or key[len("frame:"):] not in frames:
+            out.append(f"transforms[{key!r}]: not 'frame:' and a recorded frame (display settings go under "
+                       "scene.transforms)")
         elif not isinstance(settings, dict) or set(settings) - FRAME_SETTINGS_KEYS:
-            out.append(f"transforms[{frame!r}]: {settings!r} is not per-frame settings")
+            out.append(f"transforms[{key!r}]: {settings!r} is not per-frame settings")
     for topic, settings in cfg.get("topics", {}).items():
         if topic not in topics:
             out.append(f"topics[{topic!r}]: not in the recording")
