@@ -120,17 +120,23 @@ async function main() {
     await play.waitFor({ state: "visible", timeout: LOAD_TIMEOUT_MS });
     await page.locator("[data-testid~='3D!of2arm']").waitFor({ timeout: LOAD_TIMEOUT_MS });
     // The whole file read: the timeline's loaded range spans it and the loading stripe is gone.
-    await page.waitForFunction(() =>
+    // (A file with a refused channel may never get there: the alerts below then say why.)
+    const loaded = await page.waitForFunction(() =>
       !document.querySelector("[data-testid='progress-plot']") &&
       [...document.querySelectorAll("div[style*='left: 0%']")].some((e) => parseFloat(e.style.width) >= 99.9),
-    undefined, { timeout: LOAD_TIMEOUT_MS, polling: 500 });
-    console.log(`viewer-check: recording and layout loaded in ${((Date.now() - t0) / 1000).toFixed(1)} s`);
-    // Play to the end (at true speed), so that every panel has seen every message.
-    await play.click();
-    await page.getByRole("button", { name: "Pause", exact: true }).waitFor({ state: "visible", timeout: 10000 });
-    await page.getByRole("button", { name: "Play", exact: true }).waitFor({ state: "visible", timeout: LOAD_TIMEOUT_MS });
-    console.log(`viewer-check: played to the end at ${((Date.now() - t0) / 1000).toFixed(1)} s`);
-    await page.waitForTimeout(2000); // the last frame renders
+    undefined, { timeout: LOAD_TIMEOUT_MS, polling: 500 }).then(() => true, () => false);
+    const elapsed = () => ((Date.now() - t0) / 1000).toFixed(1);
+    if (loaded) {
+      console.log(`viewer-check: recording and layout loaded in ${elapsed()} s`);
+      // Play to the end (at true speed), so that every panel has seen every message.
+      await play.click();
+      await page.getByRole("button", { name: "Pause", exact: true }).waitFor({ state: "visible", timeout: 10000 });
+      await page.getByRole("button", { name: "Play", exact: true }).waitFor({ state: "visible", timeout: LOAD_TIMEOUT_MS });
+      console.log(`viewer-check: played to the end at ${elapsed()} s`);
+      await page.waitForTimeout(2000); // the last frame renders
+    } else {
+      failures.push(`the viewer had not read the whole file after ${elapsed()} s`);
+    }
 
     fs.mkdirSync(args.shots, { recursive: true });
     const threeD = page.locator("[data-testid~='3D!of2arm']");
