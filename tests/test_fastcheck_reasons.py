@@ -85,7 +85,8 @@ def test_a_message_that_is_not_a_map():
 @pytest.mark.parametrize("msg_type, changes", [
     ("JointState", {"seq": I64_MAX}), ("JointState", {"seq": 0}), ("JointState", {"t": 0.0}),
     ("JointState", {"trial_id": "x" * 128}), ("JointState", {"trial_id": ""}), ("JointState", {"seq": 3.0}),
-    ("JointState", {"holding": True}), ("JointState", {"mode": 4.0}), ("Reference", {"qd_d": _DROP}), ("ControllerTelemetry", {"controller": "c" * 64}),
+    ("JointState", {"holding": True}), ("JointState", {"mode": 4.0}), ("Reference", {"qd_d": _DROP}),
+    ("ControllerTelemetry", {"controller": "c" * 64}),
 ])
 def test_values_at_the_bounds_pass(msg_type, changes):
     msg = _msg(msg_type, **changes)

@@ -1,7 +1,8 @@
 """One MCAP file per trial, written from decoded bus messages.
 
 Channels: one per key expression that carries a message, registered with its
-first message (no empty channels), topic = the full key (``of2/events``), schema encoding ``jsonschema`` (the text of ``schemas/<Type>.json``), message
+first message (no empty channels), topic = the full key (``of2/events``),
+schema encoding ``jsonschema`` (the text of ``schemas/<Type>.json``), message
 encoding ``json``. Timeline: ``log_time = t0_ns + round(t · 1e9)`` where ``t``
 is the message's simulated time, so a lockstep trial plays back at true speed.
 Messages without a simulated time (some events) take the latest one seen.
