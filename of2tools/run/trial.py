@@ -9,6 +9,7 @@ published message has reached it, then read the file back.
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import math
 import platform
 import queue
@@ -183,11 +184,15 @@ class TrialResult:
 
 
 def software_versions() -> dict[str, str]:
+    """What a recording's numbers depend on besides its spec (metadata ``of2.trial`` → ``software``;
+    :data:`of2.recording.PHYSICS_VERSIONS` names the entries that change a trial's physics)."""
     import mujoco
     import zenoh
 
     return {"of2": of2.__version__, "python": platform.python_version(), "mujoco": mujoco.__version__,
-            "zenoh": getattr(zenoh, "__version__", "1.x"), "numpy": np.__version__}
+            "zenoh": getattr(zenoh, "__version__", "1.x"), "numpy": np.__version__,
+            "numba": importlib.metadata.version("numba"),  # the version without importing numba (~0.6 s)
+            "machine": platform.machine()}
 
 
 def view_model(spec: TrialSpec) -> str:
@@ -334,9 +339,12 @@ class TrialLifecycle:
     sim → start both → follow → stop → close the recording once every published message
     has reached it.
 
-    Used as a context manager: entering opens the recording; :meth:`run` does the rest;
-    leaving on an exception stops the sim and still finishes the file, so nothing recorded
-    is lost. Every experiment (tracking, pick-and-place, disturbance, teaching) runs
+    Used as a context manager: entering opens the recording (unless the sim's e-stop is
+    engaged: then it refuses before any file exists); :meth:`run` does the rest; leaving on
+    an exception stops the sim and still finishes the file, so nothing recorded is lost. A
+    trial refused before the sim started (the e-stop, a configuration the controller or sim
+    refused, no route to the recorder) holds no step: its file is removed where this process
+    sees it. Every experiment (tracking, pick-and-place, disturbance, teaching) runs
     through it with its own :class:`TrialPlan`.
 
     Args:
@@ -356,6 +364,7 @@ class TrialLifecycle:
         self.bus, self.plan = bus, plan
         self.progress, self.service_check, self.out_dir = progress, service_check, out_dir
         self._open = False
+        self._started = False  # the sim accepted start: from then on the recording holds the trial
         self._wall0 = 0.0
 
     def __enter__(self) -> "TrialLifecycle":
@@ -365,6 +374,12 @@ class TrialLifecycle:
                 f"service(s) not running on namespace {self.bus.namespace!r}: {', '.join(sorted(missing))}. "
                 "Start them with `of2 up` (or docker compose up), or run `of2 trial` without --connect "
                 "to let it start its own.")
+        # A robot that will refuse to start gets no recording: an e-stop engaged now refuses the
+        # trial before anything is written (engaged later, __exit__ removes the empty file).
+        if self.bus.request("sim", "status", {}).get("estop"):
+            raise ControlError(
+                f"the emergency stop is engaged on namespace {self.bus.namespace!r}: no trial starts and nothing "
+                "was recorded. Release it first (of2 estop --release) once the arm is safe.")
         self._wall0 = time.monotonic()
         p = self.plan
         opened = self.bus.request("recorder", "open", {
@@ -420,6 +435,7 @@ class TrialLifecycle:
         if p.controller is not None:
             bus.request("controller", "start", {})
         bus.request("sim", "start", {"trial_id": p.trial_id, **p.sim_start})
+        self._started = True
 
         def rearm() -> None:  # a restarted controller: the same trial, its law reset (e(0) at its first step)
             bus.request("controller", "configure", p.controller)
@@ -475,16 +491,28 @@ class TrialLifecycle:
             except Exception:
                 pass
             try:
-                self.bus.request("recorder", "close", {"expected": {}, "wait_s": 1.0,
-                                                       "extra": {"aborted": True}}, timeout=10.0)
+                closed = self.bus.request("recorder", "close", {"expected": {}, "wait_s": 1.0,
+                                                                "extra": {"aborted": True}}, timeout=10.0)
             except Exception:
-                pass
+                return
+            if not self._started:  # refused before its first step (e.g. the e-stop): the file holds no trial
+                self._discard(closed.get("path", self.recording))
+
+    def _discard(self, recorded: str) -> None:
+        """Remove the recording of a trial that never started, where this process sees it (a
+        recorder elsewhere keeps its file, finished and marked aborted)."""
+        for path in (Path(recorded), *([Path(self.out_dir) / Path(recorded).name] if self.out_dir else [])):
+            try:
+                path.unlink()
+                return
+            except OSError:
+                continue
 
 
 def trial_metadata(spec: TrialSpec, trial_id: str, t0_ns: int) -> dict:
     """The ``of2.trial`` metadata of a trial."""
     info = controllers.describe(spec.controller)
-    return {"spec": spec.to_dict(), "trial_id": trial_id, "software": software_versions(),
+    return {"spec": spec.to_dict(), "trial_id": trial_id, recording.TRIAL_SOFTWARE: software_versions(),
             # every parameter of the controller, defaults filled in (for OF²: k2, kd, k1)
             "gains": controllers.validate_params(controllers.load(spec.controller), spec.controller_params()),
             "controller": {"name": spec.controller, "target": info.target, "distribution": info.distribution,
