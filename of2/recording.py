@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 import numpy as np
-from mcap.exceptions import EndOfFile
+from mcap.exceptions import EndOfFile, InvalidMagic
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata
 from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -83,6 +83,16 @@ def decode_metadata(rec: Metadata) -> dict[str, Any]:
         except json.JSONDecodeError:
             out[k] = v
     return out
+
+
+def _first_bytes(path: Path) -> str:
+    """`` (it begins with "…")``: the file's first bytes, when they are printable text."""
+    try:
+        with open(path, "rb") as f:
+            text = f.read(16).decode("utf-8").split("\n")[0].strip()
+    except (OSError, UnicodeDecodeError):
+        return ""
+    return f' (it begins with "{text}")' if text.isprintable() else ""
 
 
 def records(path: str | Path, log_time_window: tuple[int, int] | None = None) -> Iterator[Any]:
@@ -138,6 +148,9 @@ def records(path: str | Path, log_time_window: tuple[int, int] | None = None) ->
             raise RecordingError(f"{path}: the file ends early (no footer); {_RECOVER_HINT}") from None
         except RecordingError:
             raise
+        except InvalidMagic:
+            raise RecordingError(f"{path}: not a readable MCAP file: it does not begin with MCAP's magic bytes"
+                                 f"{_first_bytes(path)}") from None
         except Exception as exc:  # mcap, struct, zstd/lz4 and CRC errors all mean the same here
             if not started:
                 raise RecordingError(f"{path}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
@@ -177,9 +190,19 @@ def check_header(path: Path, rec: Any) -> Header:
     return rec
 
 
+def current_shape(suffix: str, msg: dict) -> dict:
+    """``msg`` of stream ``suffix`` in the shape today's schema has. An older recording's
+    Reference may hold ``qd_d: null`` for "not known"; the schema says that by leaving the
+    field out (a null, Foxglove-compatible viewers cannot parse), so the null field goes."""
+    if suffix == wire.REFERENCE and "qd_d" in msg and msg["qd_d"] is None:
+        del msg["qd_d"]
+    return msg
+
+
 def iter_messages(path: str | Path, suffixes: Iterable[str] | None = None,
                   log_time_window: tuple[int, int] | None = None) -> Iterator[tuple[str, int, dict]]:
-    """(suffix, log time ns, message) of the bus channels, in file (= receive) order; with
+    """(suffix, log time ns, message) of the bus channels, in file (= receive) order, each message
+    in today's shape (:func:`current_shape`); with
     ``log_time_window`` (ns, inclusive; see :func:`log_time_window`) only the messages logged in it."""
     want = tuple(suffixes) if suffixes is not None else wire.STREAM_KEYS
     lo, hi = log_time_window if log_time_window is not None else (0, 2**64 - 1)
@@ -192,7 +215,7 @@ def iter_messages(path: str | Path, suffixes: Iterable[str] | None = None,
         elif isinstance(rec, Message):
             suffix = channels.get(rec.channel_id)
             if suffix is not None and lo <= rec.log_time <= hi:
-                yield suffix, rec.log_time, json.loads(rec.data)
+                yield suffix, rec.log_time, current_shape(suffix, json.loads(rec.data))
 
 
 def physics_versions(trial: dict[str, Any]) -> dict[str, str]:

@@ -12,6 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.markup import escape
 from rich.table import Table
 
+from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
 from of2tools.commands.options import Json, compact_table, console, fail, print_json
 
 
@@ -31,9 +32,9 @@ Workers = Annotated[Optional[int], typer.Option(
 
 
 def _bar(title: str) -> Progress:
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+    return make_progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TextColumn("{task.fields[failed]} failed"), TimeElapsedColumn(), TextColumn("ETA"),
-                    TimeRemainingColumn(), console=console, transient=False)
+                    TimeRemainingColumn(), transient=False, unit=" trials")
 
 
 def sweep_cmd(
@@ -58,8 +59,8 @@ def sweep_cmd(
     try:
         spec = SweepSpec.load(spec_file)
         jobs = spec.trials()
-    except SweepError as exc:
-        raise fail(str(exc))
+    except SweepError as exc:  # the spec file is the command's input: a usage error
+        raise fail(str(exc), code=2)
     folder = out / spec.name
     if dry_run:
         rows = [{"key": j.key, "sample": j.sample, **{k: v for k, v in j.values.items()}} for j in jobs]
@@ -147,8 +148,8 @@ def calibrate_cmd(
 
     try:
         plan = Plan.load(plan_file)
-    except PlanError as exc:
-        raise fail(str(exc))
+    except PlanError as exc:  # the plan file is the command's input: a usage error
+        raise fail(str(exc), code=2)
     folder = out / plan.name
     with _bar(plan.name) as bar:
         task = bar.add_task(f"calibrate {plan.name}", total=plan.trial_count(), failed=0)
