@@ -196,6 +196,7 @@ def test_fit_recovers_the_model_it_assumes():
     Data.t = t
     Data.q = np.tile(np.array(NEUTRAL_POSE), (t.size, 1))
     Data.q[:, 3] += x
+    Data.commanded_effort = np.full_like(Data.q, np.nan)  # no robot-reported torques
     f = fit_recording(Data)
     got = np.array([f.inertia, f.damping, f.coulomb, f.spring, f.offset])
     assert np.allclose(got, truth, rtol=2e-3, atol=1e-4), got
