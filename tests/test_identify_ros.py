@@ -28,10 +28,11 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow,
 # The posing Baxter's w1: damping and friction unlike the twin's defaults (0.7, none).
 W1_DAMPING, W1_COULOMB = 2.0, 0.2
 EFFECTS = {"link_damping": [0.7] * 5 + [W1_DAMPING, 0.7], "coulomb": [0.0] * 5 + [W1_COULOMB, 0.0]}
-# Allowed relative error through ROS in realtime. Measured here (two runs, load averages ≈ 30 on the
-# shared 2-core machine): damping +7.5 / +7.6 %, friction −2 / −4.5 % (docs/real-robot.md);
+# Allowed relative error through ROS in realtime. Measured here (three passing runs, load averages
+# 10–35 on the shared 2-core machine): damping +7.5 / +7.6 / +11.8 %, friction −2 / −4.5 / −6 %; a
+# fourth run, whose commands reached the robot up to 50 ms late, read +70 % and failed (docs/real-robot.md);
 # the in-process twin reads w1's damping 7.6 % high too (tests/test_identify.py). Allowed: 30 % on
-# both, 4× the measured damping error, because a realtime run's stalls differ from run to run.
+# both, 2.5× the worst passing damping error, because a realtime run's stalls differ from run to run.
 TOL = 0.30
 # As tests/test_ros_bridge.py (the posing sim may be starved of CPU), and `of2 identify`'s rate (the SDK's 100 Hz).
 BRIDGE_ARGS = ("--state-timeout", "5.0", "--state-rate", "100")
