@@ -127,8 +127,10 @@ ENCODER_NOISE = Range("encoder_noise_std", 0.0, 0.1, 0.0, "rad", "Encoder noise 
 COMMAND_TIMEOUT = Range("command_timeout", 1e-3, 60.0, robot.DEFAULT_COMMAND_TIMEOUT, "s",
                         "Realtime timing: seconds without a command before the robot's watchdog holds the arm "
                         "(Baxter: 0.2).")
-LOCKSTEP_TIMEOUT = Range("lockstep_timeout", 1e-3, 60.0, 1.0, "s",
-                         "Lockstep timing: wall seconds the sim waits for a state's command before holding.")
+HEALTH_LIMIT = Range("health_limit", 0.5, 3600.0, 10.0, "s",
+                     "Lockstep timing: the sim waits for each command as long as the controller is alive and answers "
+                     "its health probes (status within 1 s); silent this many wall seconds (or its process gone) "
+                     "fails the trial, the arm held. Never changes a result.")
 SEED = Range("seed", 0, 2**63 - 1, 0, "", "Seed for encoder noise.", integer=True)
 STATE_RATE = Range("state_rate_hz", 1.0, 1000.0, 100.0, "Hz",
                    "baxter-sdk interface: joint-state and command rate (Hz; a divisor of 1000; Baxter's SDK "
@@ -143,5 +145,5 @@ WRIST_STIFFNESS = Range("wrist_stiffness", 10.0, 5000.0, 250.0, "N·m/rad",
 # TrialSpec and the controller service check it against the registry; CONTROLLER names the paper's two.
 TRIAL_CHOICES = {c.name: c for c in (ACTUATOR, PID_MODE, TIMING, INTERFACE, PID_VELOCITY, VELOCITY_LIMITS,
                                           VELOCITY_GUARD)}
-TRIAL_RANGES = {r.name: r for r in (OMEGA, PAYLOAD, DURATION, SPEED_RATIO, ENCODER_NOISE, COMMAND_TIMEOUT, SEED,
+TRIAL_RANGES = {r.name: r for r in (OMEGA, PAYLOAD, DURATION, SPEED_RATIO, ENCODER_NOISE, COMMAND_TIMEOUT, HEALTH_LIMIT, SEED,
                                     STATE_RATE, VELOCITY_FILTER, WRIST_STIFFNESS)}

@@ -23,7 +23,7 @@ from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, endpoint_reachable
 from of2.errors import OF2Error, ServiceUnavailable
 from of2.service import setup_logging
 
-from of2tools.run import health
+from of2 import health
 from of2tools.deploy.local import available_services, service_args, service_command
 from of2tools.commands.options import DEFAULT_NS, Connect, Json, Listen, Mode, Namespace, ZConfig, bus_config, console, fail, print_json
 from of2tools.deploy.router import run_router

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -36,10 +35,7 @@ def test_inprocess_commands_equal_the_services_bit_for_bit(stack, controller, ex
     _local, bus, _events, out = stack
     spec = TrialSpec(controller=controller, omega=2.0, payload_kg=1.0, duration=DURATION, seed=3,
                      encoder_noise_std=1e-4, **extra)  # noise on: the seeded generator must line up too
-    # The machine is shared and loaded: give lockstep room, so that no step waits out the
-    # watchdog (a hold would be a different trial, not a difference of the engines).
     plan = plan_trial(spec)
-    plan = dataclasses.replace(plan, sim_start={**plan.sim_start, "lockstep_timeout": 60.0})
     with TrialLifecycle(bus, plan, out_dir=out) as life:
         outcome = life.run()
     assert outcome.problems() == []

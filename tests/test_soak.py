@@ -35,7 +35,7 @@ import pytest
 from of2 import recording, wire
 from of2.bus import Bus, BusConfig, free_tcp_port
 from of2.errors import OF2Error
-from of2tools.run import health
+from of2 import health
 from of2tools.deploy.local import LocalServices
 from of2tools.recordings.recover import recover_file
 from of2tools.run.trial import TrialSpec, run_trial

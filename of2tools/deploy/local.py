@@ -51,6 +51,23 @@ def service_command(name: str, bus: BusConfig, extra_args: Sequence[str] = ()) -
     return cmd + list(extra_args)
 
 
+def warm_kernels() -> None:
+    """Load (or, the first time on this machine, compile) the services' numerical kernels
+    (of2/jit.py) in this process, before the services start: a cold cache is then
+    compiled once, here, with one line saying so and how long it took, and the services
+    load the kernels from the cache instead of each compiling its own while the CLI waits."""
+    # Imported here: they pull in MuJoCo and numba, which the rest of this module does not need.
+    from of2 import jit
+
+    before, t0 = jit.compiled["kernels"], time.perf_counter()
+    import services.controller.of2_law  # noqa: F401
+    import services.sim.physics  # noqa: F401
+
+    if jit.compiled["kernels"] > before:
+        print(f"of2: {jit.compiled['kernels']} numerical kernels compiled and cached in "
+              f"{time.perf_counter() - t0:.1f} s; the services load them from the cache", file=sys.stderr, flush=True)
+
+
 class LocalServices:
     """Context manager owning the service processes it started.
 
@@ -89,6 +106,7 @@ class LocalServices:
         return proc
 
     def __enter__(self) -> "LocalServices":
+        warm_kernels()
         # The sim listens, so it goes first; the others retry their connect until it is up.
         for name in self.services:
             self.start(name)

@@ -1,18 +1,17 @@
 """The in-process trial engine: one TrialSpec, sim and controller in this process, no bus.
 
 A lockstep trial through the services is, step by step: the sim publishes state k, the
-controller answers it, the sim steps with the command. This engine runs the sim service's
-own loops (:class:`services.sim.service.SimService` ``_lockstep``, the robot-interface
-loop :func:`services.sim.interface.run_lockstep`, the teaching ``_free_run``, ``_apply``
-with the scenario's pushes, grasps and contacts) on an in-process port in place of the bus
-(:class:`_Port`): where the service would publish state k and wait for the command that
-answers it, the port hands the state to the controller service's own configure and
-answer (:mod:`services.controller.core`) and gives the answer back at once. msgpack and
-JSON carry float64 exactly, so nothing on the wire changes a number: the recorded
-commands are the same bit for bit (tests/test_engine.py proves it against the three
-services, for the ideal and the baxter-sdk interface and for a pick-and-place replay).
-What it leaves out is what lockstep never exercises when nothing is lost: the wait for the
-command, the watchdog, the e-stop.
+controller answers it, the sim steps with the command. This engine runs the sim's own
+trial core (:class:`services.sim.loops.TrialCore`: the lockstep loop, the robot-interface
+loop, the teaching free run, the scenario's pushes, grasps and contacts) over a port of
+its own (:class:`InProcessPort`) in place of the sim service's bus port: where the service
+would publish state k and wait for the command that answers it, this port hands the state
+to the controller service's own configure and answer (:mod:`services.controller.core`)
+and gives the answer back at once. msgpack and JSON carry float64 exactly, so nothing on
+the wire changes a number: the recorded commands are the same bit for bit
+(tests/test_engine.py proves it against the three services, for the ideal and the
+baxter-sdk interface and for a pick-and-place replay). What it leaves out is what a
+lockstep trial in one process cannot meet: a lost controller, the e-stop.
 
 It optionally writes the same MCAP as the recorder (:class:`services.recorder.writer.TrialWriter`),
 so a sweep trial can be replayed, compared and opened in Foxglove like any other.
@@ -40,9 +39,10 @@ from of2.recording import TrialData
 from services.controller.core import Answerer, configure
 from services.recorder.writer import TrialWriter
 from services.sim.interface import InterfaceLink, InterfaceProfile
+from services.sim.loops import TrialCore
 from services.sim.physics import BaxterSim, SimConfig
 from services.sim.scenario import Scenario, ScenarioSpec
-from services.sim.service import STATE_ROWS_SHAPE, SimService, _sim_config_params, state_message
+from services.sim.service import STATE_ROWS_SHAPE, sim_config_params, state_message
 
 from of2 import analysis
 from of2tools.run.trial import (TrialSpec, controller_configure, interface_params, new_trial_id, sim_config, trial_metadata,
@@ -71,7 +71,7 @@ def engine_sim_config(spec: TrialSpec, sim_overrides: dict[str, Any] | None = No
     nested = {k: params.pop(k) for k in ("sea", "firmware", "effects") if isinstance(params.get(k), dict)}
     for k, v in nested.items():  # the sim service's own conversion of its maps (and its refusals)
         try:
-            params[k] = _sim_config_params({"config": {k: v}})[k]
+            params[k] = sim_config_params({"config": {k: v}})[k]
         except ValueError as exc:
             raise ValueError(str(exc).replace(f"config.{k}", f"unknown {k} setting(s) in")) from None
         except TypeError as exc:
@@ -113,47 +113,26 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-class _NoAbort:
-    """The loops' abort flag: an in-process trial is never stopped from outside."""
+class InProcessPort:
+    """The trial core's port in this process (:class:`services.sim.loops.SimPort`).
 
-    @staticmethod
-    def is_set() -> bool:
-        return False
-
-
-class _Port(SimService):
-    """The sim service with an in-process port in place of the bus.
-
-    It inherits the service's loops and its ``_apply`` unchanged (``_lockstep``, the
-    interface loop ``run_lockstep``, ``_free_run``) and replaces only what touches the bus:
-    publishing a state hands it to the controller (``services.controller.core``) and keeps
-    the answer, which ``_await_command`` then returns at once; events go to a list. The
-    service's ``__init__`` (a bus, queryables, threads) is not run.
+    Publishing state k writes it into this trial's arrays (and its recording), hands its
+    positions to the controller (``services.controller.core``) and keeps the answer, which
+    :meth:`receive` then returns at once; events go to a list (and the recording). Nothing
+    stops a trial from outside and there is no e-stop.
     """
 
-    def __init__(self, sim: BaxterSim, trial: dict, answerer: Answerer | None, scenario: dict | None,
-                 link: InterfaceLink | None, n_states: int, writer: TrialWriter | None,
-                 progress: Callable[[float, float], None] | None):
-        self.sim, self.sim_config = sim, sim.config
-        self.trial = trial
-        self.summary = {"trial_id": trial["trial_id"], "done": False, "step": 0, "t": 0.0, "published": 0,
-                        "commands_applied": 0, "missed": 0, "late": 0, "stale": 0, "future": 0,
-                        "holding_steps": 0, "watchdog_trips": 0, "faults": [], "estop": False, "overspeed_steps": 0}
-        self._abort = _NoAbort()
-        self._estop = False
-        self._holding = False
-        self._hold_q = None
-        self._link = link
-        self._overspeed_seen = sim.firmware.overspeed_steps
-        self._t_pub = 0.0
+    def __init__(self, sim: BaxterSim, trial: dict, answerer: Answerer | None, n_states: int,
+                 writer: TrialWriter | None, progress: Callable[[float, float], None] | None):
+        self.sim, self.trial = sim, trial
+        self.t_pub = 0.0
         self.events: list[dict] = []
-        self._scenario = None if scenario is None else Scenario(ScenarioSpec.from_dict(scenario), sim,
-                                                                self._scenario_event)
         self._ctl = answerer
         self._answer: dict | None = None
         self._writer = writer
         self._progress = progress
         self._every = max(1, n_states // 50)
+        self.published = 0
         n = robot.N_JOINTS
         self.t = np.empty(n_states)
         # Every published state's rows as BaxterSim.state_into writes them (position, velocity,
@@ -163,36 +142,27 @@ class _Port(SimService):
         self.holding = np.zeros(n_states, dtype=bool)
         self.commands = np.empty((n_states, n))
         self.modes = np.empty(n_states, dtype=int)
-        self.contacts: list[dict] = []
 
-    # --- what the bus did ------------------------------------------------------------
-    def _publish_state(self, k: int) -> dict:
+    def publish_state(self, k: int, holding: bool) -> float:
         """State k to the controller and its answer kept, as the bus would carry them.
 
         The sim writes the state straight into this trial's arrays (``BaxterSim.state_into``)
         and the controller's command stays the float64 array it computed: msgpack and JSON
         carry float64 exactly, so the services' lists give the same numbers. The messages
         themselves (JointState, JointCommand, telemetry, reference) are built only to be
-        recorded; without a recording the loops get ``{"t": t}``, the one field they read.
+        recorded.
         """
         sim = self.sim
-        i = self.summary["published"]
-        self.summary["published"] = i + 1
+        i = self.published
+        self.published = i + 1
         rows = self.rows[i]
         sim.state_into(rows)
         tk = sim.time
         self.t[i] = tk
-        self.holding[i] = self._holding
+        self.holding[i] = holding
         w = self._writer
         if w is not None:
-            st = state_message(rows, tk, sim.firmware.mode, k, self.trial["trial_id"], self._holding)
-            w.write(wire.JOINT_STATES, st)
-        else:
-            st = {"t": tk}
-        if self._scenario is not None and self._scenario.spec.contacts:
-            c = self._scenario.contact_message(k, tk, self.trial["trial_id"])
-            if w is not None:
-                w.write(wire.CONTACTS, c)
+            w.write(wire.JOINT_STATES, state_message(rows, tk, sim.firmware.mode, k, self.trial["trial_id"], holding))
         self._answer = None
         ctl = self._ctl
         if ctl is not None:
@@ -201,10 +171,10 @@ class _Port(SimService):
                 ref, cmd = ctl.command(tk, pos)
             except Exception as exc:
                 raise TrialFailed(f"controller {ctl.kind!r} failed at state {k}: {type(exc).__name__}: {exc}; "
-                                  "the services would withhold the command and hold the arm") from None
+                                  "the services would withhold the command and fail the trial") from None
             if cmd is None:
                 raise TrialFailed(f"controller {ctl.kind!r} produced a non-finite command at state {k}; "
-                                  "the services would withhold it and hold the arm")
+                                  "the services would withhold it and fail the trial")
             command = self.commands[i]
             command[:] = cmd  # the sim steps with the recorded row, which nothing writes again
             self.modes[i] = ctl.mode
@@ -221,20 +191,24 @@ class _Port(SimService):
             ctl.prefetch(tk)
         if self._progress is not None and i % self._every == 0:
             self._progress(tk, float(self.trial["duration"]))
-        self._t_pub = time.perf_counter()
-        return st
+        self.t_pub = time.perf_counter()
+        return tk
 
-    def _await_command(self, seq: int, wait: float) -> dict | None:
-        ans = self._answer
-        return ans if ans is not None and ans["seq"] == seq else None
+    def publish_contacts(self, msg: dict) -> None:
+        if self._writer is not None:
+            self._writer.write(wire.CONTACTS, msg)
 
-    def _trip(self, k: int, t: float, why: str) -> None:  # the port always answers: a missing command is a bug
-        raise TrialFailed(f"in-process trial: {why} (step {k}, t = {t:.3f} s)")
+    def receive(self, timeout: float) -> dict | None:
+        ans, self._answer = self._answer, None
+        return ans
 
-    def _resume(self, k: int, t: float) -> None:  # pragma: no cover - follows a trip, which raises
-        self._holding = False
+    def reject(self, text: str, **data: Any) -> None:  # the answer always matches: anything else is a bug
+        raise TrialFailed(f"in-process trial: the controller's answer was refused: {text}")
 
-    def _event(self, level: str, text: str, code: str, t: float | None, data: dict | None = None) -> None:
+    def answerer_fault(self, seq: int, waited_s: float) -> str | None:
+        return f"in-process trial: no command for state {seq} (the controller answers every state it is given)"
+
+    def event(self, level: str, text: str, code: str, t: float | None, data: dict | None) -> None:
         ev = {"level": level, "source": "sim", "text": text, "t_wall": time.time(), "code": code,
               "trial_id": self.trial["trial_id"], **({"t": float(t)} if t is not None else {}),
               **({"data": data} if data else {})}
@@ -242,36 +216,29 @@ class _Port(SimService):
         if self._writer is not None:
             self._writer.write(wire.EVENTS, ev)
 
-    def _scenario_event(self, level: str, text: str, code: str, t: float, data: dict) -> None:
-        self._event(level, text, code, t, data)
+    @staticmethod
+    def aborted() -> bool:
+        return False
 
-    def loop(self) -> None:
-        """The loop the sim service's ``start`` picks (lockstep; teaching runs free)."""
-        if self._scenario is not None and self._scenario.free_running:
-            self._free_run()
-        else:
-            self._lockstep()
-        if self._scenario is not None:
-            self.summary["scenario"] = self._scenario.summary()
-        if self._link is not None:
-            self.summary.setdefault("interface", self._link.summary())
-        self.summary["done"] = True
+    @staticmethod
+    def estop() -> bool:
+        return False
 
-    def data(self, path: Path, trial: dict) -> TrialData:
-        n = self.summary["published"]
+    def data(self, path: Path, trial: dict, summary: dict) -> TrialData:
+        n = self.published
         seq = np.arange(n)
         q, qdot, effort, cmd_eff, grav = (np.ascontiguousarray(self.rows[:n, j]) for j in range(5))
         return TrialData(path=path, namespace=NAMESPACE, seq=seq, t=self.t[:n], q=q, qdot=qdot,
                          effort=effort, commanded_effort=cmd_eff, gravity=grav,
-                         q_d=self.q_d[:n], holding=self.holding[:n], trial=trial, summary=dict(self.summary),
+                         q_d=self.q_d[:n], holding=self.holding[:n], trial=trial, summary=dict(summary),
                          events=list(self.events),
                          commands={"seq": seq.copy(), "mode": self.modes[:n], "command": self.commands[:n]})
 
 
 def _run(*, cfg: SimConfig, q0, duration: float, interface: dict, scenario: dict | None,
          controller: dict | None, trial_id: str, metadata: dict, model_mjcf: str | None, record: Path | None,
-         progress: Callable[[float, float], None] | None) -> tuple[_Port, float, float]:
-    """The sim service's reset and start, the controller's configure and start, the loop."""
+         progress: Callable[[float, float], None] | None) -> tuple[TrialCore, InProcessPort, float, float]:
+    """The sim service's reset and start, the controller's configure and start, the trial core's loop."""
     sim = BaxterSim(cfg)
     sim.reset(np.array(list(q0), dtype=float))
     dt = cfg.timestep
@@ -283,8 +250,8 @@ def _run(*, cfg: SimConfig, q0, duration: float, interface: dict, scenario: dict
     if controller is not None:
         answerer = Answerer(configure(controller))
         answerer.start()
-    trial = {"trial_id": trial_id, "timing": "lockstep", "duration": float(duration), "lockstep_timeout": 1.0,
-             "steps": steps, "interface": profile.to_dict()}
+    trial = {"trial_id": trial_id, "timing": "lockstep", "duration": float(duration), "steps": steps,
+             "interface": profile.to_dict()}
     writer = stream = None
     if record is not None:
         record = Path(record)
@@ -292,10 +259,15 @@ def _run(*, cfg: SimConfig, q0, duration: float, interface: dict, scenario: dict
         stream = open(record, "wb")
         writer = TrialWriter(stream, NAMESPACE, metadata.get("t0_ns", time.time_ns()),
                              trial_metadata={**metadata, "engine": ENGINE}, model_mjcf=model_mjcf)
-    port = _Port(sim, trial, answerer, scenario, link, (steps + period - 1) // period, writer, progress)
+    port = InProcessPort(sim, trial, answerer, (steps + period - 1) // period, writer, progress)
+    sc = None if scenario is None else Scenario(ScenarioSpec.from_dict(scenario), sim, port.event)
+    core = TrialCore(sim, trial, port, scenario=sc, link=link)
     wall0, cpu0 = time.perf_counter(), _cpu_s()
     try:
-        port.loop()
+        core.run()
+        if "failed" in core.summary:  # a lockstep loop in this process never waits: a bug if it does
+            raise TrialFailed(core.summary["failed"])
+        core.summary["done"] = True
     except Exception as exc:
         if writer is not None:
             writer.finish({"aborted": True, "engine": ENGINE, "fault": f"{type(exc).__name__}: {exc}"})
@@ -305,10 +277,10 @@ def _run(*, cfg: SimConfig, q0, duration: float, interface: dict, scenario: dict
         raise TrialFailed(f"in-process trial failed at sim time {sim.time:.3f} s: {type(exc).__name__}: {exc}") from exc
     wall, cpu = time.perf_counter() - wall0, _cpu_s() - cpu0
     if writer is not None:
-        writer.finish({"engine": ENGINE, "sim": {**{k: v for k, v in port.summary.items() if k != "faults"},
+        writer.finish({"engine": ENGINE, "sim": {**{k: v for k, v in core.summary.items() if k != "faults"},
                                                  "wall_s": wall, "pid": os.getpid()}})
         stream.close()
-    return port, wall, cpu
+    return core, port, wall, cpu
 
 
 def run_inprocess(spec: TrialSpec, *, sim_overrides: dict[str, Any] | None = None, record: Path | None = None,
@@ -339,16 +311,16 @@ def run_inprocess(spec: TrialSpec, *, sim_overrides: dict[str, Any] | None = Non
     cfg = engine_sim_config(spec, sim_overrides)
     trial_id = trial_id or new_trial_id(spec.name())
     t0_ns = time.time_ns()
-    port, wall, cpu = _run(cfg=cfg, q0=spec.q0, duration=spec.duration, interface=interface_params(spec),
+    core, port, wall, cpu = _run(cfg=cfg, q0=spec.q0, duration=spec.duration, interface=interface_params(spec),
                            scenario=spec.scenario, controller=controller_configure(spec, trial_id), trial_id=trial_id,
                            metadata=trial_metadata(spec, trial_id, t0_ns) if record is not None else {},
                            model_mjcf=view_model(spec) if record is not None else None, record=record,
                            progress=progress)
     data = port.data(record or Path(f"<{ENGINE}:{trial_id}>"), {"spec": spec.to_dict(), "trial_id": trial_id,
-                                                                 "engine": ENGINE})
+                                                                 "engine": ENGINE}, core.summary)
     return EngineResult(spec=spec, trial_id=trial_id, metrics=analysis.tracking_metrics(data), data=data,
-                        steps=port.summary["step"], wall_s=wall, cpu_s=cpu, path=record, sim_config=cfg,
-                        extra={"summary": port.summary})
+                        steps=core.summary["step"], wall_s=wall, cpu_s=cpu, path=record, sim_config=cfg,
+                        extra={"summary": core.summary})
 
 
 def run_teach_inprocess(spec, *, record: Path | None = None, trial_id: str | None = None,
@@ -358,13 +330,13 @@ def run_teach_inprocess(spec, *, record: Path | None = None, trial_id: str | Non
     :func:`of2tools.paper.teach.run_teach` records through the services). ``metrics`` is
     empty; ``data.events`` holds the grasp and release events."""
     trial_id = trial_id or new_trial_id(spec.label)
-    cfg = SimConfig(**_sim_config_params({"config": {"actuator": spec.actuator, "payload_kg": 0.0,
+    cfg = SimConfig(**sim_config_params({"config": {"actuator": spec.actuator, "payload_kg": 0.0,
                                                       "seed": int(spec.seed), "pick_object": True}}))
     t0_ns = time.time_ns()
     meta = {"spec": spec.to_dict(), "trial_id": trial_id, "t0_ns": t0_ns, "scenario": spec.scenario}
-    port, wall, cpu = _run(cfg=cfg, q0=spec.q0, duration=spec.duration, interface={"name": "ideal"},
+    core, port, wall, cpu = _run(cfg=cfg, q0=spec.q0, duration=spec.duration, interface={"name": "ideal"},
                            scenario=spec.scenario, controller=None, trial_id=trial_id, metadata=meta,
                            model_mjcf=None, record=record, progress=progress)
-    data = port.data(record or Path(f"<{ENGINE}:{trial_id}>"), meta)
-    return EngineResult(spec=spec, trial_id=trial_id, metrics={}, data=data, steps=port.summary["step"],
-                        wall_s=wall, cpu_s=cpu, path=record, sim_config=cfg, extra={"summary": port.summary})
+    data = port.data(record or Path(f"<{ENGINE}:{trial_id}>"), meta, core.summary)
+    return EngineResult(spec=spec, trial_id=trial_id, metrics={}, data=data, steps=core.summary["step"],
+                        wall_s=wall, cpu_s=cpu, path=record, sim_config=cfg, extra={"summary": core.summary})

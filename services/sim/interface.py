@@ -1,7 +1,7 @@
 """Robot interface profiles: how states leave the robot and commands reach its joints.
 
 * ``ideal`` (default, the paper's 1 kHz): a state every physics step, each command applied
-  in the very step it answers. The sim's ordinary lockstep loop (services/sim/service.py)
+  in the very step it answers. The sim's ordinary lockstep loop (services/sim/loops.py)
   runs it; nothing here is involved.
 * ``baxter-sdk``: the path Rethink documents for the Baxter SDK (Arm Control Overview,
   sdk.rethinkrobotics.com): joint states published and commands accepted at a
@@ -24,12 +24,11 @@ The profile's numbers are priors (services/sim/priors.py, ``interface.*``).
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from of2 import vocab, wire
+from of2 import vocab
 
 INTERFACES = vocab.INTERFACE.values  # ("ideal", "baxter-sdk")
 SDK_DEFAULT_RATE_HZ = 100.0  # Rethink SDK wiki: default of the SDK's joint publishers/subscribers
@@ -165,49 +164,3 @@ class InterfaceLink:
         return {**self.profile.to_dict(), "period_steps": self.period, "control_dt": self.period * self.dt,
                 "command_latency_ms": lat, "latency_steps_histogram": hist, "superseded": self.superseded,
                 "pre_command_steps": self.pre_command_steps}
-
-
-def run_lockstep(svc, link: InterfaceLink) -> None:
-    """The sim service's lockstep loop under a non-ideal interface (services/sim/service.py).
-
-    States go out every ``link.period`` steps, numbered n = k / period (so ``seq`` stays
-    contiguous for the recorder's gap check; ``t`` is the simulated time); the sim waits for
-    the command answering each (as the ideal loop does), hands it to ``link``, and every physics step applies the
-    command in force (zero-order hold). Before the first command takes effect the robot
-    holds its start angles in position mode, as an enabled Baxter does. The watchdog,
-    e-stop and holding rules are the ideal loop's.
-    """
-    steps, timeout, dt = svc.trial["steps"], svc.trial["lockstep_timeout"], svc.sim.config.timestep
-    start_hold = {"mode": wire.POSITION_MODE, "command": svc.sim.state().position.tolist(), "seq": -1}
-    rtt = []
-    wall0 = time.perf_counter()
-    for k in range(steps):
-        if svc._abort.is_set():
-            break
-        t_state = svc.sim.time
-        if link.delivers(k):
-            n = k // link.period
-            svc._publish_state(n)
-            cmd = svc._await_command(n, dt if (svc._holding or svc._estop) else timeout)
-            if cmd is None:
-                svc.summary["missed"] += 1
-                if not svc._holding:
-                    svc._trip(k, t_state, f"no command for state {n} (step {k}) within {timeout:g} s")
-            else:
-                rtt.append(cmd["_rx"] - svc._t_pub)
-                link.submit(cmd, k)
-                if svc._holding and not svc._estop:
-                    svc._resume(k, t_state)
-        current = link.due(k)
-        if current is None:
-            link.pre_command_steps += 1
-            current = start_hold
-        svc._apply(None if svc._holding else current)
-        svc.summary["step"] = k + 1
-        svc.summary["t"] = t_state
-    svc.summary["wall_s"] = time.perf_counter() - wall0
-    us = np.asarray(rtt) * 1e6
-    svc.summary["loop_rtt_us"] = ({"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
-                                   "max": float(us.max()), "n": int(us.size)} if us.size else
-                                  {"p50": 0.0, "p99": 0.0, "max": 0.0, "n": 0})
-    svc.summary["interface"] = link.summary()

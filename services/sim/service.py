@@ -1,21 +1,24 @@
 """The sim service: Baxter's right arm in MuJoCo behind Baxter's interface.
 
-Publishes a JointState every physics step and applies JointCommands.
+Publishes a JointState every physics step and applies JointCommands. The trial loops
+are :class:`services.sim.loops.TrialCore`'s; this service gives them their port over the
+bus (:class:`BusPort`) and answers the control requests.
 
-Timing (DESIGN.md):
+Timing (docs/design.md, "Timing"):
 
 * ``lockstep`` — publish state k, wait for the command answering k (matched by
-  ``seq``), then step. When no command arrives within ``lockstep_timeout``
-  (default 1 s of wall time: sim time stands still meanwhile, so the arm does
-  not move while the sim waits) the watchdog trips: the arm leaves torque mode
-  and holds its current angles in position mode (as Baxter does after 0.2 s
-  without commands), and the remaining steps wait only
-  one timestep each, so the trial goes on at about real-time pace until
-  commands resume.
+  ``seq``), then step. No wall clock enters the physics: the sim waits as long as the
+  controller is alive (its liveliness token) and answers health probes (``status``
+  within :data:`of2.health.HEALTH_DEADLINE_S`, asked only while the sim waits). A
+  controller whose token goes, that stays silent for longer than the trial's
+  ``health_limit`` (default 10 s of wall time), or that took state k but withholds its
+  command, fails the trial: the arm holds its angles and the loop ends, the summary's
+  ``failed`` saying which and for how long. With no controller service on the bus (a
+  test answering the states itself) the limit bounds the wait for each command.
 * ``realtime`` — step on the wall clock at 1 kHz and apply the newest command
   (zero-order hold); a step whose own command has not arrived counts as a
-  deadline miss; the watchdog trips after ``command_timeout`` seconds without
-  a valid command.
+  deadline miss; the watchdog holds the arm after ``command_timeout`` seconds without
+  a valid command (Baxter: 0.2 s) and the next valid command resumes control.
 """
 
 from __future__ import annotations
@@ -32,17 +35,17 @@ import numpy as np
 from of2 import codec, robot, vocab, wire
 from of2.bus import Bus
 from of2.errors import InvalidMessage, ServiceBusy
-from of2.service import (ALONGSIDE_HINT, GcPauses, Service, TickGrid, fine_timer_slack, require_vector,
-                         serve_until_stopped, spin_until)
+from of2.health import HEALTH_DEADLINE_S, HealthWatch
+from of2.service import ALONGSIDE_HINT, GcPauses, Service, require_vector, serve_until_stopped
 
 from .actuator import SeaParams
 from .effects import EffectParams
 from .firmware import FirmwareOptions
-from .interface import InterfaceLink, InterfaceProfile, run_lockstep
+from .interface import InterfaceLink, InterfaceProfile
+from .loops import TrialCore
 from .physics import BaxterSim, SimConfig
 from .scenario import Scenario, ScenarioSpec
 
-LOCKSTEP_TIMEOUT = vocab.LOCKSTEP_TIMEOUT.default  # s of wall time a lockstep step waits for its command before the watchdog trips
 NAMES = list(robot.JOINT_NAMES)
 
 
@@ -54,15 +57,6 @@ COMMAND_CHANNEL_CAPACITY = 1024
 # thread costs ~100 µs of CPU on the 2-vCPU VM of docs/performance.md (0.21 % of a core
 # at 20 a second), so this is most of the sim's idle cost.
 IDLE_DRAIN_S = 0.2
-def _percentiles_us(seconds: np.ndarray) -> dict:
-    """p50/p99/max of durations in s, in µs (zeros for an empty array)."""
-    if seconds.size == 0:
-        return {"p50": 0.0, "p99": 0.0, "max": 0.0, "n": 0}
-    us = seconds * 1e6
-    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
-            "n": int(us.size)}
-
-
 class _CommandInbox:
     """JointCommands pulled by the sim loop's own thread straight from the bus channel.
 
@@ -113,21 +107,31 @@ class SimService(Service):
         self._state_pub = bus.publisher(wire.JOINT_STATES, express=True, realtime=True)
         self._cmd_sub = bus.channel(wire.JOINT_COMMAND, capacity=COMMAND_CHANNEL_CAPACITY)
         self._cmds = _CommandInbox(self._cmd_sub, self._decode_command)
-        self._t_pub = 0.0  # perf_counter() when the latest state went out
         self._gc = GcPauses()
         self._contacts_pub = bus.publisher(wire.CONTACTS, express=False)
-        self._scenario: Scenario | None = None  # pushes, grasps, teaching operator: services/sim/scenario.py
         self._thread: threading.Thread | None = None
         self._abort = threading.Event()
         self.trial: dict[str, Any] = {}
-        self.summary: dict[str, Any] = {}
+        self._core: TrialCore | None = None
         self._estop = False
         self._rejected_mark = self.rejected.copy()  # rejections before the current trial
-        self._overspeed_seen = 0
-        self._link: InterfaceLink | None = None
+        # The services whose liveliness tokens are up (the lockstep wait asks about the controller's).
+        self._alive: set[str] = set()
+        self._alive_sub = bus.watch_alive(self._on_token)
         self._idle_thread: threading.Thread | None = None
         self._start_idle_drain()
         self.start_serving()
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        """The current (or latest) trial's summary; empty before the first."""
+        return self._core.summary if self._core is not None else {}
+
+    def _on_token(self, name: str, up: bool) -> None:
+        if up:
+            self._alive.add(name)
+        else:
+            self._alive.discard(name)
 
     # --- bus input ---------------------------------------------------------
     def _decode_command(self, payload: bytes) -> dict | None:
@@ -148,7 +152,7 @@ class SimService(Service):
         q0 = np.array(require_vector(params, "q0", default=list(robot.PAPER_Q0)))
         if np.any(q0 < robot.POSITION_LOWER) or np.any(q0 > robot.POSITION_UPPER):
             raise ValueError(f"q0 {q0.tolist()} is outside the joint limits")
-        cfg = SimConfig(**_sim_config_params(params))
+        cfg = SimConfig(**sim_config_params(params))
         if self.sim is None or cfg != self.sim_config:
             self.sim = BaxterSim(cfg)
             self.sim_config = cfg
@@ -166,38 +170,31 @@ class SimService(Service):
         timing = vocab.TIMING.check(params.get("timing", vocab.TIMING.default))
         duration = vocab.DURATION.check(params.get("duration", vocab.DURATION.default))
         timeout = vocab.COMMAND_TIMEOUT.check(params.get("command_timeout", vocab.COMMAND_TIMEOUT.default))
-        # Lockstep: sim time stands still while the sim waits, so the arm cannot move; the wait is
-        # only there to notice a dead controller, and a loaded machine must not trip it.
-        lockstep_timeout = vocab.LOCKSTEP_TIMEOUT.check(params.get("lockstep_timeout", LOCKSTEP_TIMEOUT))
+        health_limit = vocab.HEALTH_LIMIT.check(params.get("health_limit", vocab.HEALTH_LIMIT.default))
         trial_id = str(params.get("trial_id", ""))[:128]
         steps = int(round(duration / self.sim.config.timestep))
-        # Robot interface profile (services/sim/interface.py); ideal = the loops below as they are.
+        # Robot interface profile (services/sim/interface.py); ideal = the plain loops.
         profile = InterfaceProfile.from_dict(params.get("interface"))
         if profile.name != "ideal" and timing != "lockstep":
             raise ValueError(f"interface {profile.name} needs lockstep timing (its delays are simulated time)")
-        self._link = (None if profile.name == "ideal" else
-                      InterfaceLink(profile, self.sim.config.timestep, self.sim.config.seed))
-        self.trial = {"trial_id": trial_id, "timing": timing, "duration": duration,
-                      "command_timeout": timeout, "lockstep_timeout": lockstep_timeout, "steps": steps,
-                      "interface": profile.to_dict()}
-        self.summary = {"trial_id": trial_id, "done": False, "step": 0, "t": 0.0, "published": 0,
-                        "commands_applied": 0, "missed": 0, "late": 0, "stale": 0, "future": 0,
-                        "holding_steps": 0, "watchdog_trips": 0, "faults": []}
-        self.summary.update(estop=self._estop, overspeed_steps=0)
+        link = None if profile.name == "ideal" else InterfaceLink(profile, self.sim.config.timestep,
+                                                                   self.sim.config.seed)
+        scenario = params.get("scenario")
+        scenario_spec = None if scenario is None else ScenarioSpec.from_dict(scenario)
+        trial = {"trial_id": trial_id, "timing": timing, "duration": duration, "command_timeout": timeout,
+                 "health_limit": health_limit, "steps": steps, "interface": profile.to_dict()}
         self._gc.reset()  # the trial's collector pauses go into its summary ("gc")
         self._stop_idle_drain()  # the loop owns the command channel from here
         self._drain()  # what came between trials is judged (and counted) before this trial's mark
         self._rejected_mark = self.rejected.copy()
-        self._overspeed_seen = self.sim.firmware.overspeed_steps
-        scenario = params.get("scenario")
-        self._scenario = None if scenario is None else Scenario(ScenarioSpec.from_dict(scenario), self.sim,
-                                                                self._scenario_event)
         self._abort.clear()
         self._drain()
-        target = self._lockstep if timing == "lockstep" else self._realtime
-        if self._scenario is not None and self._scenario.free_running:
-            target = self._free_run  # zero-G teaching: no controller to wait for
-        self._thread = threading.Thread(target=self._run_trial, args=(target,), name="sim-loop", daemon=True)
+        port = BusPort(self, trial_id, health_limit, watch=timing == "lockstep")
+        sc = None if scenario_spec is None else Scenario(scenario_spec, self.sim, port.event)
+        self.trial = trial
+        self._core = TrialCore(self.sim, trial, port, scenario=sc, link=link)
+        self._thread = threading.Thread(target=self._run_trial, args=(self._core, port), name="sim-loop",
+                                        daemon=True)
         self._thread.start()
         self.bus.event("info", f"trial {trial_id} started: {timing}, {duration:g} s", code="trial_started",
                        trial_id=trial_id)
@@ -295,247 +292,129 @@ class SimService(Service):
             except queue.Empty:
                 return
 
-    # --- the loop --------------------------------------------------------------
-    def _state_msg(self, k: int) -> dict:
-        sim = self.sim
-        rows = np.empty(STATE_ROWS_SHAPE)
-        sim.state_into(rows)
-        return state_message(rows, sim.time, sim.firmware.mode, k, self.trial["trial_id"], self._holding)
-
-    def _publish_state(self, k: int) -> dict:
-        msg = self._state_msg(k)
-        payload = codec.encode(msg)
-        self._t_pub = time.perf_counter()  # the loop round trip starts here (bench: loop_rtt_us)
-        self._state_pub.put_bytes(payload)
-        self.summary["published"] += 1
-        if self._scenario is not None and self._scenario.spec.contacts:
-            self._contacts_pub.put(self._scenario.contact_message(k, msg["t"], msg["trial_id"]))
-        return msg
-
-    def _trip(self, k: int, t: float, why: str) -> None:
-        """Command watchdog: leave torque mode, hold the current angles."""
-        self._holding = True
-        self._hold_q = self.sim.state().position.copy()
-        self.summary["watchdog_trips"] += 1
-        self.bus.event("warning", f"{why}: holding current angles in position mode", code="watchdog_hold",
-                       t=t, trial_id=self.trial["trial_id"], data={"step": k})
-
-    def _resume(self, k: int, t: float) -> None:
-        self._holding = False
-        self.bus.event("info", "commands resumed: leaving hold", code="watchdog_resume", t=t,
-                       trial_id=self.trial["trial_id"], data={"step": k})
-
-    def _apply(self, cmd: dict | None) -> None:
-        if self._scenario is not None:
-            self._scenario.before_step()
-        if self._estop or cmd is None:
-            if not self._holding:
-                self._holding = True
-                self._hold_q = self.sim.state().position.copy()
-            self.summary["holding_steps"] += 1
-            self.sim.step(wire.POSITION_MODE, self._hold_q)
-        else:
-            self.sim.step(cmd["mode"], command_array(cmd))
-            self.summary["commands_applied"] += 1
-        if self.sim.firmware.overspeed_steps != self._overspeed_seen:
-            self._overspeed()
-
-    def _overspeed(self) -> None:
-        """A joint went past its velocity limit this step: count it, say so once per trial."""
-        fw = self.sim.firmware
-        first = self.summary["overspeed_steps"] == 0
-        self._overspeed_seen = fw.overspeed_steps
-        self.summary["overspeed_steps"] += 1
-        if first:
-            joints = [robot.JOINTS[j] for j in np.flatnonzero(fw.overspeed_peak > 1.0)]
-            # through _scenario_event: the in-process engine (of2tools/run/inprocess.py) records it instead
-            self._scenario_event("warning", f"joint velocity over Baxter's limit on {', '.join(joints)} "
-                                 f"(firmware velocity_guard={fw.velocity_guard}); further steps are only counted",
-                                 "velocity_limit", self.sim.time, {"peak_ratio": fw.overspeed_peak.round(3).tolist()})
-
+    # --- the trial ------------------------------------------------------------
     def close(self) -> None:
-        gcp = getattr(self, "_gc", None)  # (the tools' in-process engine's port has none)
-        if gcp is not None:
-            gcp.close()  # unhook the collector's pause counter from this process
+        self._gc.close()  # unhook the collector's pause counter from this process
+        try:
+            self._alive_sub.undeclare()
+        except Exception:  # the session is closing
+            pass
         super().close()
 
-    def _run_trial(self, loop) -> None:
-        self._holding = False
-        self._hold_q = None
+    def _run_trial(self, core: TrialCore, port: "BusPort") -> None:
         try:
-            loop()
+            core.run()
         except Exception as exc:  # physics blew up or a bug: report, hold, never crash the service
-            self.summary["faults"].append(f"{type(exc).__name__}: {exc}")
-            self.bus.event("error", f"sim loop stopped: {exc}", code="sim_fault", trial_id=self.trial["trial_id"])
+            core.summary["faults"].append(f"{type(exc).__name__}: {exc}")
+            self.bus.event("error", f"sim loop stopped: {exc}", code="sim_fault", trial_id=core.trial["trial_id"])
         finally:
-            if self._scenario is not None:
-                self.summary["scenario"] = self._scenario.summary()
-            self.summary["rejected"] = self.rejected_since(self._rejected_mark)
-            gcp = getattr(self, "_gc", None)  # (the tools' in-process engine runs this loop without one)
-            if gcp is not None:
-                self.summary["gc"] = gcp.snapshot()
-            self.summary["done"] = True
+            port.close()
+            summary = core.summary
+            summary["rejected"] = self.rejected_since(self._rejected_mark)
+            summary["gc"] = self._gc.snapshot()
+            summary["done"] = True
             self._start_idle_drain()
-            self.bus.event("info", f"trial {self.trial['trial_id']} finished after {self.summary['step']} steps",
-                           code="trial_finished", t=self.summary["t"], trial_id=self.trial["trial_id"],
-                           data={k: v for k, v in self.summary.items() if k != "faults"})
+            self.bus.event("info", f"trial {core.trial['trial_id']} finished after {summary['step']} steps",
+                           code="trial_finished", t=summary["t"], trial_id=core.trial["trial_id"],
+                           data={k: v for k, v in summary.items() if k != "faults"})
 
-    def _scenario_event(self, level: str, text: str, code: str, t: float, data: dict) -> None:
-        self.bus.event(level, text, code=code, t=t, trial_id=self.trial["trial_id"], data=data)
 
-    def _free_run(self) -> None:
-        """Zero-G teaching mode: torque mode with no controller torque, so the firmware adds
-        gravity compensation only; states are published as usual, nothing is awaited, and
-        the trial ends when the scenario's operator lets go (or at its duration)."""
-        zero = {"mode": wire.TORQUE_MODE, "command": [0.0] * len(NAMES)}
-        for k in range(self.trial["steps"]):
-            if self._abort.is_set() or self._scenario.finished:
-                break
-            st = self._publish_state(k)
-            self._apply(zero)
-            self.summary["step"] = k + 1
-            self.summary["t"] = st["t"]
+# The lockstep sim asks about this service's health while it waits for a command.
+ANSWERER = "controller"
 
-    def _await_command(self, seq: int, wait: float) -> dict | None:
-        """The command that answers state ``seq``, or None after ``wait`` s of wall time
-        (commands for other states that arrive meanwhile are dropped by :meth:`_match`)."""
-        deadline = time.perf_counter() + wait
-        while True:
-            left = deadline - time.perf_counter()
-            if left <= 0:
-                return None
-            try:
-                c = self._cmds.get(timeout=left)
-            except queue.Empty:
-                return None
-            if self._match(c, seq):
-                return c
 
-    def _match(self, c: dict, k: int) -> bool:
-        """True when ``c`` answers state ``k``; counts stale and future commands."""
-        tid = c.get("trial_id")
-        if tid is not None and tid != self.trial["trial_id"]:
-            self.summary["stale"] += 1
-            self.reject(wire.JOINT_COMMAND, f"command for trial {tid[:40]!r}, not this one", seq=c["seq"])
-            return False
-        if c["seq"] == k:
-            return True
-        if c["seq"] < k:
-            self.summary["stale"] += 1
-            self.reject(wire.JOINT_COMMAND, f"command seq {c['seq']} is behind state {k} (duplicate or late)")
-        else:
-            self.summary["future"] += 1
-            self.reject(wire.JOINT_COMMAND, f"command seq {c['seq']} is ahead of state {k}")
-        return False
+class BusPort:
+    """The trial loop's port over the bus (:class:`services.sim.loops.SimPort`), one per trial.
 
-    def _lockstep(self) -> None:
-        if self._link is not None:  # a non-ideal robot interface: services/sim/interface.py
-            return run_lockstep(self, self._link)
-        steps, timeout, dt = self.trial["steps"], self.trial["lockstep_timeout"], self.sim.config.timestep
-        rtt = np.empty(steps)  # state k out → command k in, s (the loop's round trip)
-        n_rtt = 0
-        # Where a step's wall time goes: building + publishing the state, and firmware + physics.
-        pub_s, step_s = np.zeros(steps), np.zeros(steps)
-        wall0 = time.perf_counter()
-        for k in range(steps):
-            if self._abort.is_set():
-                break
-            t0 = time.perf_counter()
-            st = self._publish_state(k)
-            pub_s[k] = time.perf_counter() - t0
-            cmd = self._await_command(k, dt if (self._holding or self._estop) else timeout)
-            if cmd is not None:
-                rtt[n_rtt] = cmd["_rx"] - self._t_pub
-                n_rtt += 1
-            if cmd is None:
-                self.summary["missed"] += 1
-                if not self._holding:
-                    self._trip(k, st["t"], f"no command for step {k} within {timeout:g} s")
-            elif self._holding and not self._estop:
-                self._resume(k, st["t"])
-            t0 = time.perf_counter()
-            self._apply(cmd)
-            step_s[k] = time.perf_counter() - t0
-            self.summary["step"] = k + 1
-            self.summary["t"] = st["t"]
-        n = self.summary["step"]
-        self.summary["wall_s"] = time.perf_counter() - wall0
-        self.summary["loop_rtt_us"] = _percentiles_us(rtt[:n_rtt])
-        self.summary["publish_us"] = _percentiles_us(pub_s[:n])
-        self.summary["physics_us"] = _percentiles_us(step_s[:n])
+    States and contacts go out on their keys; commands come from the service's inbox
+    (decoded and validated on the loop's thread); events carry the trial id. In lockstep
+    (``watch``) :meth:`answerer_fault` judges the controller while the loop waits: its
+    liveliness token, and a status probe every :data:`of2.health.HEALTH_PERIOD_S` that
+    starts only once the loop has waited a slice (so a trial that never waits asks nothing).
+    """
 
-    def _realtime(self) -> None:
-        steps, timeout, dt = self.trial["steps"], self.trial["command_timeout"], self.sim.config.timestep
-        latest: dict | None = None
-        last_valid = time.perf_counter()
-        jitter = np.zeros(steps)
-        rtt = np.empty(steps)
-        n_rtt = 0
-        fine_timer_slack()
-        t_start = time.perf_counter()
-        grid = TickGrid(t_start, dt)  # restarted after an overrun: lost ticks are not run back to back
-        for k in range(steps):
-            if self._abort.is_set():
-                break
-            wake = spin_until(grid.due(k))
-            jitter[k] = grid.woke(k, wake)
-            tick = grid.due(k)
-            st = self._publish_state(k)
-            # The command answering state k must arrive before tick + 0.9 dt. Wait for it
-            # (sleeping, not spinning: the controller needs the CPU) and step as soon as it
-            # is here, so that state k+1 is ready well before tick k+1.
-            deadline = tick + dt * 0.9
-            got_k = False
-            while True:
-                try:
-                    if got_k:
-                        c = self._cmds.get_nowait()  # whatever else is queued, then step
-                    else:
-                        c = self._cmds.get(timeout=deadline - time.perf_counter())
-                except queue.Empty:
-                    break
-                if c.get("trial_id") not in (None, self.trial["trial_id"]):
-                    self.summary["stale"] += 1
-                    self.reject(wire.JOINT_COMMAND, "command for another trial", seq=c["seq"])
-                    continue
-                if c["seq"] > k:
-                    self.summary["future"] += 1
-                    self.reject(wire.JOINT_COMMAND, f"command seq {c['seq']} is ahead of state {k}")
-                    continue
-                if latest is not None and c["seq"] <= latest["seq"]:
-                    self.summary["stale"] += 1
-                    self.reject(wire.JOINT_COMMAND, f"command seq {c['seq']} is not after {latest['seq']} "
-                                "(duplicate or out of order)")
-                    continue
-                if latest is None or c["seq"] >= latest["seq"]:
-                    latest = c
-                last_valid = c["_rx"]
-                if c["seq"] == k and not got_k:
-                    got_k = True
-                    rtt[n_rtt] = c["_rx"] - self._t_pub
-                    n_rtt += 1
-                if c["seq"] < k:
-                    self.summary["late"] += 1
-            if not got_k:
-                self.summary["missed"] += 1
-            now = time.perf_counter()
-            if now - last_valid > timeout and not self._holding:
-                self._trip(k, st["t"], f"no command for {timeout:g} s")
-                latest = None
-            elif self._holding and latest is not None and now - last_valid <= timeout and not self._estop:
-                self._resume(k, st["t"])
-            self._apply(None if self._holding else latest)
-            self.summary["step"] = k + 1
-            self.summary["t"] = st["t"]
-        n = max(1, self.summary["step"])
-        j = jitter[:n] * 1e6
-        self.summary["jitter_us"] = {"p50": float(np.percentile(j, 50)), "p99": float(np.percentile(j, 99)),
-                                     "max": float(j.max())}
-        self.summary["deadline_miss_ratio"] = self.summary["missed"] / n
-        self.summary["overruns"] = grid.overruns
-        self.summary["overrun_s"] = grid.overrun_s
-        self.summary["loop_rtt_us"] = _percentiles_us(rtt[:n_rtt])
-        self.summary["wall_s"] = time.perf_counter() - t_start
+    def __init__(self, svc: SimService, trial_id: str, health_limit: float, *, watch: bool):
+        self._svc, self._sim = svc, svc.sim
+        self.trial_id, self.health_limit = trial_id, health_limit
+        self.t_pub = 0.0  # perf_counter() when the latest state went out
+        # Watch the controller if its token is up as the trial starts (else a test answers the states).
+        self._watched = watch and ANSWERER in svc._alive
+        self._health = HealthWatch(svc.bus, [ANSWERER], on_demand=True).__enter__() if self._watched else None
+        self._probing = False
+        self._took_at: float | None = None  # when a probe first said the controller had taken the awaited state
+
+    def publish_state(self, k: int, holding: bool) -> float:
+        sim = self._sim
+        rows = np.empty(STATE_ROWS_SHAPE)
+        sim.state_into(rows)
+        t = sim.time
+        payload = codec.encode(state_message(rows, t, sim.firmware.mode, k, self.trial_id, holding))
+        self.t_pub = time.perf_counter()  # the loop round trip starts here (bench: loop_rtt_us)
+        self._svc._state_pub.put_bytes(payload)
+        return float(t)
+
+    def publish_contacts(self, msg: dict) -> None:
+        self._svc._contacts_pub.put(msg)
+
+    def receive(self, timeout: float) -> dict | None:
+        try:
+            c = self._svc._cmds.get(timeout) if timeout > 0 else self._svc._cmds.get_nowait()
+        except queue.Empty:
+            return None
+        if self._probing:  # a command came: the wait is over
+            self._probing = False
+            self._took_at = None
+            self._health.relax()
+        return c
+
+    def reject(self, text: str, **data: Any) -> None:
+        self._svc.reject(wire.JOINT_COMMAND, text, **data)
+
+    def answerer_fault(self, seq: int, waited_s: float) -> str | None:
+        limit = self.health_limit
+        if not self._watched:
+            if waited_s > limit:
+                return (f"no command for state {seq} in {waited_s:.1f} s (the health limit is {limit:g} s) and no "
+                        f"{ANSWERER} service on the bus to ask")
+            return None
+        if not self._probing:
+            self._probing = True
+            self._health.demand()
+        if ANSWERER not in self._svc._alive:
+            return (f"the {ANSWERER} is gone (its liveliness token went away: the process exited or lost the bus) "
+                    f"while the sim waited {waited_s:.1f} s for the command answering state {seq}")
+        silent = self._health.silent_for(ANSWERER)
+        if silent > limit:
+            return (f"the {ANSWERER} has not answered a health probe (status within {HEALTH_DEADLINE_S:g} s) for "
+                    f"{silent:.1f} s, over the {limit:g} s health limit (stopped, deadlocked or stalled), while the "
+                    f"sim waited for the command answering state {seq}")
+        reply = self._health.reply(ANSWERER)
+        running = bool(reply.get("armed")) and reply.get("trial_id") == self.trial_id
+        if running and reply.get("last_seq", -1) >= seq:
+            at = self._health.replied_at(ANSWERER)
+            if self._took_at is None:
+                self._took_at = at
+            elif at - self._took_at >= HEALTH_DEADLINE_S:
+                return (f"the {ANSWERER} took state {seq} but sent no command for it in {waited_s:.1f} s (it "
+                        "withholds a command it could not compute or that was not finite: see its events)")
+        if reply and not running and waited_s > limit:
+            return (f"no command for state {seq} in {waited_s:.1f} s (the health limit is {limit:g} s) and the "
+                    f"{ANSWERER} is not running this trial (armed: {reply.get('armed')}, trial "
+                    f"{str(reply.get('trial_id'))[:40]!r})")
+        return None
+
+    def event(self, level: str, text: str, code: str, t: float | None, data: dict | None) -> None:
+        self._svc.bus.event(level, text, code=code, t=t, trial_id=self.trial_id, data=data)
+
+    def aborted(self) -> bool:
+        return self._svc._abort.is_set()
+
+    def estop(self) -> bool:
+        return self._svc._estop
+
+    def close(self) -> None:
+        if self._health is not None:
+            self._health.stop()
 
 
 STATE_ROWS_SHAPE = (5, robot.N_JOINTS)  # what BaxterSim.state_into fills
@@ -555,13 +434,9 @@ def state_message(rows: np.ndarray, t: float, mode: int, k: int, trial_id: str, 
     }
 
 
-def command_array(cmd: dict) -> np.ndarray:
-    """A validated JointCommand's ``command`` as the (7,) float64 array the sim steps with."""
-    return np.asarray(cmd["command"], dtype=float)
-
-
-def _sim_config_params(params: dict) -> dict:
-    """SimConfig keyword arguments from control params (unknown keys refused)."""
+def sim_config_params(params: dict) -> dict:
+    """SimConfig keyword arguments from a reset request's params (its ``config`` map; unknown
+    keys refused). The in-process engine builds its SimConfig with it too."""
     allowed = {"actuator", "payload_kg", "speed_ratio", "gravity_comp", "encoder_resolution",
                "encoder_noise_std", "seed", "pick_object", "velocity_guard", *_NESTED}
     cfg = params.get("config", {})
@@ -571,7 +446,7 @@ def _sim_config_params(params: dict) -> dict:
     if unknown:
         raise ValueError(f"unknown sim config option(s): {', '.join(sorted(unknown))}; known: {', '.join(sorted(allowed))}")
     out = dict(cfg)
-    for name, cls in _NESTED.items():  # issue 11: maps of FirmwareOptions / EffectParams / SeaParams fields
+    for name, cls in _NESTED.items():  # maps of FirmwareOptions / EffectParams / SeaParams fields
         if name in out:
             sub = out[name]
             known = {f.name for f in dataclasses.fields(cls)}
