@@ -1,5 +1,6 @@
-"""Faults during trials: a controller killed (and restarted), the Zenoh router stopped and
-started again, a service missing. Real service processes; facts read back from the MCAP.
+"""Faults during trials: a controller killed (a lockstep trial fails at once; a realtime one
+holds the arm and re-arms the restarted controller), the Zenoh router stopped and started
+again, a service missing. Real service processes; facts read back from the MCAP.
 
 (The recorder killed with SIGKILL and its file recovered is tested in tests/test_recover.py.)
 """
@@ -13,8 +14,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from of2 import wire
+from of2 import recording, wire
 from of2.bus import Bus, BusConfig
+from of2.errors import TrialFailed
 from of2tools.cli import app
 from of2tools.run.trial import TrialSpec, run_trial
 
@@ -22,13 +24,12 @@ from .kit import ClientServices, service_stack, RouterProcess, read_recording, u
 
 pytestmark = pytest.mark.integration
 
-# How far the arm may move once the controller is gone (rad). The gravity-loaded joints
-# (s0 s1 e0 e1) must not sag; the light wrists may overshoot while the hold brakes the
-# motion they had at the kill (the SEA wrists oscillate at several rad/s under OF²), and
-# everything must settle back on the held angles.
-HOLD_BOUND_ARM = 0.03
-HOLD_BOUND_ANY = 0.1
+# Realtime: the dead controller's last command is held for Baxter's 0.2 s command timeout
+# before the watchdog holds the arm, so the arm reaches the trip moving (OF²'s SEA wrists at
+# several rad/s) and overshoots while the hold brakes it; what is bound is where it ends up:
+# every joint back on the held angles.
 SETTLED = 0.005  # rad from the held angles, 0.3 s after the trip
+CONTROLLED_AFTER = 1500  # steps under the restarted controller before the test ends its trial
 
 
 def _in_thread(fn):
@@ -59,7 +60,12 @@ def local(tmp_path):
         yield services, bus, out
 
 
-def _kill_controller_mid_trial(local, label: str, duration: float, restart: bool):
+def _kill_controller_mid_trial(local, spec: TrialSpec, restart: bool, at: float = 0.8):
+    """Run ``spec`` in a thread and SIGKILL the controller once the sim is ``at`` s in. With
+    ``restart``, start it again, and once the sim has applied :data:`CONTROLLED_AFTER`
+    commands more than at the kill, stop the trial (a realtime trial otherwise runs its
+    whole length, however long the restarted process takes to come up). Returns (the
+    thread's box, token loss seen after s, wall s from the kill to the end of the trial)."""
     services, bus, out = local
     lost = threading.Event()
     when: dict[str, float] = {}
@@ -70,71 +76,79 @@ def _kill_controller_mid_trial(local, label: str, duration: float, restart: bool
             lost.set()
 
     watch = bus.watch_alive(on_token)
-    spec = TrialSpec(duration=duration, label=label)
     th, box = _in_thread(lambda: run_trial(spec, bus, out_dir=out))
-    assert wait_for(lambda: _trial_t(bus, label) >= 0.8, 60.0, 0.01)
+    assert wait_for(lambda: _trial_t(bus, spec.label) >= at, 60.0, 0.01)
     when["killed"] = time.monotonic()
     services.kill("controller")
     assert lost.wait(10.0), "the controller's liveliness token did not go"
     if restart:
+        applied = bus.request("sim", "status", {})["summary"]["commands_applied"]
         services.start("controller")
+        assert wait_for(lambda: bus.request("sim", "status", {})["summary"]["commands_applied"]
+                        >= applied + CONTROLLED_AFTER, 240.0, 0.05), "control never resumed"
+        bus.request("sim", "stop", {})
     th.join(180)
+    ended = time.monotonic()
     watch.undeclare()
-    assert "error" not in box, box.get("error")
-    return box["result"], when["lost"] - when["killed"]
+    return box, when["lost"] - when["killed"], ended - when["killed"]
 
 
 def _hold_after_kill(msgs):
-    """Position of the last commanded step, and the largest joint excursion from it while
-    the sim had no controller (until it left its hold, or the end)."""
+    """The trip step, the resume step, the held states and the largest joint excursion from
+    the angles held (until the sim left its hold, or the end). On a loaded
+    machine may trip the 0.2 s watchdog briefly before the kill too: the kill's hold is the
+    longest one."""
     states = msgs[wire.JOINT_STATES]
-    holds = [e for e in msgs[wire.EVENTS] if e.get("code") == "watchdog_hold"]
+    holds = [e["data"]["step"] for e in msgs[wire.EVENTS] if e.get("code") == "watchdog_hold"]
     assert holds, "no watchdog_hold event in the recording"
-    k_trip = holds[0]["data"]["step"]
     resumed = [e["data"]["step"] for e in msgs[wire.EVENTS] if e.get("code") == "watchdog_resume"]
-    k_end = resumed[0] if resumed else states[-1]["seq"] + 1
+    end = states[-1]["seq"] + 1
+    spans = [(k, min([r for r in resumed if r > k], default=end)) for k in holds]
+    k_trip, k_end = max(spans, key=lambda span: span[1] - span[0])
     by_seq = {s["seq"]: s for s in states}
     q_kill = np.array(by_seq[k_trip]["position"])
     held = [by_seq[k] for k in range(k_trip + 1, k_end) if k in by_seq]
     dev = np.array([np.abs(np.array(s["position"]) - q_kill) for s in held])  # (steps, 7)
-    assert dev[:, :4].max() < HOLD_BOUND_ARM, f"shoulder/elbow moved {dev[:, :4].max(axis=0)} rad while held"
-    assert dev.max() < HOLD_BOUND_ANY, f"a joint moved {dev.max(axis=0)} rad while held"
-    if len(held) > 300:
-        assert dev[300:].max() < SETTLED, "the arm did not settle on the held angles"
+    assert len(held) > 300, f"held for {len(held)} steps only"
+    assert dev[300:].max() < SETTLED, f"the arm did not settle on the held angles: {dev[300:].max(axis=0)} rad"
     return k_trip, k_end, held, dev.max(axis=0)
 
 
-def test_controller_killed_mid_trial_the_arm_holds_and_the_trial_says_so(local):
+def test_controller_killed_mid_lockstep_trial_fails_it_at_once_the_arm_held(local):
     services, bus, out = local
-    result, detect_s = _kill_controller_mid_trial(local, "kill", duration=2.0, restart=False)
-    assert result.problems, "a trial that lost its controller must not be reported clean"
-    assert any("controller lost" in p for p in result.problems)
-    assert any("controller absent at the end" in p for p in result.problems)
-    assert result.sim_summary["watchdog_trips"] == 1
-    msgs, meta = read_recording(result.path, services.namespace)
-    k_trip, k_end, held, dev = _hold_after_kill(msgs)
-    assert len(held) > 500, "the rest of the trial was held"
-    assert all(s["holding"] and s["mode"] == wire.POSITION_MODE for s in held)
-    # lockstep: sim time stands still while the sim waits for the missing command, so
-    # the hold starts at the very next step (the bounds are checked in _hold_after_kill)
-    # every step before the trip had its command applied (the recorder may miss the last
-    # one or two the killed controller had sent to the sim but not yet to it)
-    assert result.sim_summary["commands_applied"] == k_trip
-    assert 0 <= k_trip - 1 - max(c["seq"] for c in msgs[wire.JOINT_COMMAND]) <= 3
-    print(f"\nFIGURE controller kill (lockstep): token loss seen after {detect_s * 1e3:.0f} ms; "
-          f"hold from step {k_trip}; max deviation per joint while held (mrad) {np.round(dev * 1e3, 1).tolist()} "
-          f"over {len(held)} steps")
+    spec = TrialSpec(duration=20.0, label="kill")
+    box, detect_s, took = _kill_controller_mid_trial(local, spec, restart=False)
+    err = box.get("error")
+    assert isinstance(err, TrialFailed), box
+    assert "controller is gone" in str(err) and "arm holding" in str(err), str(err)
+    assert took < detect_s + 2.0, f"the trial ended {took:.2f} s after the kill"
+    summary = bus.request("sim", "status", {})["summary"]
+    assert summary["done"] and summary["step"] < round(spec.duration / 0.001)
+    assert summary["watchdog_trips"] == 0 and summary["commands_applied"] == summary["step"]
+    kept = sorted(out.glob("kill-*.mcap"))
+    assert len(kept) == 1
+    assert recording.read_trial(kept[0]).summary["extra"]["aborted"] is True  # finished, and marked
+    msgs, _ = read_recording(kept[0], services.namespace)
+    states = msgs[wire.JOINT_STATES]
+    assert states and not any(s["holding"] for s in states)  # never held and carried on
+    print(f"\nFIGURE controller kill (lockstep): token loss seen after {detect_s * 1e3:.0f} ms; the trial "
+          f"failed {took * 1e3:.0f} ms after the kill at t≈{summary['t']:.3f} s")
 
 
 @pytest.mark.flaky(reruns=2)  # a wall-clock race under load (docs/testing.md, "Reruns")
-def test_controller_restarted_mid_trial_control_resumes(local):
+def test_controller_killed_mid_realtime_trial_the_arm_holds_and_a_restart_resumes_control(local):
     services, bus, out = local
-    # 10 s: the held remainder runs at about real-time pace, and a restarted process may take
-    # several seconds to come up on a loaded machine before > 500 controlled steps remain
-    result, _ = _kill_controller_mid_trial(local, "restart", duration=10.0, restart=True)
+    # long enough for a restarted process to come up on a loaded machine (one took 28 s at a
+    # load average of 29); the test stops the trial once control has resumed
+    spec = TrialSpec(duration=300.0, timing="realtime", label="restart")
+    box, _, _ = _kill_controller_mid_trial(local, spec, restart=True)
+    assert "error" not in box, box.get("error")
+    result = box["result"]
+    assert any("controller lost" in p for p in result.problems), result.problems
     assert any("configured and started again" in p for p in result.problems), result.problems
     msgs, _ = read_recording(result.path, services.namespace)
     k_trip, k_resume, held, dev = _hold_after_kill(msgs)
+    assert len(held) > 0 and all(s["holding"] and s["mode"] == wire.POSITION_MODE for s in held)
     assert k_resume < result.sim_summary["published"], "the sim never left its hold"
     states = {s["seq"]: s for s in msgs[wire.JOINT_STATES]}
     after = [states[k] for k in sorted(states) if k > k_resume]
@@ -148,7 +162,7 @@ def test_controller_restarted_mid_trial_control_resumes(local):
     e_before = np.max([np.abs(m["e"]) for m in msgs[wire.TELEMETRY] if m["t"] < states[k_trip]["t"]], axis=0)
     e_tail = np.max([np.abs(m["e"]) for m in tel if m["t"] >= states[max(states)]["t"] - 1.0], axis=0)
     assert e_tail.max() < 0.3 and e_tail[:4].max() < 0.1, (e_tail, e_before)
-    print(f"\nFIGURE controller restart: hold steps {k_trip}..{k_resume} ({len(held)} steps), "
+    print(f"\nFIGURE controller restart (realtime): hold steps {k_trip}..{k_resume} ({len(held)} steps), "
           f"max deviation while held (mrad) {np.round(dev * 1e3, 1).tolist()}; max |e| per joint before the kill "
           f"{np.round(e_before, 3).tolist()}, in the last second {np.round(e_tail, 3).tolist()} rad")
 

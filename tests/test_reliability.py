@@ -106,10 +106,10 @@ def test_second_trial_is_refused_without_tainting_the_first(rig):
 
 # --- 1. a controller that hangs but keeps its session -----------------------------------
 
-def test_hung_controller_fails_a_lockstep_trial_early_and_keeps_the_recording(rig):
+def test_hung_controller_fails_a_lockstep_trial_after_the_health_limit_and_keeps_the_recording(rig):
     local, bus, events, out = rig
     ctl = local.procs["controller"]
-    spec = TrialSpec(duration=30.0, label="hung-lockstep")
+    spec = TrialSpec(duration=30.0, label="hung-lockstep", health_limit=2.0)
     steps = round(spec.duration / 0.001)
     trial = _Background(spec, bus)
     _started(bus, 0.3)
@@ -120,15 +120,18 @@ def test_hung_controller_fails_a_lockstep_trial_early_and_keeps_the_recording(ri
         ctl.send_signal(signal.SIGCONT)
     assert isinstance(trial.error, TrialFailed), trial.error
     text = str(trial.error)
-    assert "controller stopped answering" in text and "stopped early" in text and "recording kept" in text
+    assert "the controller has not answered a health probe" in text and "2 s health limit" in text, text
+    assert "arm holding" in text and "recording kept" in text, text
     summary = bus.request("sim", "status", {})["summary"]
     assert summary["done"] and summary["step"] < steps  # stopped early, not held to the end
+    assert summary["holding"] and summary["watchdog_trips"] == 0
     kept = sorted(out.glob("hung-lockstep-*.mcap"))
     assert len(kept) == 1
     data = recording.read_trial(kept[0])
     assert data.summary["extra"]["aborted"] is True and len(data.seq) > 0
+    assert not data.holding.any()  # the sim waited; it never held and carried on
     # The controller answers again and serves the next trial as usual.
-    assert wait_for(lambda: run_trial(TrialSpec(duration=0.3), bus).problems == [], 60, 0.5)
+    assert run_trial(TrialSpec(duration=0.3), bus).problems == []
 
 
 @pytest.mark.flaky(reruns=2)  # a wall-clock race under load (docs/testing.md, "Reruns")

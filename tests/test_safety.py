@@ -82,52 +82,61 @@ def test_joint_velocity_over_the_limit_is_counted_and_damped(rig, guard):
         assert peak[3] < 2.0 and peak[6] < 2.0, peak  # SEA: the brake acts through the spring, so not a hard clamp
 
 
-@pytest.mark.flaky(reruns=2)  # a wall-clock race under load (docs/testing.md, "Reruns")
-def test_lockstep_watchdog_holds_the_arm_and_commands_resume_it(rig):
+def test_lockstep_waits_for_a_late_answer_and_changes_nothing(rig):
+    """An answer that comes late (the answering side paused 0.5 s at step 200) is waited for:
+    the sim does not step meanwhile, so nothing is missed, held or tripped."""
     local, bus, events, _ = rig
-    silent = threading.Event()
-    stop_at = 200
+    pause_at = 200
 
     def policy(st):
-        if st["seq"] == stop_at and not silent.is_set() and not policy.tripped:
-            policy.tripped = True
-            silent.set()  # go silent from step 200 on, until the test clears it
-        return None if silent.is_set() else (TORQUE, ZERO)
+        if st["seq"] == pause_at:
+            time.sleep(0.5)  # the pause under test, in the answering thread
+        return TORQUE, ZERO
 
-    policy.tripped = False
     fake = FakeController(bus, policy)
-    # a fresh id per attempt: the module's event log keeps the events of an earlier attempt,
-    # whose hold and resume would otherwise be read as this one's (a rerun could never pass)
-    trial_id = unique_ns("watchdog-lockstep")
+    trial_id = unique_ns("lockstep-late")
     try:
-        start_sim_trial(bus, trial_id, 1.5, lockstep_timeout=0.3)
-        hold = wait_for(lambda: _events_of_trial(events, "watchdog_hold", trial_id), 10.0)
-        assert hold, "the watchdog did not trip"
-        assert hold[0]["data"]["step"] == stop_at
-        # hold for a while (the sim keeps stepping at ~1 kHz, holding), then answer again
-        wait_for(lambda: any(s["seq"] > stop_at + 100 for s in fake.snapshot()), 10.0)
-        silent.clear()
+        start_sim_trial(bus, trial_id, 0.4, health_limit=5.0)
         summ = wait_sim_done(bus, 30.0)
     finally:
         fake.close()
-    resume = wait_for(lambda: _events_of_trial(events, "watchdog_resume", trial_id), 5.0)
-    assert resume, "the sim did not leave its hold when commands came back"
-    k_resume = resume[0]["data"]["step"]
-    states = {s["seq"]: s for s in fake.snapshot() if s["trial_id"] == trial_id}
-    held = [states[k] for k in range(stop_at + 1, k_resume + 1) if k in states]
-    assert len(held) > 50
-    trips = [(e["data"]["step"], e["text"]) for e in _events_of_trial(events, "watchdog_hold", trial_id)]
-    unheld = [(s["seq"], s["holding"], s["mode"]) for s in held if not (s["holding"] and s["mode"] == POSITION)]
-    assert not unheld, (f"not held in position mode between the trip at step {stop_at} and the resume at step "
-                        f"{k_resume}: {unheld[:5]} (of {len(unheld)}); the trial's watchdog trips: {trips}")
-    q_trip = np.array(states[stop_at]["position"])
-    drift = max(np.abs(np.array(s["position"]) - q_trip).max() for s in held)
-    assert drift < 0.01, f"the arm moved {drift:.4f} rad while held"
-    after = [s for k, s in states.items() if k > k_resume + 1]
-    bad = [(s["seq"], s["holding"], s["mode"]) for s in after if s["holding"] or s["mode"] != TORQUE]
-    assert after and not bad, (f"held or not in torque mode after the resume at step {k_resume}: {bad[:5]} "
-                               f"(of {len(bad)}); the trial's watchdog trips: {trips}")
-    assert summ["watchdog_trips"] == 1 and summ["missed"] >= 1
+    assert summ["trial_id"] == trial_id and summ["step"] == 400
+    assert summ["missed"] == 0 and summ["watchdog_trips"] == 0 and summ["holding_steps"] == 0
+    assert summ["commands_applied"] == 400 and "failed" not in summ
+    assert summ["rejected"] == {}
+    states = [s for s in fake.snapshot() if s["trial_id"] == trial_id]
+    assert [s["seq"] for s in states] == list(range(400))  # state 201 went out only after 200's answer
+    assert not any(s["holding"] for s in states)
+
+
+def test_lockstep_fails_the_trial_when_nothing_answers_within_the_health_limit(rig):
+    """Silence from step 200 on: the sim waits (no hold-and-continue), and after the health
+    limit it fails the trial, the arm held, saying which state went unanswered and for how
+    long. (The stack's controller is alive but not running this trial, so nothing else can
+    answer.)"""
+    local, bus, events, _ = rig
+    stop_at, limit = 200, 0.5
+
+    def policy(st):
+        return None if st["seq"] >= stop_at else (TORQUE, ZERO)
+
+    fake = FakeController(bus, policy)
+    trial_id = unique_ns("lockstep-silent")
+    try:
+        start_sim_trial(bus, trial_id, 1.5, health_limit=limit)
+        summ = wait_sim_done(bus, 30.0)
+    finally:
+        fake.close()
+    assert summ["trial_id"] == trial_id
+    assert summ["step"] == stop_at, "the sim stepped without the command it waited for"
+    assert summ["commands_applied"] == stop_at and summ["watchdog_trips"] == 0
+    assert summ["holding"] and f"no command for state {stop_at}" in summ["failed"], summ.get("failed")
+    assert "not running this trial" in summ["failed"]
+    failed = wait_for(lambda: _events_of_trial(events, "trial_failed", trial_id), 5.0)
+    assert failed and failed[0]["level"] == "error" and "arm holding" in failed[0]["text"]
+    assert not _events_of_trial(events, "watchdog_hold", trial_id)
+    states = [s for s in fake.snapshot() if s["trial_id"] == trial_id]
+    assert states[-1]["seq"] == stop_at  # nothing published past the unanswered state
 
 
 def test_realtime_watchdog_trips_after_the_command_timeout(rig):

@@ -456,6 +456,7 @@ class TrialLifecycle:
                                                                      wire.TELEMETRY)})
         if "scenario" in summary:
             expected[wire.CONTACTS] = summary["scenario"]["contacts_published"]
+        self._await_recorded(expected, float(watch["health_limit"]))
         extra: dict[str, Any] = {"sim": summary, "sim_config": meta_sim.get("config", {})}
         if p.controller is not None:
             extra.update({"controller": ctl_stop, "faults": faults, "controller_config": ctl})
@@ -464,6 +465,24 @@ class TrialLifecycle:
         self._open = False
         return TrialOutcome(summary=summary, closed=closed, expected=expected, controller=ctl_stop, faults=faults,
                             path=self._visible(closed["path"]), wall_s=time.monotonic() - self._wall0)
+
+    def _await_recorded(self, expected: dict[str, int], limit: float) -> None:
+        """Wait until the recorder holds every message the publishers report, for as long as
+        its counts keep growing (a loaded machine may leave it seconds behind a fast lockstep
+        trial); after ``limit`` s without progress, ``close`` says what is missing."""
+        last: dict[str, int] | None = None
+        since = time.monotonic()
+        while time.monotonic() - since <= limit:
+            try:
+                channels = self.bus.request("recorder", "status", {}, timeout=HEALTH_DEADLINE_S).get("channels", {})
+            except ServiceUnavailable:
+                continue
+            counts = {k: int(channels.get(k, {}).get("count", 0)) for k in expected}
+            if all(counts[k] >= n for k, n in expected.items()):
+                return
+            if counts != last:
+                last, since = counts, time.monotonic()
+            time.sleep(0.05)
 
     def _visible(self, recorded: str) -> Path:
         path = Path(recorded)
