@@ -60,7 +60,7 @@ def warm_kernels() -> None:
     from of2 import jit
 
     before, t0 = jit.compiled["kernels"], time.perf_counter()
-    import services.controller.of2_law  # noqa: F401
+    import services.controller.of2_equations  # noqa: F401
     import services.sim.physics  # noqa: F401
 
     if jit.compiled["kernels"] > before:
