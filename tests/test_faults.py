@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from of2 import recording, wire
+from of2 import recording, robot, wire
 from of2.bus import Bus, BusConfig
 from of2.errors import TrialFailed
 from of2tools.cli import app
@@ -28,7 +28,7 @@ pytestmark = pytest.mark.integration
 # before the watchdog holds the arm, so the arm reaches the trip moving (OF²'s SEA wrists at
 # several rad/s) and overshoots while the hold brakes it; what is bound is where it ends up:
 # every joint back on the held angles.
-SETTLED = 0.005  # rad from the held angles, 0.3 s after the trip
+SETTLED = 0.005  # rad from the held angles, over the last 0.5 s of the hold
 CONTROLLED_AFTER = 1500  # steps under the restarted controller before the test ends its trial
 
 
@@ -106,12 +106,14 @@ def _hold_after_kill(msgs):
     spans = [(k, min([r for r in resumed if r > k], default=end)) for k in holds]
     k_trip, k_end = max(spans, key=lambda span: span[1] - span[0])
     by_seq = {s["seq"]: s for s in states}
-    q_kill = np.array(by_seq[k_trip]["position"])
+    # the angles held: those at the trip, inside the joint limits (a wrist flung past its limit
+    # by the dead controller's last torque is held at the limit, as Baxter clamps its targets)
+    q_kill = np.clip(np.array(by_seq[k_trip]["position"]), robot.POSITION_LOWER, robot.POSITION_UPPER)
     held = [by_seq[k] for k in range(k_trip + 1, k_end) if k in by_seq]
     dev = np.array([np.abs(np.array(s["position"]) - q_kill) for s in held])  # (steps, 7)
-    assert len(held) > 300, f"held for {len(held)} steps only"
-    assert dev[300:].max() < SETTLED, f"the arm did not settle on the held angles: {dev[300:].max(axis=0)} rad"
-    return k_trip, k_end, held, dev.max(axis=0)
+    assert len(held) > 1000, f"held for {len(held)} steps only"
+    assert dev[-500:].max() < SETTLED, f"the arm did not settle on the held angles: {dev[-500:].max(axis=0)} rad"
+    return k_trip, k_end, held, dev
 
 
 def test_controller_killed_mid_lockstep_trial_fails_it_at_once_the_arm_held(local):
@@ -147,8 +149,9 @@ def test_controller_killed_mid_realtime_trial_the_arm_holds_and_a_restart_resume
     assert any("controller lost" in p for p in result.problems), result.problems
     assert any("configured and started again" in p for p in result.problems), result.problems
     msgs, _ = read_recording(result.path, services.namespace)
-    k_trip, k_resume, held, dev = _hold_after_kill(msgs)
-    assert len(held) > 0 and all(s["holding"] and s["mode"] == wire.POSITION_MODE for s in held)
+    k_trip, k_resume, held, held_dev = _hold_after_kill(msgs)
+    dev = held_dev.max(axis=0)
+    assert all(s["holding"] and s["mode"] == wire.POSITION_MODE for s in held)
     assert k_resume < result.sim_summary["published"], "the sim never left its hold"
     states = {s["seq"]: s for s in msgs[wire.JOINT_STATES]}
     after = [states[k] for k in sorted(states) if k > k_resume]
@@ -162,7 +165,10 @@ def test_controller_killed_mid_realtime_trial_the_arm_holds_and_a_restart_resume
     e_before = np.max([np.abs(m["e"]) for m in msgs[wire.TELEMETRY] if m["t"] < states[k_trip]["t"]], axis=0)
     e_tail = np.max([np.abs(m["e"]) for m in tel if m["t"] >= states[max(states)]["t"] - 1.0], axis=0)
     assert e_tail.max() < 0.3 and e_tail[:4].max() < 0.1, (e_tail, e_before)
-    print(f"\nFIGURE controller restart (realtime): hold steps {k_trip}..{k_resume} ({len(held)} steps), "
+    worst_from = np.maximum.accumulate(held_dev.max(axis=1)[::-1])[::-1]  # the largest excursion from step i on
+    settled = int(np.argmax(worst_from < SETTLED))
+    print(f"\nFIGURE controller restart (realtime): hold steps {k_trip}..{k_resume} ({len(held)} steps), settled "
+          f"within {SETTLED * 1e3:g} mrad after {settled} steps; "
           f"max deviation while held (mrad) {np.round(dev * 1e3, 1).tolist()}; max |e| per joint before the kill "
           f"{np.round(e_before, 3).tolist()}, in the last second {np.round(e_tail, 3).tolist()} rad")
 

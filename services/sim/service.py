@@ -397,6 +397,9 @@ class BusPort:
             elif at - self._took_at >= HEALTH_DEADLINE_S:
                 return (f"the {ANSWERER} took state {seq} but sent no command for it in {waited_s:.1f} s (it "
                         "withholds a command it could not compute or that was not finite: see its events)")
+        if running and reply.get("last_seq", -1) < seq and waited_s > limit:
+            return (f"the {ANSWERER} answers but has not taken state {seq} in {waited_s:.1f} s (the health limit is "
+                    f"{limit:g} s; the last state it took: {reply.get('last_seq')})")
         if reply and not running and waited_s > limit:
             return (f"no command for state {seq} in {waited_s:.1f} s (the health limit is {limit:g} s) and the "
                     f"{ANSWERER} is not running this trial (armed: {reply.get('armed')}, trial "
