@@ -145,5 +145,5 @@ WRIST_STIFFNESS = Range("wrist_stiffness", 10.0, 5000.0, 250.0, "N·m/rad",
 # TrialSpec and the controller service check it against the registry; CONTROLLER names the paper's two.
 TRIAL_CHOICES = {c.name: c for c in (ACTUATOR, PID_MODE, TIMING, INTERFACE, PID_VELOCITY, VELOCITY_LIMITS,
                                           VELOCITY_GUARD)}
-TRIAL_RANGES = {r.name: r for r in (OMEGA, PAYLOAD, DURATION, SPEED_RATIO, ENCODER_NOISE, COMMAND_TIMEOUT, HEALTH_LIMIT, SEED,
-                                    STATE_RATE, VELOCITY_FILTER, WRIST_STIFFNESS)}
+TRIAL_RANGES = {r.name: r for r in (OMEGA, PAYLOAD, DURATION, SPEED_RATIO, ENCODER_NOISE, COMMAND_TIMEOUT, HEALTH_LIMIT,
+                                    SEED, STATE_RATE, VELOCITY_FILTER, WRIST_STIFFNESS)}

@@ -57,6 +57,7 @@ def test_a_cold_cache_is_compiled_once_said_once_and_kept_out_of_the_trials_timi
 def test_an_unwritable_numba_cache_folder_is_named(tmp_path):
     blocker = tmp_path / "a-file"
     blocker.write_text("not a folder")
-    code = "import json, services.controller.of2_equations; from of2 import jit; print(json.dumps({'compiled': jit.compiled}))"
+    code = ("import json, services.controller.of2_equations; from of2 import jit; "
+            "print(json.dumps({'compiled': jit.compiled}))")
     _, err = _run(code, str(blocker / "cache"))  # a folder inside a file: it cannot be made
     assert f"NUMBA_CACHE_DIR={blocker / 'cache'} cannot be written" in err, err
