@@ -29,7 +29,8 @@ pytestmark = pytest.mark.integration
 # several rad/s) and overshoots while the hold brakes it; what is bound is where it ends up:
 # every joint back on the held angles.
 SETTLED = 0.005  # rad from the held angles, over the last 0.5 s of the hold
-CONTROLLED_AFTER = 1500  # steps under the restarted controller before the test ends its trial
+CONTROLLED_AFTER = 6000  # steps under the restarted controller before the test ends its trial (it may start
+# from a hold at the wrists' limits, ~3 rad off the trajectory)
 
 
 def _in_thread(fn):
