@@ -9,7 +9,7 @@ the controller's state handler takes too), so a deadlock in the loop shows as we
 
 Three users: the lockstep sim, which probes the controller while it waits for a command
 (services/sim/service.py), the trial orchestrator, which probes the controller and the
-recorder for the length of a trial (of2tools/run/trial.py), and ``of2 status``.
+recorder for the length of a trial (of2tools/run/follow.py), and ``of2 status``.
 """
 
 from __future__ import annotations

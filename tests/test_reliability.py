@@ -23,7 +23,8 @@ from of2.errors import ControlError, TrialFailed
 from of2tools.cli import app
 from of2tools.deploy.local import LocalServices
 from of2tools.recordings.recover import recover_file
-from of2tools.run.trial import HUNG_AFTER_S, TrialSpec, run_trial
+from of2tools.run.follow import HUNG_AFTER_S
+from of2tools.run.trial import TrialSpec, run_trial
 
 from .kit import EventLog, unique_ns, wait_for
 
