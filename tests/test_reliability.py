@@ -200,7 +200,9 @@ def test_a_full_disk_stops_the_trial_at_once_and_the_file_is_recoverable(small_d
             Bus(local.bus) as bus:
         assert not bus.wait_alive(wire.SERVICES, timeout=60.0)
         events = EventLog(bus)
-        spec = TrialSpec(duration=5.0, label="full")
+        # long enough that the disk fills while the sim still runs, however far a loaded machine
+        # leaves the recorder behind the lockstep sim (seconds of sim time at a load average of 30)
+        spec = TrialSpec(duration=60.0, label="full")
         with pytest.raises(TrialFailed) as failed:
             run_trial(spec, bus)
         text = str(failed.value)

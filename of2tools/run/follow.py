@@ -89,6 +89,12 @@ def _fail(bus: Bus, t_sim: float, why: str, then: str) -> TrialFailed:
                        f"because {why}. {then}")
 
 
+def recording_failed(bus: Bus, t_sim: float, failed: dict) -> TrialFailed:
+    """The error of a recorder that reports ``write_failed`` (its status: text, folder)."""
+    return _fail(bus, t_sim, failed["text"], f"Free space in {failed['folder']} (or choose another --out) and run "
+                 "the trial again.")
+
+
 def _recorder_lost(bus: Bus, watch: dict, t_sim: float, why: str) -> TrialFailed:
     watch["recorder_lost"] = True
     watch["faults"].append(f"recorder lost at t≈{t_sim:.3f} s: {why}")
@@ -111,8 +117,7 @@ def _follow_sim(bus: Bus, duration: float, progress, service_check, rearm, watch
         failed = health.reply("recorder").get("write_failed") if health.watches("recorder") else None
         if failed:  # data is being lost: stop now, the arm holds
             watch["faults"].append(f"recording failed at t≈{t_sim:.3f} s: {failed['text']}")
-            raise _fail(bus, t_sim, failed["text"], f"Free space in {failed['folder']} (or choose another --out) "
-                        "and run the trial again.")
+            raise recording_failed(bus, t_sim, failed)
         if health.watches("recorder") and "recorder" not in gone and health.silent_for("recorder") > limit:
             raise _recorder_lost(bus, watch, t_sim, f"has not answered a health probe for "
                                  f"{health.silent_for('recorder'):.1f} s (health limit {limit:g} s)")

@@ -25,7 +25,7 @@ from of2 import analysis
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import ServiceUnavailable, TrialFailed
 from of2.health import HEALTH_DEADLINE_S
-from of2tools.run.follow import follow_trial
+from of2tools.run.follow import follow_trial, recording_failed
 from of2tools.deploy.local import LocalServices
 from of2.recording import Scene
 from services.sim.interface import InterfaceProfile
@@ -448,7 +448,7 @@ class TrialLifecycle:
                                                                      wire.TELEMETRY)})
         if "scenario" in summary:
             expected[wire.CONTACTS] = summary["scenario"]["contacts_published"]
-        self._await_recorded(expected, float(watch["health_limit"]))
+        self._await_recorded(expected, float(watch["health_limit"]), float(summary.get("t", 0.0)))
         extra: dict[str, Any] = {"sim": summary, "sim_config": meta_sim.get("config", {})}
         if p.controller is not None:
             extra.update({"controller": ctl_stop, "faults": faults, "controller_config": ctl})
@@ -458,17 +458,24 @@ class TrialLifecycle:
         return TrialOutcome(summary=summary, closed=closed, expected=expected, controller=ctl_stop, faults=faults,
                             path=self._visible(closed["path"]), wall_s=time.monotonic() - self._wall0)
 
-    def _await_recorded(self, expected: dict[str, int], limit: float) -> None:
+    def _await_recorded(self, expected: dict[str, int], limit: float, t_sim: float) -> None:
         """Wait until the recorder holds every message the publishers report, for as long as
         its counts keep growing (a loaded machine may leave it seconds behind a fast lockstep
-        trial); after ``limit`` s without progress, ``close`` says what is missing."""
+        trial); after ``limit`` s without progress, ``close`` says what is missing.
+
+        Raises:
+            TrialFailed: the recorder reports ``write_failed`` (the disk filled up behind the sim).
+        """
         last: dict[str, int] | None = None
         since = time.monotonic()
         while time.monotonic() - since <= limit:
             try:
-                channels = self.bus.request("recorder", "status", {}, timeout=HEALTH_DEADLINE_S).get("channels", {})
+                status = self.bus.request("recorder", "status", {}, timeout=HEALTH_DEADLINE_S)
             except ServiceUnavailable:
                 continue
+            if status.get("write_failed"):
+                raise recording_failed(self.bus, t_sim, status["write_failed"])
+            channels = status.get("channels", {})
             counts = {k: int(channels.get(k, {}).get("count", 0)) for k in expected}
             if all(counts[k] >= n for k, n in expected.items()):
                 return
