@@ -14,19 +14,22 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.markup import escape
 from rich.table import Table
 
 from of2 import robot
 from of2.errors import OF2Error, RecordingError
 from of2.recording import read_trial
 
-from of2tools.commands.options import RecordingPaths, compact_table, one_recording, recording_files
+from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
+from of2tools.commands.options import (RecordingPaths, Strict, compact_table, one_recording, print_skipped,
+                                       recording_files)
 from of2tools.commands.options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Json, Mode, Namespace, Spawn,
-                       ZConfig, console, fail, gains_for, print_json, trial_bus_config)
+                       ZConfig, BUS_PANEL, OUT_HELP, OUTPUT_PANEL, announce, console, fail, gains_for, print_json, trial_bus_config)
 from of2tools.paper import experiments
 from of2tools.paper.compare import COLUMNS, Prefetch, compare_files, flag_sentence, fmt
 from of2tools.run.trial import Session
@@ -35,8 +38,9 @@ from of2tools.commands.trial import trial_app
 Recordings = RecordingPaths  # files or folders of them; expand with recording_files()
 
 
-SpawnOpt = Annotated[Spawn, typer.Option(help="auto: use running services if found, else start our own; always; never.")]
-OutDir = Annotated[Path, typer.Option(file_okay=False, help="Folder for the MCAP files (and service logs).")]
+SpawnOpt = Annotated[Spawn, typer.Option(help="auto: use running services if found, else start our own; always; never.",
+                                         rich_help_panel=BUS_PANEL)]
+OutDir = Annotated[Path, typer.Option(file_okay=False, rich_help_panel=OUTPUT_PANEL, help=OUT_HELP)]
 
 
 _cfg = trial_bus_config
@@ -46,8 +50,8 @@ class _Bar:
     """A rich progress bar: one line for the trials done, one for the trial under way."""
 
     def __init__(self, total: int, title: str = "trials"):
-        self.prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
-                             TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False)
+        self.prog = make_progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
+                             TimeElapsedColumn(), TimeRemainingColumn(), transient=False)
         self.n, self.done_n = total, 0
         self.total = self.prog.add_task(title, total=total, info=f"0/{total} trials")
         self.current = None
@@ -83,7 +87,7 @@ def _run_specs(specs: list, cfg, out: Path, spawn: str) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths, problems = [], []
     try:
-        with Session(cfg, out, spawn=spawn) as session, _Bar(len(specs)) as bar:
+        with Session(cfg, out, spawn=spawn, announce=announce) as session, _Bar(len(specs)) as bar:
             for spec in specs:
                 bar.start(spec.name(), spec.duration)
                 res = session.run(spec, progress=bar.advance)
@@ -114,15 +118,30 @@ def _print_compare(result: dict, json_out: bool) -> None:
         for _m, head in cols:
             t.add_column(head, justify="right", overflow="fold")
         for g in groups:
-            t.add_row(g["controller"], str(g["n"]), *[fmt(g["metrics"].get(m)) for m, _h in cols])
+            # escape: labels hold [N=…] marks, which rich would read as markup
+            t.add_row(escape(g["label"]), str(g["n"]), *[fmt(g["metrics"].get(m)) for m, _h in cols])
         console.print(t)
+        if len({g["samples"] for g in groups}) > 1:
+            console.print("  rows of different N (steps) are not averaged together: Eq. (33) sums over the steps "
+                          "and grows like √N")
         for g in groups:
             if "error_norm_s0" in g["metrics"]:
                 per = "  ".join(f"{j} {fmt(g['metrics'].get(f'error_norm_{j}'))}" for j in robot.JOINTS)
-                console.print(f"  {g['controller']} Eq33 per joint (rad): {per}")
+                console.print(f"  {g['label']} Eq33 per joint (rad): {per}", markup=False)
             words = flag_sentence(g)
             if words:
-                console.print(f"  [yellow]{g['controller']}: {words}[/]")
+                console.print(f"  {g['label']}: {words}", style="yellow", markup=False)
+            for rec in g["recovered"]:
+                console.print(f"  {g['label']}: {rec} is a fragment rebuilt by of2 recover ({g['samples']} steps)",
+                              markup=False)
+            for w in g["warnings"]:
+                console.print(f"[yellow]warning:[/] {w}")
+    mixed = result["physics_versions"]
+    if mixed and not any(g["warnings"] for g in result["groups"]):  # rows side by side, each of one version
+        what = "; ".join(f"{name} " + ", ".join(seen) for name, seen in mixed.items())
+        console.print(f"[yellow]warning:[/] the rows compare recordings made with different physics versions "
+                      f"({what}); see docs/reproducibility.md")
+    print_skipped(result["skipped"])
 
 
 # --- commands --------------------------------------------------------------------------------
@@ -155,10 +174,12 @@ def teach_cmd(
     folder = out.parent if str(out.parent) else Path(".")
     folder.mkdir(parents=True, exist_ok=True)
     try:
-        with Session(_cfg(mode, connect, config, namespace), folder, spawn=spawn.value) as session, _Bar(1, "demonstration") as bar:
+        with Session(_cfg(mode, connect, config, namespace), folder, spawn=spawn.value, announce=announce) as session, \
+                _Bar(1, "demonstration") as bar:
             bar.start(spec.label, spec.duration)
             res = run_teach(spec, session.bus, record_name=out.name, out_dir=folder, progress=bar.advance,
                             service_check=session.check_local, overwrite=overwrite)
+            res = dataclasses.replace(res, path=session.deliver(res.path, overwrite=overwrite))
             bar.done(spec.label, res.path, res.problems)
     except OF2Error as exc:
         raise fail(str(exc))
@@ -201,7 +222,7 @@ def pick_place_cmd(
     except (RecordingError, ValueError) as exc:
         raise typer.BadParameter(str(exc), param_hint="--demo") from None
     paths = _run_specs(specs, _cfg(mode, connect, config, namespace), out, spawn.value)
-    _print_compare(compare_files(paths), json_out)
+    _print_compare(compare_files(paths, strict=True), json_out)
     if not json_out:
         for p in paths:
             console.print(f"recording: [bold]{p}[/]")
@@ -239,22 +260,26 @@ def disturbance_cmd(
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     paths = _run_specs([spec], _cfg(mode, connect, config, namespace), out, spawn.value)
-    _print_compare(compare_files(paths), json_out)
+    _print_compare(compare_files(paths, strict=True), json_out)
     if not json_out:
         console.print(f"recording: [bold]{paths[0]}[/]")
 
 
-def compare_cmd(files: Recordings, json_out: Json = False) -> None:
-    """Every metric of each recording, from the files alone, grouped by condition and controller (mean ± sd)."""
+def compare_cmd(files: Recordings, strict: Strict = False, json_out: Json = False) -> None:
+    """Every metric of each recording, from the files alone, grouped by condition and controller (mean ± sd).
+
+    Trials of different length (N steps) are never averaged together; fragments rebuilt by `of2 recover`
+    are marked. Unreadable files are skipped and named (exit 1 only when none is readable, or with --strict).
+    """
     files = recording_files(files)
     try:
         if len(files) > 4:  # read in worker processes, one per core (up to two)
             with Prefetch(workers=max(1, min(2, os.cpu_count() or 1))) as pre:
                 for f in files:
                     pre.submit(f)
-                result = compare_files(files, prefetch=pre)
+                result = compare_files(files, prefetch=pre, strict=strict)
         else:
-            result = compare_files(files)
+            result = compare_files(files, strict=strict)
     except OF2Error as exc:
         raise fail(str(exc))
     _print_compare(result, json_out)
@@ -277,20 +302,30 @@ def gains_check_cmd(
     from of2tools.paper.teach import load_demo
     checks = []
     files = recording_files(files) if files else files
+    n_checks = (len(files) if files else len(experiments.TABLE_I_CONDITIONS) + 1) + (demo is not None)
     try:
-        if files:
-            for f in files:
-                checks.append(gains.check_recording(f.name, read_trial(f).trial))
-        else:
-            for (w, m) in experiments.TABLE_I_CONDITIONS:
-                traj = {"kind": "elbow_sine", "q0": list(robot.PAPER_Q0), "amplitude": math.pi / 6, "omega": w, "joint": 3}
-                checks.append(gains.check(f"tracking ω={w:g}, {m:g} kg", traj, duration, m))
-            plan = experiments.Plan("cli")
-            dspec = experiments.disturbance_spec("of2", plan)
-            checks.append(gains.check("disturbance (s0 → −π/6)", dspec.trajectory, dspec.duration))
-        if demo is not None:
-            d = load_demo(demo)
-            checks.append(gains.check(f"replay of {demo.name}", d.trajectory_spec(), d.duration))
+        with make_progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                           TimeElapsedColumn(), unit=" trajectories") as prog:
+            task = prog.add_task("gains check", total=n_checks)
+
+            def add(check: Any) -> None:
+                checks.append(check)
+                prog.advance(task)
+
+            if files:
+                for f in files:
+                    add(gains.check_recording(f.name, read_trial(f).trial))
+            else:
+                for (w, m) in experiments.TABLE_I_CONDITIONS:
+                    traj = {"kind": "elbow_sine", "q0": list(robot.PAPER_Q0), "amplitude": math.pi / 6, "omega": w,
+                            "joint": 3}
+                    add(gains.check(f"tracking ω={w:g}, {m:g} kg", traj, duration, m))
+                plan = experiments.Plan("cli")
+                dspec = experiments.disturbance_spec("of2", plan)
+                add(gains.check("disturbance (s0 → −π/6)", dspec.trajectory, dspec.duration))
+            if demo is not None:
+                d = load_demo(demo)
+                add(gains.check(f"replay of {demo.name}", d.trajectory_spec(), d.duration))
     except (OF2Error, ValueError) as exc:
         raise fail(str(exc))
     if json_out:
@@ -366,7 +401,7 @@ def paper_cmd(
     wall0 = time.monotonic()
     try:
         with Prefetch() as prefetch:
-            with Session(_cfg(mode, connect, config, namespace), rec_dir, spawn=spawn.value) as session, \
+            with Session(_cfg(mode, connect, config, namespace), rec_dir, spawn=spawn.value, announce=announce) as session, \
                     _Bar(planned_trials(plan, extra), f"of2 paper ({plan.name})") as bar:
                 run = run_all(session, plan, bar, prefetch, controllers=extra, gains=extra_gains)
             if extra:

@@ -9,8 +9,10 @@ published message has reached it, then read the file back.
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import math
 import platform
+import shutil
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -23,7 +25,7 @@ import of2
 from of2 import controllers, recording, robot, vocab, wire
 from of2 import analysis
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
-from of2.errors import ServiceUnavailable, TrialFailed
+from of2.errors import ControlError, ServiceUnavailable, TrialFailed
 from of2.health import HEALTH_DEADLINE_S
 from of2tools.run.follow import follow_trial, recording_failed
 from of2tools.deploy.local import LocalServices
@@ -184,11 +186,15 @@ class TrialResult:
 
 
 def software_versions() -> dict[str, str]:
+    """What a recording's numbers depend on besides its spec (metadata ``of2.trial`` → ``software``;
+    :data:`of2.recording.PHYSICS_VERSIONS` names the entries that change a trial's physics)."""
     import mujoco
     import zenoh
 
     return {"of2": of2.__version__, "python": platform.python_version(), "mujoco": mujoco.__version__,
-            "zenoh": getattr(zenoh, "__version__", "1.x"), "numpy": np.__version__}
+            "zenoh": getattr(zenoh, "__version__", "1.x"), "numpy": np.__version__,
+            "numba": importlib.metadata.version("numba"),  # the version without importing numba (~0.6 s)
+            "machine": platform.machine()}
 
 
 def view_model(spec: TrialSpec) -> str:
@@ -327,9 +333,12 @@ class TrialLifecycle:
     sim → start both → follow → stop → close the recording once every published message
     has reached it.
 
-    Used as a context manager: entering opens the recording; :meth:`run` does the rest;
-    leaving on an exception stops the sim and still finishes the file, so nothing recorded
-    is lost. Every experiment (tracking, pick-and-place, disturbance, teaching) runs
+    Used as a context manager: entering opens the recording (unless the sim's e-stop is
+    engaged: then it refuses before any file exists); :meth:`run` does the rest; leaving on
+    an exception stops the sim and still finishes the file, so nothing recorded is lost. A
+    trial refused before the sim started (the e-stop, a configuration the controller or sim
+    refused, no route to the recorder) holds no step: its file is removed where this process
+    sees it. Every experiment (tracking, pick-and-place, disturbance, teaching) runs
     through it with its own :class:`TrialPlan`.
 
     Args:
@@ -349,6 +358,7 @@ class TrialLifecycle:
         self.bus, self.plan = bus, plan
         self.progress, self.service_check, self.out_dir = progress, service_check, out_dir
         self._open = False
+        self._started = False  # the sim accepted start: from then on the recording holds the trial
         self._wall0 = 0.0
 
     def __enter__(self) -> "TrialLifecycle":
@@ -358,6 +368,12 @@ class TrialLifecycle:
                 f"service(s) not running on namespace {self.bus.namespace!r}: {', '.join(sorted(missing))}. "
                 "Start them with `of2 up` (or docker compose up), or run `of2 trial` without --connect "
                 "to let it start its own.")
+        # A robot that will refuse to start gets no recording: an e-stop engaged now refuses the
+        # trial before anything is written (engaged later, __exit__ removes the empty file).
+        if self.bus.request("sim", "status", {}).get("estop"):
+            raise ControlError(
+                f"the emergency stop is engaged on namespace {self.bus.namespace!r}: no trial starts and nothing "
+                "was recorded. Release it first (of2 estop --release) once the arm is safe.")
         self._wall0 = time.monotonic()
         p = self.plan
         opened = self.bus.request("recorder", "open", {
@@ -413,6 +429,7 @@ class TrialLifecycle:
         if p.controller is not None:
             bus.request("controller", "start", {})
         bus.request("sim", "start", {"trial_id": p.trial_id, **p.sim_start})
+        self._started = True
 
         def rearm() -> None:  # a restarted controller: the same trial, its law reset (e(0) at its first step)
             bus.request("controller", "configure", p.controller)
@@ -500,16 +517,28 @@ class TrialLifecycle:
             except Exception:
                 pass
             try:
-                self.bus.request("recorder", "close", {"expected": {}, "wait_s": 1.0,
-                                                       "extra": {"aborted": True}}, timeout=10.0)
+                closed = self.bus.request("recorder", "close", {"expected": {}, "wait_s": 1.0,
+                                                                "extra": {"aborted": True}}, timeout=10.0)
             except Exception:
-                pass
+                return
+            if not self._started:  # refused before its first step (e.g. the e-stop): the file holds no trial
+                self._discard(closed.get("path", self.recording))
+
+    def _discard(self, recorded: str) -> None:
+        """Remove the recording of a trial that never started, where this process sees it (a
+        recorder elsewhere keeps its file, finished and marked aborted)."""
+        for path in (Path(recorded), *([Path(self.out_dir) / Path(recorded).name] if self.out_dir else [])):
+            try:
+                path.unlink()
+                return
+            except OSError:
+                continue
 
 
 def trial_metadata(spec: TrialSpec, trial_id: str, t0_ns: int) -> dict:
     """The ``of2.trial`` metadata of a trial."""
     info = controllers.describe(spec.controller)
-    return {"spec": spec.to_dict(), "trial_id": trial_id, "software": software_versions(),
+    return {"spec": spec.to_dict(), "trial_id": trial_id, recording.TRIAL_SOFTWARE: software_versions(),
             # every parameter of the controller, defaults filled in (for OF²: k2, kd, k1)
             "gains": controllers.validate_params(controllers.load(spec.controller), spec.controller_params()),
             "controller": {"name": spec.controller, "target": info.target, "distribution": info.distribution,
@@ -597,18 +626,35 @@ def find_problems(summary: dict, closed: dict, expected: dict, *, controller: di
     return problems
 
 
+# How long a trial waits for running services (a router at the default endpoint, or
+# --connect) to show their liveliness tokens: on a loaded machine a token query can take
+# seconds to be answered (a 1 s probe missed there), and a missing service must still be
+# named within seconds.
+RUNNING_WAIT_S = 8.0
+
+
 class Session:
     """The services a CLI command works with: running ones, or its own.
 
-    With ``connect`` endpoints given, or a router answering at the default
-    endpoint, the running services are used; otherwise (``spawn`` allowed)
-    LocalServices starts them for the duration of the ``with`` block.
+    Which, decided by a condition, never by a timing race: with ``connect`` endpoints or a
+    Zenoh config file given, the services there; else, when a router answers at the default
+    endpoint (`of2 up`, docker compose), that router's; else (``spawn`` allowed)
+    LocalServices starts them for the duration of the ``with`` block. Running services are
+    waited for (:data:`RUNNING_WAIT_S`) and the ones missing are named; ``spawn="always"``
+    starts our own whatever runs, ``"never"`` refuses to.
+
+    ``announce(text)`` gets one line saying which services the session uses, as soon as
+    that is decided (before our own services' slow start). Recordings end up in
+    ``out_dir``: a running recorder writes into its own folder, and :meth:`deliver` moves
+    each file from there into ``out_dir`` when this machine sees it.
     """
 
     def __init__(self, bus_config: BusConfig, out_dir: Path, *, spawn: str = "auto", quiet: bool = False,
                  local_factory: Callable[[str, Path], LocalServices] | None = None,
-                 start_extra: Callable[[TrialSpec], dict] | None = None):
+                 start_extra: Callable[[TrialSpec], dict] | None = None,
+                 announce: Callable[[str], None] | None = None, router: str = DEFAULT_ROUTER_ENDPOINT):
         vocab.SPAWN.check(spawn)
+        self.router = router  # where `of2 up` and docker compose put their router
         self.bus_config = bus_config
         self.out_dir = Path(out_dir)
         self.spawn = spawn
@@ -617,29 +663,39 @@ class Session:
         # each trial adds to the robot's start request.
         self.local_factory = local_factory or (lambda ns, out: LocalServices(ns, out))
         self.start_extra = start_extra
+        self.announce = announce or (lambda text: None)
         self.bus: Bus | None = None
         self._stack = ExitStack()
 
-    def _use_running(self) -> BusConfig | None:
+    def _running(self) -> tuple[BusConfig, str] | None:
+        """The running services' bus and where they are, or None to start our own."""
         cfg = self.bus_config
         if self.spawn == "always":
             return None
         if cfg.connect or cfg.config_file:
-            return cfg
-        if endpoint_reachable(DEFAULT_ROUTER_ENDPOINT):
-            probe = cfg.with_(mode="client", connect=(DEFAULT_ROUTER_ENDPOINT,))
-            with Bus(probe) as b:
-                if set(wire.SERVICES) <= b.alive(timeout=1.0):
-                    return probe
+            where = ", ".join(cfg.connect) if cfg.connect else f"the endpoints of {cfg.config_file}"
+            return cfg, f"the running services at {where}"
+        if endpoint_reachable(self.router):
+            return (cfg.with_(mode="client", connect=(self.router,)),
+                    f"the running services (`of2 up` or docker compose) at the router {self.router}")
         if self.spawn == "never":
-            return cfg
+            raise ServiceUnavailable(
+                f"service(s) not running on namespace {cfg.namespace!r}: {', '.join(wire.SERVICES)} (no router "
+                f"answers at {self.router}, and --spawn never forbids starting them); start them "
+                "(`of2 up`), pass --connect ENDPOINT, or use --spawn auto")
         return None
 
     def __enter__(self) -> "Session":
-        cfg = self._use_running()
-        if cfg is None:
-            self.local = self._stack.enter_context(self.local_factory(self.bus_config.namespace, self.out_dir))
+        ns = self.bus_config.namespace
+        running = self._running()
+        if running is None:
+            self.announce(f"services: this trial's own sim, controller and recorder on loopback "
+                          f"(namespace {ns!r}), started now and stopped afterwards")
+            self.local = self._stack.enter_context(self.local_factory(ns, self.out_dir))
             cfg = self.local.bus
+        else:
+            cfg, where = running
+            self.announce(f"services: {where}, namespace {ns!r}")
         self.bus = self._stack.enter_context(Bus(cfg))
         if self.local is not None:
             missing = self.bus.wait_alive(wire.SERVICES, timeout=LOCAL_START_TIMEOUT_S)
@@ -647,6 +703,15 @@ class Session:
                 tails = "\n".join(f"--- {m}.log ---\n{self.local.log_tail(m)}" for m in sorted(missing))
                 self._stack.close()
                 raise ServiceUnavailable(f"local service(s) did not come up: {', '.join(sorted(missing))}\n{tails}")
+        else:
+            missing = self.bus.wait_alive(wire.SERVICES, timeout=RUNNING_WAIT_S)
+            if missing:
+                self._stack.close()
+                raise ServiceUnavailable(
+                    f"service(s) not running on namespace {ns!r}: {', '.join(sorted(missing))}; waited "
+                    f"{RUNNING_WAIT_S:g} s for their liveliness tokens at {where}. Start them (`of2 up`, "
+                    "`of2 serve NAME`, docker compose up), check --namespace, or pass --spawn always to start "
+                    "this trial's own.")
         return self
 
     def check_local(self) -> None:
@@ -656,10 +721,36 @@ class Session:
                 raise ServiceUnavailable("service process(es) exited: " +
                                          ", ".join(f"{n} (code {c})" for n, c in dead.items()))
 
+    def deliver(self, path: Path, *, overwrite: bool = False) -> Path:
+        """Move a finished recording into ``out_dir`` (the folder the command was asked to
+        write to) when a running recorder wrote it elsewhere; its path there.
+
+        A recorder in a container writes to its own folder; when that folder is mounted here
+        as ``out_dir`` the file is there already. A file of that name in ``out_dir`` is
+        replaced only with ``overwrite``; else the recording stays where the recorder wrote
+        it, and that is said.
+
+        Raises:
+            TrialFailed: the file could not be moved (its path says where it is).
+        """
+        path = Path(path)
+        target = self.out_dir / path.name
+        if path.resolve().parent == self.out_dir.resolve():
+            return path
+        if target.exists() and not overwrite:
+            raise TrialFailed(f"{target} exists already; the recording stays where the recorder wrote it: {path}")
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            return Path(shutil.move(str(path), str(target)))
+        except OSError as exc:
+            raise TrialFailed(f"cannot move the recording {path} into {self.out_dir}: {exc.strerror or exc}; "
+                              "it stays where the recorder wrote it") from None
+
     def run(self, spec: TrialSpec, **kw) -> TrialResult:
         if self.start_extra is not None:
             kw.setdefault("start_extra", self.start_extra(spec))
-        return run_trial(spec, self.bus, out_dir=self.out_dir, service_check=self.check_local, **kw)
+        res = run_trial(spec, self.bus, out_dir=self.out_dir, service_check=self.check_local, **kw)
+        return dataclasses.replace(res, path=self.deliver(res.path))
 
     def __exit__(self, *exc: object) -> None:
         self._stack.close()
