@@ -181,7 +181,7 @@ def _sweep_rows(out: Path) -> list[dict]:
     timing = ["cpu_s", "finished_at", "trial_wall_s", "wall_s", "worker"]
     assert set(timing) <= set(table.column_names)
     rows = table.drop_columns(timing).to_pylist()
-    return sorted(rows, key=lambda r: (r["p.controller"], r["p.omega"]))
+    return sorted(rows, key=lambda r: (r["controller"], r["omega"]))
 
 
 def test_an_inprocess_sweep_gives_the_same_rows_quiet_and_loaded(tmp_path):
