@@ -12,7 +12,6 @@ import dataclasses
 import importlib.metadata
 import math
 import platform
-import queue
 import shutil
 import time
 from contextlib import ExitStack
@@ -27,7 +26,8 @@ from of2 import controllers, recording, robot, vocab, wire
 from of2 import analysis
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import ControlError, ServiceUnavailable, TrialFailed
-from of2tools.run.health import HealthWatch
+from of2.health import HEALTH_DEADLINE_S
+from of2tools.run.follow import follow_trial, recording_failed
 from of2tools.deploy.local import LocalServices
 from of2.recording import Scene
 from services.sim.interface import InterfaceProfile
@@ -59,6 +59,7 @@ class TrialSpec:
     seed: int = vocab.SEED.default
     encoder_noise_std: float = vocab.ENCODER_NOISE.default
     command_timeout: float = vocab.COMMAND_TIMEOUT.default
+    health_limit: float = vocab.HEALTH_LIMIT.default  # lockstep: wall s a silent or gone controller is waited for
     velocity_guard: str = vocab.VELOCITY_GUARD.default  # the sim firmware's handling of joints past their velocity limit
     q0: tuple[float, ...] = tuple(robot.PAPER_Q0.tolist())
     gains: dict | None = None
@@ -259,14 +260,6 @@ FIRMWARE_DEFAULTS = {"pid_velocity": vocab.PID_VELOCITY.default, "velocity_filte
 WRIST_BASE_STIFFNESS = (843.0, 843.0, 843.0, 843.0)  # s0–e1 springs, unchanged by wrist_stiffness (priors)
 
 
-# The controller is declared hung (a fault of the trial) after this long without answering
-# a status request within health.HEALTH_DEADLINE_S, its liveliness token still up.
-HUNG_AFTER_S = 2.0
-# Lockstep: a controller hung this long fails the trial. The sim holds the arm and, once its
-# watchdog has tripped, steps at one timestep per step: the rest of the trial would measure
-# nothing but the hold. Realtime trials go on (the sim holds the arm) and re-arm the
-# controller when it answers again.
-LOCKSTEP_GIVE_UP_S = 5.0
 # Before a trial starts, every publisher the recorder records must be heard by it (a route
 # probe, of2/wire.py ROUTE_PROBE): right after services start, Zenoh may not have routed
 # one peer's messages to another yet. Re-probe this often, give up after the timeout.
@@ -442,13 +435,19 @@ class TrialLifecycle:
             bus.request("controller", "configure", p.controller)
             bus.request("controller", "start", {})
 
-        watch: dict[str, Any] = {"faults": [], "present": True, "timing": p.sim_start.get("timing")}
+        timing = p.sim_start.get("timing", vocab.TIMING.default)
+        watch: dict[str, Any] = {"faults": [], "present": True, "timing": timing,
+                                 "health_limit": p.sim_start.get("health_limit", vocab.HEALTH_LIMIT.default)}
         try:
-            summary = _follow(bus, p.duration, self.progress, self.service_check,
-                              rearm=rearm if p.controller is not None else None, watch=watch,
-                              services=p.services)
+            summary = follow_trial(bus, p.duration, self.progress, self.service_check,
+                              rearm=rearm if p.controller is not None and timing != "lockstep" else None,
+                              watch=watch, services=p.services)
         except TrialFailed as exc:
-            raise TrialFailed(f"{exc}\nrecording kept (unfinished if the disk was full) at {self.recording}") from None
+            if watch.get("recorder_lost"):  # nobody to finish the file: it stays as written, recoverable
+                self._open = False
+                raise TrialFailed(f"{exc}\nthe partial recording is at {self.recording}") from None
+            raise TrialFailed(f"{exc}\nrecording kept (finished and marked aborted; unfinished if the disk was "
+                              f"full) at {self.recording}") from None
         faults = watch["faults"]
         expected = {wire.JOINT_STATES: summary["published"]}
         ctl_stop: dict[str, Any] | None = None
@@ -466,6 +465,7 @@ class TrialLifecycle:
                                                                      wire.TELEMETRY)})
         if "scenario" in summary:
             expected[wire.CONTACTS] = summary["scenario"]["contacts_published"]
+        self._await_recorded(expected, float(watch["health_limit"]), float(summary.get("t", 0.0)))
         extra: dict[str, Any] = {"sim": summary, "sim_config": meta_sim.get("config", {})}
         if p.controller is not None:
             extra.update({"controller": ctl_stop, "faults": faults, "controller_config": ctl})
@@ -474,6 +474,31 @@ class TrialLifecycle:
         self._open = False
         return TrialOutcome(summary=summary, closed=closed, expected=expected, controller=ctl_stop, faults=faults,
                             path=self._visible(closed["path"]), wall_s=time.monotonic() - self._wall0)
+
+    def _await_recorded(self, expected: dict[str, int], limit: float, t_sim: float) -> None:
+        """Wait until the recorder holds every message the publishers report, for as long as
+        its counts keep growing (a loaded machine may leave it seconds behind a fast lockstep
+        trial); after ``limit`` s without progress, ``close`` says what is missing.
+
+        Raises:
+            TrialFailed: the recorder reports ``write_failed`` (the disk filled up behind the sim).
+        """
+        last: dict[str, int] | None = None
+        since = time.monotonic()
+        while time.monotonic() - since <= limit:
+            try:
+                status = self.bus.request("recorder", "status", {}, timeout=HEALTH_DEADLINE_S)
+            except ServiceUnavailable:
+                continue
+            if status.get("write_failed"):
+                raise recording_failed(self.bus, t_sim, status["write_failed"])
+            channels = status.get("channels", {})
+            counts = {k: int(channels.get(k, {}).get("count", 0)) for k in expected}
+            if all(counts[k] >= n for k, n in expected.items()):
+                return
+            if counts != last:
+                last, since = counts, time.monotonic()
+            time.sleep(0.05)
 
     def _visible(self, recorded: str) -> Path:
         path = Path(recorded)
@@ -535,7 +560,7 @@ def plan_trial(spec: TrialSpec, record_name: str | None = None) -> TrialPlan:
         metadata=trial_metadata(spec, trial_id, t0_ns), model_mjcf=view_model(spec),
         sim_reset={"q0": list(spec.q0), "config": sim_config(spec)},
         sim_start={"duration": spec.duration, "timing": spec.timing, "command_timeout": spec.command_timeout,
-                   "interface": interface_params(spec),
+                   "health_limit": spec.health_limit, "interface": interface_params(spec),
                    **({"scenario": spec.scenario} if spec.scenario is not None else {})},
         controller=controller_configure(spec, trial_id))
 
@@ -599,124 +624,6 @@ def find_problems(summary: dict, closed: dict, expected: dict, *, controller: di
     for fault in summary.get("faults", []):
         problems.append(f"sim fault: {fault}")
     return problems
-
-
-def _follow(bus: Bus, duration: float, progress, service_check, *, rearm: Callable[[], None] | None = None,
-            watch: dict | None = None, services: tuple[str, ...] = wire.SERVICES) -> dict:
-    """Poll the sim until its trial is done; return the sim's summary.
-
-    Meanwhile it watches the services' liveliness tokens. A service that goes is noted in
-    ``watch["faults"]`` (with the sim time); the sim's watchdog holds the arm if it was the
-    controller. When the controller's token comes back (a restarted process), ``rearm()``
-    configures and starts it again for this trial; the sim leaves its hold at the first
-    command that answers its current state. ``watch["present"]`` says whether the
-    controller is there at the end.
-
-    It also watches the health signal (:mod:`of2tools.run.health`) of the controller and the
-    recorder. A controller that keeps its token but stops answering (stopped, deadlocked)
-    for :data:`HUNG_AFTER_S` is a fault; when it answers again it is re-armed, as a
-    restarted one; in lockstep (``watch["timing"]``) one hung for
-    :data:`LOCKSTEP_GIVE_UP_S` fails the trial. A recorder that reports ``write_failed``
-    (disk full) stops the trial at once.
-
-    Raises:
-        TrialFailed: the recording failed, a lockstep controller hung, or the trial overran.
-    """
-    watch = watch if watch is not None else {"faults": [], "present": True}
-    seen: "queue.SimpleQueue[tuple[str, bool, float]]" = queue.SimpleQueue()
-    token_sub = bus.watch_alive(lambda name, up: seen.put((name, up, time.monotonic())))
-    try:
-        with HealthWatch(bus, [s for s in ("controller", "recorder") if s in services]) as health:
-            return _follow_sim(bus, duration, progress, service_check, rearm, watch, seen, health)
-    finally:
-        try:
-            token_sub.undeclare()
-        except Exception:
-            pass
-
-
-def _stop_sim(bus: Bus) -> None:
-    try:
-        bus.request("sim", "stop", {}, timeout=5.0)
-    except (ServiceUnavailable, ControlError):
-        pass  # the lifecycle's abort path tries again
-
-
-def _rearm(rearm: Callable[[], None] | None, note: str, t_sim: float) -> str:
-    if rearm is None:
-        return note
-    try:
-        rearm()
-        return note + f"; configured and started again at t≈{t_sim:.3f} s"
-    except (ServiceUnavailable, ControlError) as exc:
-        return note + f"; could not re-arm it: {exc}"
-
-
-def _follow_sim(bus: Bus, duration: float, progress, service_check, rearm, watch: dict, seen,
-                health: HealthWatch) -> dict:
-    wall_limit = duration * 50 + 60  # a stuck trial must not hang the CLI
-    t_end = time.monotonic() + wall_limit
-    gone: dict[str, float] = {}
-    hung_at: float | None = None  # when the controller was declared hung (monotonic)
-    t_sim = 0.0
-    while True:
-        if service_check is not None:
-            service_check()
-        failed = health.reply("recorder").get("write_failed") if health.watches("recorder") else None
-        if failed:  # data is being lost: stop now, the arm holds
-            _stop_sim(bus)
-            watch["faults"].append(f"recording failed at t≈{t_sim:.3f} s: {failed['text']}")
-            raise TrialFailed(f"the trial was stopped at t≈{t_sim:.3f} s (sim time), the arm holding its angles, "
-                              f"because {failed['text']}. Free space in {failed['folder']} (or choose another "
-                              "--out) and run the trial again.")
-        if health.watches("controller") and watch["present"] and "controller" not in gone:
-            silent = health.silent_for("controller")
-            if hung_at is None and silent >= HUNG_AFTER_S:
-                hung_at = time.monotonic() - silent
-                watch["faults"].append(f"controller stopped answering at t≈{t_sim:.3f} s (sim time): no reply to "
-                                       f"status for {silent:.1f} s while its liveliness token stayed up "
-                                       "(stopped, deadlocked or stalled); the sim's watchdog holds the arm")
-            elif hung_at is not None and silent < HUNG_AFTER_S:
-                note = _rearm(rearm, f"controller answering again after {time.monotonic() - hung_at:.1f} s", t_sim)
-                watch["faults"].append(note)
-                hung_at = None
-            elif hung_at is not None and watch.get("timing") == "lockstep" and silent >= LOCKSTEP_GIVE_UP_S:
-                _stop_sim(bus)
-                raise TrialFailed(f"the controller stopped answering at t≈{t_sim:.3f} s (sim time) and has not "
-                                  f"answered for {silent:.1f} s (its process is alive but stopped, deadlocked or "
-                                  "stalled); the lockstep trial was stopped early, the arm holding its angles. "
-                                  "Check the controller (of2 status), restart it if need be, and run the trial again.")
-        while True:
-            try:
-                name, up, when = seen.get_nowait()
-            except queue.Empty:
-                break
-            if not up and name not in gone and name in wire.SERVICES:
-                gone[name] = when
-                watch["faults"].append(f"{name} lost at t≈{t_sim:.3f} s (sim time)")
-                if name == "controller":
-                    watch["present"] = False
-            elif up and name in gone:
-                away = when - gone.pop(name)
-                if name == "controller":
-                    watch["present"] = True
-                    hung_at = None
-                    if health.watches("controller"):
-                        health.restart_clock("controller")
-                    watch["faults"].append(_rearm(rearm, f"controller back after {away:.1f} s", t_sim))
-                else:
-                    watch["faults"].append(f"{name} back after {away:.1f} s")
-        st = bus.request("sim", "status", {}, timeout=5.0)
-        summ = st["summary"]
-        t_sim = float(summ.get("t", 0.0))
-        if progress is not None:
-            progress(summ.get("t", 0.0), duration)
-        if summ.get("done"):
-            return summ
-        if time.monotonic() > t_end:
-            bus.request("sim", "stop", {})
-            raise TrialFailed(f"trial did not finish within {wall_limit:.0f} s of wall time")
-        time.sleep(0.1)
 
 
 # How long a trial waits for running services (a router at the default endpoint, or
