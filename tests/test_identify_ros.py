@@ -28,9 +28,9 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow,
 # The posing Baxter's w1: damping and friction unlike the twin's defaults (0.7, none).
 W1_DAMPING, W1_COULOMB = 2.0, 0.2
 EFFECTS = {"link_damping": [0.7] * 5 + [W1_DAMPING, 0.7], "coulomb": [0.0] * 5 + [W1_COULOMB, 0.0]}
-# Allowed relative error through ROS in realtime. Measured here (three passing runs, load averages
-# 10–35 on the shared 2-core machine): damping +7.5 / +7.6 / +11.8 %, friction −2 / −4.5 / −6 %; a
-# fourth run, whose commands reached the robot up to 50 ms late, read +70 % and failed (docs/real-robot.md);
+# Allowed relative error through ROS in realtime. Measured here (four passing runs, load averages
+# 10–35 on the shared 2-core machine): damping +4.4 … +11.8 %, friction −6 … +0.5 %; a fifth run,
+# whose commands reached the robot up to 50 ms late, read +70 % and failed (docs/real-robot.md);
 # the in-process twin reads w1's damping 7.6 % high too (tests/test_identify.py). Allowed: 30 % on
 # both, 2.5× the worst passing damping error, because a realtime run's stalls differ from run to run.
 TOL = 0.30
