@@ -226,6 +226,8 @@ _controllers.register(app)
 from of2tools.commands import data as _data  # noqa: E402  (export, plot)
 _data.register(app)
 ros_cmd.register(app)  # bridge
+from of2tools.commands import identify as _identify  # noqa: E402  (identify)
+_identify.register(app)
 from of2tools.commands import secure as _secure  # noqa: E402  (secure init)
 _secure.register(app)
 from of2tools.commands import helptext  # noqa: E402  (after every command: their help and usage errors)

@@ -23,8 +23,8 @@ from of2.errors import OF2Error
 
 from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
 from of2tools.commands.options import (BUS_PANEL, DEFAULT_NS, OUTPUT_PANEL, ROS_PANEL, TWIN_PANEL, Actuator, Connect,
-                       ControllerName, GainsFile, Interface, Json, Mode, Namespace, PidVelocity, Spawn, Timing, VelocityGuard, VelocityLimits, ZConfig, compact_table, console, fail, gains_for,
-                       OUT_HELP, announce, print_json, range_option, trial_bus_config)
+                       ControllerName, GainsFile, Interface, Json, Mode, Namespace, PidVelocity, RobotParamsFile, Spawn, Timing, VelocityGuard, VelocityLimits, ZConfig, compact_table, console, fail, gains_for,
+                       OUT_HELP, announce, print_json, range_option, robot_params_for, trial_bus_config)
 from of2tools.run.trial import Session, TrialSpec
 from of2tools.commands import ros as ros_cmd  # --robot ros: the Baxter bridge
 from of2tools.commands.ros import ConfirmTorque, DryRun, RobotKind, RosMaster
@@ -117,6 +117,7 @@ def trial_tracking(
     s1_spring: Annotated[bool, typer.Option(
         "--s1-spring", rich_help_panel=TWIN_PANEL, help="Add Baxter's S1 gravity-assist spring (and the robot's spring model) to the twin.")] = False,
     wrist_stiffness: Annotated[float, range_option(vocab.WRIST_STIFFNESS, "--wrist-stiffness", rich_help_panel=TWIN_PANEL)] = vocab.WRIST_STIFFNESS.default,
+    robot_params: RobotParamsFile = None,
     spawn: Annotated[Spawn, typer.Option(help=vocab.SPAWN.help, rich_help_panel=BUS_PANEL)] = vocab.SPAWN.default,
     mode: Mode = "peer", connect: Connect = None, config: ZConfig = None, namespace: Namespace = DEFAULT_NS,
     robot: Annotated[RobotKind, typer.Option(rich_help_panel=ROS_PANEL, help="sim: the MuJoCo sim over Zenoh; ros: a Baxter over ROS 1 through "
@@ -141,6 +142,8 @@ def trial_tracking(
     announce(f"trial tracking: {controller}, {duration:g} s of simulated time, ω = {speed:g} rad/s, "
              f"payload {payload:g} kg")
     timing = ros_cmd.check_timing(robot, timing)
+    ros_cmd.check_robot_params(robot, robot_params)
+    measured = robot_params_for(robot_params)
     session_kw = ros_cmd.session_options(robot, ros_master, confirm_torque, dry_run, connect)
     if session_kw:
         spawn = Spawn(session_kw.pop("spawn"))
@@ -154,7 +157,7 @@ def trial_tracking(
                          velocity_filter_hz=velocity_filter, velocity_limits=velocity_limits.value,
                          limiter_feedforward=limiter_feedforward, gravity_payload=gravity_payload,
                          s1_spring=s1_spring, wrist_stiffness=wrist_stiffness,
-                         velocity_guard=velocity_guard.value)
+                         velocity_guard=velocity_guard.value, robot_params=measured)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     cfg = trial_bus_config(mode, connect, config, namespace)

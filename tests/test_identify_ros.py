@@ -1,0 +1,71 @@
+"""``of2 identify --robot ros``: the identification through the Baxter bridge, over a real
+roscore and real TCPROS, against the sim posing as a Baxter whose damping and friction were
+set to known values (``python -m services.sim.ros_baxter --effects``).
+
+The stack is tests/test_ros_bridge.py's (RosServices: roscore, the posing sim, bridge,
+controller and recorder as separate processes); the trial runs in realtime as on a robot.
+Skips, saying why, only where ROS 1 is not installed (``scripts/install-ros.sh``).
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from of2 import recording
+from of2.bus import BusConfig
+from of2tools.commands.ros import command_mode
+from of2tools.studies.identify import NEUTRAL_POSE, fit_recording, identify_specs
+from services.controller.laws._common import pd_gains
+from of2tools.deploy.ros_local import RosServices, ros_available
+from of2tools.run.trial import Session
+
+REASON = ros_available()
+pytestmark = [pytest.mark.integration, pytest.mark.slow,
+              pytest.mark.skipif(REASON is not None, reason=f"ROS 1 not available: {REASON}")]
+
+# The posing Baxter's w1: damping and friction unlike the twin's defaults (0.7, none).
+W1_DAMPING, W1_COULOMB = 2.0, 0.2
+EFFECTS = {"link_damping": [0.7] * 5 + [W1_DAMPING, 0.7], "coulomb": [0.0] * 5 + [W1_COULOMB, 0.0]}
+# Allowed relative error through ROS in realtime. Measured here (four passing runs, load averages
+# 10–35 on the shared 2-core machine): damping +4.4 … +11.8 %, friction −6 … +0.5 %; a fifth run,
+# whose commands reached the robot up to 50 ms late, read +70 % and failed (docs/real-robot.md);
+# the in-process twin reads w1's damping 7.6 % high too (tests/test_identify.py). Allowed: 30 % on
+# both, 2.5× the worst passing damping error, because a realtime run's stalls differ from run to run.
+TOL = 0.30
+# As tests/test_ros_bridge.py (the posing sim may be starved of CPU), and `of2 identify`'s rate (the SDK's 100 Hz).
+BRIDGE_ARGS = ("--state-timeout", "5.0", "--state-rate", "100")
+
+
+# The hold of the other joints at half the default bandwidth (ω_n = 5 rad/s, not `pd-gravity`'s 10): with the
+# default gains the loop through ROS on this loaded 2-core machine (load averages ≈ 30, stalls of 100 ms and more)
+# shook the held arm by up to 1 rad and ended the excitation; a robot's own workstation has milliseconds, not these.
+_KP, _KD = pd_gains(5.0)
+HOLD = {"hold_kp": list(_KP), "hold_kd": list(_KD)}
+
+
+def test_identify_through_the_bridge_measures_the_posing_baxter(tmp_path):
+    out = tmp_path / "ros-identify"
+
+    def factory(namespace, folder):
+        return RosServices(namespace, folder, bridge_args=BRIDGE_ARGS,
+                           sim_args=("--effects", json.dumps(EFFECTS), "--q0", ",".join(map(str, NEUTRAL_POSE))))
+
+    # The posing sim starts at the identification pose, so that the bridge's reset does not first move the arm
+    # 3 rad at the speed ratio (tens of seconds of a starved realtime sim on a loaded machine). The other joints
+    # are held with HOLD's softer gains: see its comment.
+    spec = identify_specs(("w1",), gains=HOLD, base={"timing": "realtime"})[0]
+    with Session(BusConfig(namespace="of2rosid"), out, spawn="always", local_factory=factory,
+                 start_extra=lambda s: {"command_mode": command_mode(s), "confirm_torque": True}) as session:
+        res = session.run(spec)
+    assert res.problems == [], res.problems
+    assert res.sim_summary["robot"] == "baxter_ros" and res.sim_summary["timing"] == "realtime"
+    data = recording.read_trial(res.path)
+    fit = fit_recording(data)
+    print(f"\nthrough ROS: w1 damping {fit.damping:.3f} (posing robot {W1_DAMPING}), "
+          f"Coulomb {fit.coulomb:.3f} (posing robot {W1_COULOMB}), RMS {fit.rms_rad * 1e3:.2f} mrad, "
+          f"travel {fit.travel_rad:.3f} rad, stopped {fit.stopped_at}")
+    assert fit.moved and fit.stopped_at is None
+    assert abs(fit.damping - W1_DAMPING) <= TOL * W1_DAMPING
+    assert abs(fit.coulomb - W1_COULOMB) <= TOL * W1_COULOMB
