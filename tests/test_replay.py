@@ -12,12 +12,15 @@ import pytest
 from mcap.writer import Writer
 from typer.testing import CliRunner
 
-from of2 import codec, recording, wire
+from of2 import codec, controllers, recording, wire
 from of2.bus import Bus, BusConfig, free_tcp_port
 from of2tools.cli import app
 from of2.errors import RecordingError
 from services.recorder import foxglove as fx
 from of2tools.recordings import replay as rp
+from of2tools.recordings.rerun import rerun_controller
+from of2tools.run.inprocess import run_inprocess
+from of2tools.run.trial import TrialSpec, run_trial
 from services.recorder.writer import TrialWriter
 from tests.recordings import ARM_MJCF, event, read_messages, synthetic_stream
 from tests.kit import unique_ns
@@ -283,31 +286,70 @@ def _rewrite(src, dst, change):
 
 # ------------------------------------------------------------------ with the real services
 
+# ------------------------------------------------------------------ the offline controller re-run
+
+BUILTIN_CONTROLLERS = ("of2", "pid", "pd-gravity", "computed-torque", "rise", "nn")
+
+
+def test_every_builtin_controller_is_covered_by_the_rerun_tests():
+    assert set(BUILTIN_CONTROLLERS) <= set(controllers.names())
+
+
+def _assert_rerun_exact(path, control_dt):
+    """The offline re-run of ``path`` answers every recorded state with its recorded command."""
+    info = rp.inspect(path)
+    res = rerun_controller(info)
+    n = info.counts[wire.JOINT_STATES]
+    assert res.exact and res.steps == res.compared == n and res.mismatched == 0, res.as_dict()
+    assert res.max_abs_diff == 0.0 and res.missing_commands == 0 and res.control_dt == control_dt
+    return res
+
+
+@pytest.mark.parametrize("interface", ["ideal", "baxter-sdk"])
+@pytest.mark.parametrize("controller", BUILTIN_CONTROLLERS)
+def test_offline_rerun_of_an_inprocess_recording_gives_every_command(tmp_path, controller, interface):
+    """Each built-in controller, each interface profile (the sdk's states at 100 Hz and a 10 ms
+    control period), recorded by the in-process engine and re-run offline: bit for bit."""
+    path = tmp_path / f"{controller}-{interface}.mcap"
+    run_inprocess(TrialSpec(controller=controller, duration=0.15, interface=interface), record=path)
+    _assert_rerun_exact(path, 0.001 if interface == "ideal" else 0.01)
+
+
+def test_controller_only_rerun_command(tmp_path):
+    path = tmp_path / "pd.mcap"
+    run_inprocess(TrialSpec(controller="pd-gravity", duration=0.05, interface="baxter-sdk"), record=path)
+    out = runner.invoke(app, ["rerun", str(path), "--controller-only", "--json"])
+    assert out.exit_code == 0, out.output
+    got = json.loads(out.stdout)
+    assert got["exact"] is True and got["steps"] == 5 and got["controller"] == "pd-gravity"
+    out = runner.invoke(app, ["rerun", str(path), "--controller-only"])
+    assert out.exit_code == 0 and "5/5 commands identical" in " ".join(out.output.split())
+
+
+# ------------------------------------------------------------------ with the real services
+
 @pytest.fixture(scope="module")
 def trials(stack):
-    """One lockstep OF² and one PID trial recorded by the real services; the services stay up."""
-    from of2tools.run.trial import TrialSpec, run_trial
-
+    """Lockstep trials recorded by the real services (OF² and the PID on the ideal interface,
+    the PD + gravity baseline on the baxter-sdk one); the services stay up."""
     local, bus, _events, out = stack
     paths = {}
-    for controller, duration in (("of2", 1.0), ("pid", 0.5)):
-        res = run_trial(TrialSpec(controller=controller, duration=duration), bus, out_dir=out,
-                        service_check=lambda: None)
+    for name, spec in (("of2", TrialSpec(controller="of2", duration=1.0)),
+                       ("pid", TrialSpec(controller="pid", duration=0.5)),
+                       ("pd-gravity-sdk", TrialSpec(controller="pd-gravity", duration=0.3, interface="baxter-sdk"))):
+        res = run_trial(spec, bus, out_dir=out, service_check=lambda: None)
         assert res.problems == []
-        paths[controller] = res.path
+        paths[name] = res.path
     return {"local": local, "bus": bus, "out": out, **paths}
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("controller", ["of2", "pid"])
-def test_offline_controller_rerun_matches_recorded_commands_exactly(trials, controller):
-    info = rp.inspect(trials[controller])
-    res = rp.rerun_controller(info)
-    n = info.counts[wire.JOINT_STATES]
-    assert res.exact and res.steps == res.compared == n and res.max_abs_diff == 0.0 and res.missing_commands == 0
-    out = runner.invoke(app, ["replay", str(trials[controller]), "--rerun-controller", "--json"])
+@pytest.mark.parametrize("trial", ["of2", "pid", "pd-gravity-sdk"])
+def test_offline_controller_rerun_matches_recorded_commands_exactly(trials, trial):
+    res = _assert_rerun_exact(trials[trial], 0.01 if trial.endswith("-sdk") else 0.001)
+    out = runner.invoke(app, ["rerun", str(trials[trial]), "--controller-only", "--json"])
     assert out.exit_code == 0, out.output
-    assert json.loads(out.stdout)["exact"] is True and json.loads(out.stdout)["steps"] == n
+    assert json.loads(out.stdout)["exact"] is True and json.loads(out.stdout)["steps"] == res.steps
 
 
 @pytest.mark.integration
@@ -319,10 +361,10 @@ def test_offline_rerun_detects_a_one_ulp_change(trials, tmp_path):
         return msg
 
     path = _rewrite(trials["of2"], tmp_path / "nudged.mcap", nudge)
-    res = rp.rerun_controller(rp.inspect(path))
+    res = rerun_controller(rp.inspect(path))
     assert not res.exact and res.mismatched == 1 and res.first_mismatch_seq == 500
     assert 0 < res.max_abs_diff < 1e-12
-    out = runner.invoke(app, ["replay", str(path), "--rerun-controller"])
+    out = runner.invoke(app, ["rerun", str(path), "--controller-only"])
     assert out.exit_code == 1 and "does not reproduce" in " ".join(out.output.split())
 
 

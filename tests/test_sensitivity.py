@@ -1,10 +1,10 @@
-"""The in-process runner gives the services' numbers exactly, so its sensitivities are theirs."""
+"""The in-process runner gives the services' numbers exactly, so the study's sensitivities are theirs."""
 
 from __future__ import annotations
 
 import pytest
 
-from of2tools.studies.sensitivity import one_at_a_time, run_inprocess
+from of2tools.studies.sensitivity import cell_metrics, one_at_a_time
 from of2tools.run.trial import TrialSpec, run_trial
 
 
@@ -16,7 +16,7 @@ def test_inprocess_equals_the_services(stack, controller, interface):
     spec = TrialSpec(controller=controller, duration=0.3, interface=interface, payload_kg=1.0)
     res = run_trial(spec, bus, out_dir=out, service_check=lambda: None)
     assert res.problems == []
-    mine = run_inprocess(spec)
+    mine = cell_metrics(spec)
     for key in ("error_norm", "torque_controller", "torque_total", "samples"):
         assert mine[key] == res.metrics[key], key
     assert mine["diagnostics"]["error_norm"] == res.metrics["diagnostics"]["error_norm"]
@@ -34,4 +34,4 @@ def test_one_at_a_time_reports_each_factor_and_the_largest():
 
 def test_inprocess_refuses_what_it_does_not_cover():
     with pytest.raises(ValueError, match="lockstep tracking"):
-        run_inprocess(TrialSpec(timing="realtime"))
+        cell_metrics(TrialSpec(timing="realtime"))

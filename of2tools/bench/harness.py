@@ -13,9 +13,10 @@ Every figure comes from the real code on the real transport:
   validation, trajectory, OF² step, encode and both hops in between).
 - ``lockstep_realtime_factor`` — simulated s per wall s of that trial's loop (a 20 s
   OF² trial; ``--quick``: 5 s), recorder on; the trial must record every message.
-- ``inprocess_realtime_factor`` — the same trial with BaxterSim, OF2Law and the
-  trajectory in one loop in this process, no bus and no recorder: the ceiling (median of
-  :data:`INPROCESS_TRIALS` such trials, as are the other ``inprocess_*`` figures).
+- ``inprocess_realtime_factor`` — the same trial on the in-process runner that sweeps and
+  studies use (the sim service's loops and the controller's answer in this process), no
+  bus and no recorder: the ceiling (median of :data:`INPROCESS_TRIALS` such trials, as are
+  the other ``inprocess_*`` figures).
 - ``realtime_deadline_miss_ratio`` and ``realtime_jitter_us_p50/p99/max`` — a 60 s
   (``--quick``: 10 s) trial in realtime timing at 1 kHz with the recorder on: the share
   of steps whose command missed its deadline (0.9 ms after the state), and how late
@@ -269,50 +270,34 @@ def step_costs(n: int = 20_000) -> dict[str, float]:
 
 
 def inprocess_trial(duration: float, progress: Progress = _quiet) -> dict[str, float]:
-    """The lockstep trial's work with no bus: BaxterSim + OF2Law + trajectory, one loop.
+    """A default OF² lockstep trial on the in-process runner (:func:`of2tools.run.inprocess.run_inprocess`,
+    what sweeps and studies run), no bus and no recording.
 
-    Per step exactly what sim and controller do between them: the sim's state (its rows,
-    as the sim service takes them for its message), the reference at its time, one OF²
-    step on the measured positions, the clip, one firmware + physics step. Returns
-    ``realtime_factor`` (sim s / wall s), ``step_us`` (wall µs per step), the share of time
-    in physics (``physics_share``), ``cpu_us_per_step``
-    (this process's CPU time per step: the figure a loaded machine does not inflate much)
-    and ``trials_per_hour_per_core`` (20 s trials one core's CPU runs in an hour).
+    Returns ``realtime_factor`` (sim s / wall s), ``step_us`` (wall µs per step), the share of
+    the trial's wall time its physics steps take (``physics_share``: the trial's own commands
+    stepped again through a fresh BaxterSim of its SimConfig, timed alone), ``cpu_us_per_step``
+    (this thread's CPU time per step: the figure a loaded machine does not inflate much) and
+    ``trials_per_hour_per_core`` (20 s trials one core's CPU runs in an hour).
     """
-    from services.controller.core import clip_effort
-    from services.controller.of2_law import OF2Law
-    from services.controller.trajectories import from_spec
-    from services.sim.physics import BaxterSim, SimConfig
-
-    from of2tools.run.trial import TrialSpec, sim_config
+    # Here, not at the top: the helper processes (python -m of2tools.bench.harness ping|pong|blast) load no MuJoCo.
+    from of2tools.run.inprocess import run_inprocess
+    from of2tools.run.trial import TrialSpec
+    from services.sim.physics import BaxterSim
 
     spec = TrialSpec(controller="of2", duration=duration)
-    sim = BaxterSim(SimConfig(**sim_config(spec)))
+    res = run_inprocess(spec, progress=lambda t, d: progress("in-process trial", t / d))
+    steps, dt = res.steps, res.sim_config.timestep
+    sim = BaxterSim(res.sim_config)
     sim.reset(np.asarray(spec.q0))
-    traj = from_spec(spec.trajectory_spec())
-    law = OF2Law(dt=sim.config.timestep)
-    steps = int(round(duration / sim.config.timestep))
-    physics = 0.0
-    every = max(1, steps // 50)
-    rows = np.empty((5, robot.N_JOINTS))  # the state as the sim service takes it (BaxterSim.state_into)
-    c0 = time.process_time()
-    t0 = time.perf_counter()
+    commands = res.data.commands["command"]
+    p0 = time.perf_counter()
     for k in range(steps):
-        sim.state_into(rows)
-        q_d = traj.sample(sim.time).q
-        tau = law.step(rows[0], q_d)
-        clip_effort(tau)  # the controller's clip (services/controller/core.py; OF² stays finite here)
-        p0 = time.perf_counter()
-        sim.step(wire.TORQUE_MODE, tau)
-        physics += time.perf_counter() - p0
-        if k % every == 0:
-            progress("in-process loop", k / steps)
-    wall = time.perf_counter() - t0
-    cpu = time.process_time() - c0
-    cpu_step = cpu / steps
-    return {"realtime_factor": duration / wall, "step_us": wall / steps * 1e6, "physics_share": physics / wall,
-            "cpu_us_per_step": cpu_step * 1e6,
-            "trials_per_hour_per_core": 3600.0 / (cpu_step * TRIAL_S / sim.config.timestep)}
+        sim.step(wire.TORQUE_MODE, commands[k])
+    physics = time.perf_counter() - p0
+    cpu_step = res.cpu_s / steps
+    return {"realtime_factor": duration / res.wall_s, "step_us": res.wall_s / steps * 1e6,
+            "physics_share": min(1.0, physics / res.wall_s), "cpu_us_per_step": cpu_step * 1e6,
+            "trials_per_hour_per_core": 3600.0 / (cpu_step * TRIAL_S / dt)}
 
 
 # The in-process figures are the median of this many trials: one trial (0.15 s of CPU with

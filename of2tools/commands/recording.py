@@ -1,10 +1,10 @@
 """``of2 replay | rerun | recover | view``: working with recordings and live traffic.
 
 * ``replay FILE`` republishes a recording on its original key expressions,
-  paced by its simulated timeline; ``--rerun-controller`` instead re-runs the
-  recorded joint states through the control law offline and compares torques.
+  paced by its simulated timeline.
 * ``rerun FILE`` runs the whole trial again from the TrialSpec in the file and
-  compares the metrics.
+  compares the metrics; ``rerun FILE --controller-only`` re-runs only the trial's
+  controller, offline, over the recorded joint states and compares every command.
 * ``recover IN OUT`` turns a recording cut short into a finished one.
 * ``view`` serves live bus traffic to Foxglove over WebSocket.
 """
@@ -70,9 +70,6 @@ def replay_cmd(
                          "default all five.")] = None,
     record: Annotated[Optional[str], typer.Option(
         "--record", help="Ask the running recorder to record the replay to this file name (e.g. again.mcap).")] = None,
-    rerun_controller: Annotated[bool, typer.Option(
-        "--rerun-controller", help="Do not publish: feed the recorded joint states through the trial's control "
-                                   "law offline and compare with the recorded commands (bitwise).")] = False,
     mode: Mode = "peer", connect: Connect = None, listen: Listen = None, config: ZConfig = None,
     namespace: TargetNamespace = None, json_out: Json = False,
 ) -> None:
@@ -92,23 +89,6 @@ def replay_cmd(
         info = rp.inspect(recording)
     except OF2Error as exc:
         raise fail(str(exc))
-    if rerun_controller:
-        try:
-            res = rp.rerun_controller(info)
-        except OF2Error as exc:
-            raise fail(str(exc))
-        if json_out:
-            print_json({"path": str(recording), **res.as_dict()})
-        else:
-            unit = "N·m" if res.controller == "of2" else "rad"
-            console.print(f"{res.controller} re-run over {res.steps} recorded joint states: "
-                          f"{res.compared - res.mismatched}/{res.compared} commands identical, "
-                          f"max |Δ| = {res.max_abs_diff:.3g} {unit}"
-                          + (f", {res.missing_commands} state(s) without a command" if res.missing_commands else ""))
-        if not res.exact:
-            raise fail(f"the re-run does not reproduce the recorded commands ({res.mismatched} of {res.compared} "
-                       f"differ, first at seq {res.first_mismatch_seq}, max |Δ| {res.max_abs_diff:.3g})")
-        return
     if record and loop:
         raise typer.BadParameter("--record and --loop do not go together: a looping replay has no end")
     try:
@@ -150,6 +130,27 @@ def replay_cmd(
 
 # ---------------------------------------------------------------------------- rerun
 
+def _rerun_controller(recording: Path, info, json_out: bool) -> None:
+    """``of2 rerun FILE --controller-only``: the offline re-run of the trial's controller."""
+    from of2tools.recordings.rerun import rerun_controller  # as in rerun_cmd: the law kernels load on use
+
+    try:
+        res = rerun_controller(info)
+    except OF2Error as exc:
+        raise fail(str(exc))
+    if json_out:
+        print_json({"path": str(recording), **res.as_dict()})
+    else:
+        console.print(f"{res.controller} re-run over {res.steps} recorded joint states "
+                      f"(control period {res.control_dt * 1e3:g} ms): "
+                      f"{res.compared - res.mismatched}/{res.compared} commands identical, "
+                      f"max |Δ| = {res.max_abs_diff:.3g} {res.unit}"
+                      + (f", {res.missing_commands} state(s) without a command" if res.missing_commands else ""))
+    if not res.exact:
+        raise fail(f"the re-run does not reproduce the recorded commands ({res.mismatched} of {res.compared} "
+                   f"differ, first at seq {res.first_mismatch_seq}, max |Δ| {res.max_abs_diff:.3g} {res.unit})")
+
+
 def rerun_cmd(
     recording: Recording,
     out: Annotated[Path, typer.Option(file_okay=False, help="Folder for the new recording (and service logs).")] = Path("runs"),
@@ -157,6 +158,9 @@ def rerun_cmd(
     mode: Mode = "peer", connect: Connect = None, config: ZConfig = None,
     namespace: Annotated[str, typer.Option("--namespace", envvar="OF2_NAMESPACE",
                                            help="Namespace of the services that run the trial again.")] = wire.DEFAULT_NAMESPACE,
+    controller_only: Annotated[bool, typer.Option(
+        "--controller-only", help="Re-run only the trial's controller, offline (no services): answer the recorded "
+                                  "joint states again and compare every recorded command bit for bit.")] = False,
     json_out: Json = False,
 ) -> None:
     """Run a recorded trial again from the TrialSpec in its metadata and compare Eq. (33)/(34) metrics.
@@ -164,12 +168,22 @@ def rerun_cmd(
     A lockstep trial is deterministic: its metrics must be identical (exit 1 otherwise).
 
     A realtime trial's metrics differ by scheduling; the differences are reported.
+
+    With --controller-only nothing runs but the controller: the recorded joint states are answered again
+    by the trial's controller plug-in (its gains, trajectory and control period from the file) and every
+    command must equal the recorded one bit for bit (exit 1 otherwise).
     """
-    from of2tools.recordings import replay as rp
+    from of2tools.recordings import replay as rp  # here, not at the top: `of2 --help` stays quick (numba kernels)
 
     logging.basicConfig(level=logging.WARNING)
     try:
         info = rp.inspect(recording)
+    except OF2Error as exc:
+        raise fail(str(exc))
+    if controller_only:
+        _rerun_controller(recording, info, json_out)
+        return
+    try:
         spec_d = info.trial.get("spec")
         if not isinstance(spec_d, dict):
             raise fail(f"{recording}: its metadata has no trial spec ('of2.trial' → spec); it cannot be re-run")

@@ -1,4 +1,4 @@
-"""Replay a recording onto the bus, and re-run its controller offline.
+"""Check a recording and replay it onto the bus.
 
 :func:`inspect` reads a whole recording and checks it before anything else
 happens: MCAP, header library ``of2 …``, every channel one this project
@@ -17,9 +17,7 @@ twice as fast, 0 as fast as possible. Optionally it asks a running recorder to
 record the replay, with the original t0, so the new file's log times equal
 the old ones.
 
-:func:`rerun_controller` feeds the recorded joint states through the control
-law the trial used (gains and trajectory from the ``of2.trial`` metadata) and
-compares its output with the recorded commands, bit for bit.
+Re-running the trial's controller over the recorded states: :mod:`of2tools.recordings.rerun`.
 """
 
 from __future__ import annotations
@@ -34,15 +32,12 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import fastjsonschema
-import numpy as np
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 
-from of2 import codec, recording, robot, wire
+from of2 import codec, recording, wire
 from of2.errors import InvalidMessage, OF2Error, RecordingError
 
 from services.recorder import foxglove as fx
-from services.controller.of2_law import OF2Gains, OF2Law
-from services.controller.trajectories import from_spec
 
 
 @dataclass
@@ -345,86 +340,3 @@ def _wait_matching(pubs: list, timeout: float, stop: threading.Event) -> bool:
                 return True
         if time.monotonic() >= deadline or stop.wait(0.02):
             return False
-
-
-# ================================================================ controller re-run
-
-@dataclass
-class RerunResult:
-    """Offline re-run of a trial's control law over its recorded joint states.
-
-    ``steps``: joint states fed to the law; ``compared``: of them, those with a
-    recorded command; ``mismatched``: commands not bitwise equal; ``max_abs_diff``
-    (N·m for OF², rad for the PID's position targets); ``missing_commands``: states the
-    controller never answered in the recording.
-    """
-
-    controller: str
-    steps: int
-    compared: int
-    mismatched: int
-    max_abs_diff: float
-    missing_commands: int
-    first_mismatch_seq: int | None = None
-
-    @property
-    def exact(self) -> bool:
-        return self.compared > 0 and self.mismatched == 0
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"controller": self.controller, "steps": self.steps, "compared": self.compared,
-                "mismatched": self.mismatched, "max_abs_diff": self.max_abs_diff,
-                "missing_commands": self.missing_commands, "first_mismatch_seq": self.first_mismatch_seq,
-                "exact": self.exact}
-
-
-def rerun_controller(info: RecordingInfo, *, dt: float = 0.001) -> RerunResult:
-    """Feed the recorded joint states, in sequence order, through the same law.
-
-    OF²: ``OF2Law(OF2Gains.from_dict(gains), dt)`` stepped on each state's positions
-    and ``trajectory.q_d(t)``, clipped to the effort limits, exactly as the controller
-    service does. PID: the clipped position targets it streams.
-
-    Raises:
-        RecordingError: the metadata lacks ``spec``/``gains``/``trajectory``, or they are invalid.
-    """
-
-    meta = info.trial
-    try:
-        controller = meta["spec"]["controller"]
-        traj = from_spec(meta["trajectory"])
-        law = OF2Law(OF2Gains.from_dict(meta.get("gains") or {}), dt=dt) if controller == "of2" else None
-    except (KeyError, TypeError, ValueError) as exc:
-        raise RecordingError(f"{info.path}: metadata {recording.METADATA_TRIAL!r} does not describe the controller "
-                             f"(spec/gains/trajectory): {exc}") from None
-    states: dict[int, dict] = {}
-    commands: dict[int, list[float]] = {}
-    for suffix, _lt, msg in recording.iter_messages(info.path, (wire.JOINT_STATES, wire.JOINT_COMMAND)):
-        if suffix == wire.JOINT_STATES:
-            states[msg["seq"]] = msg
-        else:
-            commands[msg["seq"]] = msg["command"]
-    res = RerunResult(controller=controller, steps=0, compared=0, mismatched=0, max_abs_diff=0.0,
-                      missing_commands=0)
-    for k in sorted(states):
-        if k not in commands:
-            # the controller never answered this state (not armed yet, or it was lost): it did not step
-            res.missing_commands += 1
-            continue
-        st = states[k]
-        q = np.asarray(st["position"], dtype=float)
-        q_d = traj.q_d(st["t"])
-        if law is not None:
-            out = np.clip(law.step(q, q_d), -robot.EFFORT_LIMIT, robot.EFFORT_LIMIT)
-        else:
-            out = np.clip(q_d, robot.POSITION_LOWER, robot.POSITION_UPPER)
-        res.steps += 1
-        rec = np.asarray(commands[k], dtype=float)
-        res.compared += 1
-        if rec.shape != out.shape or not np.array_equal(out.view(np.uint64), rec.view(np.uint64)):
-            res.mismatched += 1
-            if res.first_mismatch_seq is None:
-                res.first_mismatch_seq = k
-            diff = float(np.max(np.abs(out - rec))) if rec.shape == out.shape else math.inf
-            res.max_abs_diff = max(res.max_abs_diff, diff)
-    return res

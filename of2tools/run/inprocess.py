@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import resource
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -109,8 +108,8 @@ class EngineResult:
 
 
 def _cpu_s() -> float:
-    r = resource.getrusage(resource.RUSAGE_THREAD if hasattr(resource, "RUSAGE_THREAD") else resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
+    """This thread's CPU time (s), to the nanosecond (getrusage counts in scheduler ticks)."""
+    return time.thread_time()
 
 
 class _NoAbort:

@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 from of2 import metrics, robot
 
-from of2tools.run import inprocess as engine
+from of2tools.run.inprocess import EngineResult, run_inprocess
 from of2tools.run.trial import TrialSpec
 
 # Factors of the one-at-a-time study: name → (what changes, TrialSpec overrides). Each is a
@@ -39,29 +39,41 @@ FACTORS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-def run_inprocess(spec: TrialSpec, progress: Callable[[float], None] | None = None) -> dict[str, Any]:
-    """One tracking trial without the bus; the metrics ``of2 trial --json`` reports.
+def state_period_s(res: EngineResult) -> float:
+    """The time between the trial's published states (s): the physics step, or the
+    interface's state period (baxter-sdk)."""
+    link = res.extra["summary"].get("interface")
+    return res.sim_config.timestep * (1 if link is None else link["period_steps"])
+
+
+def study_metrics(res: EngineResult) -> dict[str, Any]:
+    """The metrics of this study for one in-process trial.
 
     Returns:
         ``{"error_norm", "torque_controller", "torque_total", "samples", "diagnostics",
         "interface"}`` over the published states (what a recording holds), as
         of2.analysis.tracking_metrics computes them; the diagnostics at the
         interface's state period.
+    """
+    m, d = res.metrics, res.data
+    diag = metrics.joint_diagnostics(d.q_d - d.q, d.commanded_effort, robot.EFFORT_LIMIT, state_period_s(res))
+    return {"error_norm": m["error_norm"], "torque_controller": m["torque_controller"],
+            "torque_total": m["torque_total"], "samples": m["samples"], "diagnostics": diag,
+            "interface": res.extra["summary"].get("interface")}
+
+
+def cell_metrics(spec: TrialSpec, progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+    """One tracking trial on the in-process runner; its :func:`study_metrics`
+    (``progress(fraction done)`` as it runs).
 
     Raises:
         ValueError: a spec this study does not cover (realtime timing, a scenario,
             non-tracking kinds).
     """
     if spec.timing != "lockstep" or spec.scenario is not None or spec.kind != "tracking":
-        raise ValueError("run_inprocess covers lockstep tracking trials only; use of2 trial for the rest")
-    res = engine.run_inprocess(spec, progress=None if progress is None else
-                               (lambda t, duration: progress(t / duration)))
-    m, d = res.metrics, res.data
-    link = res.extra["summary"].get("interface")
-    period_s = res.sim_config.timestep * (1 if link is None else link["period_steps"])
-    diag = metrics.joint_diagnostics(d.q_d - d.q, d.commanded_effort, robot.EFFORT_LIMIT, period_s)
-    return {"error_norm": m["error_norm"], "torque_controller": m["torque_controller"],
-            "torque_total": m["torque_total"], "samples": m["samples"], "diagnostics": diag, "interface": link}
+        raise ValueError("the one-at-a-time study covers lockstep tracking trials only; use of2 trial for the rest")
+    return study_metrics(run_inprocess(spec, progress=None if progress is None else
+                                       (lambda t, duration: progress(t / duration))))
 
 
 def _merge(spec: TrialSpec, overrides: dict[str, Any]) -> TrialSpec:
@@ -82,7 +94,7 @@ def one_at_a_time(base: TrialSpec, factors: dict[str, tuple[str, dict]] | None =
         largest |Δ Σᵢ RMS(eᵢ)| (rad; independent of the sample count, unlike Eq. 33).
     """
     factors = FACTORS if factors is None else factors
-    ref = run_inprocess(base)
+    ref = cell_metrics(base)
     ref_rms = float(sum(ref["diagnostics"]["error_rms"]))
     out: dict[str, Any] = {}
     for name, (what, over) in factors.items():
@@ -93,7 +105,7 @@ def one_at_a_time(base: TrialSpec, factors: dict[str, tuple[str, dict]] | None =
         except ValueError as exc:  # e.g. a factor that does not apply to this cell
             out[name] = {"what": what, "skipped": str(exc)}
             continue
-        r = run_inprocess(spec)
+        r = cell_metrics(spec)
         rms = float(sum(r["diagnostics"]["error_rms"]))
         out[name] = {"what": what, "error_norm": r["error_norm"], "d_error_norm": r["error_norm"] - ref["error_norm"],
                      "error_rms_sum": rms, "d_error_rms_sum": rms - ref_rms, "samples": r["samples"],

@@ -62,6 +62,7 @@ from of2.errors import OF2Error
 
 from of2tools.studies import params as P
 from of2tools.run.inprocess import ENGINE, run_inprocess
+from of2tools.studies.sensitivity import state_period_s
 from of2tools.run.trial import TrialSpec, software_versions
 
 DESIGNS = ("grid", "random", "sobol", "morris", "saltelli")
@@ -307,7 +308,7 @@ def run_job(job: TrialJob, record_path: str | None = None) -> dict[str, Any]:
         m = dict(res.metrics)
         ok = ~np.isnan(res.data.q_d).any(axis=1)
         diag = eq.joint_diagnostics(res.data.q_d[ok] - res.data.q[ok], res.data.commanded_effort[ok],
-                                    robot.EFFORT_LIMIT, res.sim_config.timestep)
+                                    robot.EFFORT_LIMIT, state_period_s(res))
         m["rms_error_per_joint"] = list(diag["error_rms"])
         row.update(metric_columns(m))
         row.update(diagnostic_columns(diag))
