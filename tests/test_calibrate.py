@@ -92,7 +92,7 @@ def test_tiny_calibration_runs_and_judges(tmp_path):
     assert saved["plan_sha256"] == p.sha256
     assert plot(saved, tmp_path / "c.png").stat().st_size > 1000
     # the report's section, from the saved file alone
-    from of2tools.report.build import calibrated_twin_section
+    from of2tools.report.studies import calibrated_twin_section
 
     md = "\n".join(calibrated_twin_section(tmp_path, tmp_path))
     assert md.startswith("## Calibrated twin")

@@ -138,7 +138,7 @@ def test_morris_knows_which_prior_cannot_matter(tmp_path):
     assert pid["speed_ratio"] > 0.0
     assert "PID−OF² error_norm ω=2 m=0" in res.indices
     assert (tmp_path / "sensitivity.json").exists()
-    from of2tools.report.build import sensitivity_section
+    from of2tools.report.studies import sensitivity_section
 
     md = "\n".join(sensitivity_section(tmp_path, tmp_path))
     assert "## Sensitivity to the priors (morris" in md and "`speed_ratio`" in md
@@ -158,7 +158,7 @@ def test_saltelli_gives_sobol_indices_and_knows_what_cannot_matter(tmp_path):
     assert of2["ST"]["speed_ratio"] == 0.0 and of2["S1"]["speed_ratio"] == 0.0
     assert of2["ST"]["sea.spring_stiffness[wrist]"] > 0.0
     assert pid["ST"]["speed_ratio"] > 0.0
-    from of2tools.report.build import sensitivity_section
+    from of2tools.report.studies import sensitivity_section
 
     md = "\n".join(sensitivity_section(tmp_path, tmp_path))
     assert "## Sensitivity to the priors (sobol" in md and "total Sobol index ST" in md

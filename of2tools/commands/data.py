@@ -4,7 +4,7 @@
   step with the trial's parameters as columns (:meth:`of2.api.Trial.steps`), so the data
   opens in pandas, polars, DuckDB or a spreadsheet without this package.
 * ``plot FILES… [--joints s1,e1,w1] [--out fig.png]`` draws tracking and torque per joint
-  with the report's figure code (:func:`of2tools.report.build.joint_figure`).
+  with the report's figure code (:func:`of2tools.report.figures.joint_figure`).
 
 Both take folders wherever they take files (every ``*.mcap`` under a folder).
 """
@@ -132,7 +132,7 @@ def parse_joints(text: str | None) -> list[int]:
     """``"s1,e1,w1"`` → ``[1, 3, 5]`` (names as in :data:`of2.robot.JOINTS`, or ``right_`` names);
     ``all`` → every joint; None → the paper's s1, e1, w1."""
     if text is None:
-        from of2tools.report.build import FIG_JOINTS  # here, not at the top: `of2 --help` stays quick
+        from of2tools.report.figures import FIG_JOINTS  # here, not at the top: `of2 --help` stays quick
 
         return list(FIG_JOINTS)
     if text.strip().lower() == "all":
@@ -166,7 +166,7 @@ def plot_cmd(
 
     The same drawing as the paper report's Figures 2–5 (of2 paper), from the files alone.
     """
-    from of2tools.report.build import joint_figure  # here: the figure code imports the engine (numba)
+    from of2tools.report.figures import joint_figure  # here: the figure code imports the engine (numba)
     paths = recording_files(files)
     idx = parse_joints(joints)
     target = out or paths[0].with_suffix(".png")

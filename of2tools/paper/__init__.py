@@ -11,5 +11,5 @@
 * :mod:`of2tools.paper.gains` — the gain condition Eq. (20) along the desired trajectories.
 * :mod:`of2tools.paper.run` — run everything in one session of services.
 
-The report itself is :mod:`of2tools.report.build`; the commands are in :mod:`of2tools.commands.paper`.
+The report itself is :mod:`of2tools.report` (written by :func:`of2tools.report.build.write_report`); the commands are in :mod:`of2tools.commands.paper`.
 """
