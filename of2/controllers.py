@@ -43,30 +43,19 @@ import numpy as np
 
 from .errors import OF2Error
 from .robot import N_JOINTS
+from .vocab import CONTROLLER
 from .wire import MODE_NAMES, POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
 
 __all__ = [
-    "ENTRY_POINT_GROUP", "BUILTIN", "TORQUE_MODE", "POSITION_MODE", "RAW_POSITION_MODE",
+    "ENTRY_POINT_GROUP", "TORQUE_MODE", "POSITION_MODE", "RAW_POSITION_MODE",
     "ControllerError", "UnknownController", "Reference", "ControllerContext", "Controller", "Param",
     "ControllerInfo", "VelocityEstimator", "validate_params", "names", "load", "describe", "available",
     "check_controller_class",
 ]
 
 ENTRY_POINT_GROUP = "of2.controllers"
-# The project's own controllers, exactly as pyproject.toml registers them (a test keeps the two
-# equal). Used only when the installed metadata predates them (an editable install made before
-# they were added and not re-run), so that such a checkout still runs its own laws.
-BUILTIN = {
-    "of2": "services.controller.laws.of2:OF2Controller",
-    "pid": "services.controller.laws.pid:FactoryPID",
-    "pd-gravity": "services.controller.laws.pd_gravity:PDGravity",
-    "computed-torque": "services.controller.laws.computed_torque:ComputedTorque",
-    "rise": "services.controller.laws.rise:RISE",
-    "nn": "services.controller.laws.nn:NeuroAdaptive",
-}
 _LOADED_AS: dict[type, str] = {}  # class → the name it was loaded under, for messages
 COMMAND_KINDS = ("torque", "position")
-_MODES = {TORQUE_MODE, POSITION_MODE, RAW_POSITION_MODE}
 
 
 class ControllerError(OF2Error, ValueError):
@@ -303,20 +292,20 @@ class ControllerInfo:
 
 
 def _entry_points() -> dict[str, tuple[str, str]]:
-    """name → (target "module:attr", distribution) from the installed metadata, built-ins added when missing."""
+    """name → (target "module:attr", distribution) from the installed metadata, in its order."""
     found: dict[str, tuple[str, str]] = {}
     for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
         dist = getattr(getattr(ep, "dist", None), "name", None) or "?"
         found.setdefault(ep.name, (ep.value, dist))
-    for name, target in BUILTIN.items():
-        found.setdefault(name, (target, "of2 (built in; re-run `pip install -e .` to register its entry points)"))
     return found
 
 
 def names() -> list[str]:
-    """Every registered controller name, sorted, built-ins first."""
+    """Every registered controller name: the paper's two (:data:`of2.vocab.CONTROLLER`) first,
+    then every other plug-in's, sorted."""
     eps = _entry_points()
-    return [n for n in BUILTIN if n in eps] + sorted(n for n in eps if n not in BUILTIN)
+    paper = [n for n in CONTROLLER.values if n in eps]
+    return paper + sorted(n for n in eps if n not in paper)
 
 
 def load(name: str) -> type:
@@ -400,4 +389,3 @@ def describe(name: str) -> ControllerInfo:
 def available() -> list[ControllerInfo]:
     """:func:`describe` of every registered controller."""
     return [describe(n) for n in names()]
-

@@ -46,7 +46,6 @@ METADATA_SUMMARY = "of2.summary"
 METADATA_RECOVERY = "of2.recovery"
 ATTACHMENT_MODEL = "model.mjcf"
 MODEL_MEDIA_TYPE = "application/xml"
-VIZ_PREFIX = "viz/"  # Foxglove channels: <ns>/viz/...
 
 TRIAL_SCENE = "scene"  # key in METADATA_TRIAL: Scene.to_dict() of the sim's scene (since issue 18)
 CONTACT_FIELDS = ("arm_table", "object_table", "arm_object", "arm_floor")  # N, ContactState force fields

@@ -54,11 +54,7 @@ RAW_POSITION_MODE = 4
 ACCEPTED_MODES = (POSITION_MODE, TORQUE_MODE, RAW_POSITION_MODE)
 MODE_NAMES = {POSITION_MODE: "position", TORQUE_MODE: "torque", RAW_POSITION_MODE: "raw_position"}
 
-# --- event levels ----------------------------------------------------------
-LEVELS = ("debug", "info", "warning", "error", "fatal")
-
 # --- encodings -------------------------------------------------------------
-WIRE_ENCODING = "msgpack"  # payloads on the bus
 MCAP_SCHEMA_ENCODING = "jsonschema"
 MCAP_MESSAGE_ENCODING = "json"  # Foxglove/Lichtblick decode JSON, not msgpack
 MAX_PAYLOAD_BYTES = 64 * 1024  # anything larger is rejected before decoding
@@ -84,11 +80,3 @@ def key(namespace: str, suffix: str) -> str:
 def alive_key(namespace: str, service: str) -> str:
     """Liveliness token key of one service."""
     return key(namespace, f"{ALIVE}/{service}")
-
-
-def strip_namespace(namespace: str, full_key: str) -> str:
-    """Inverse of :func:`key`; raises ValueError for a key outside the namespace."""
-    prefix = namespace.rstrip("/") + "/"
-    if not full_key.startswith(prefix):
-        raise ValueError(f"key {full_key!r} is not under namespace {namespace!r}")
-    return full_key[len(prefix):]

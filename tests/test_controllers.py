@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from importlib import metadata
 from pathlib import Path
 
 import mujoco
@@ -31,14 +32,17 @@ ROOT = Path(__file__).resolve().parents[1]
 BASELINES = ("pd-gravity", "computed-torque", "rise", "nn")
 
 
-def test_pyproject_registers_exactly_the_builtin_table():
+def test_the_installed_metadata_registers_exactly_pyproject_s_controllers():
+    """The entry points are the one registry: the installed ones are pyproject.toml's, in its order."""
     eps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["entry-points"]["of2.controllers"]
-    assert eps == controllers.BUILTIN
+    installed = {ep.name: ep.value for ep in metadata.entry_points(group=controllers.ENTRY_POINT_GROUP)
+                 if ep.dist.name == "of2"}
+    assert installed == eps
 
 
 def test_registry_lists_of2_pid_and_the_four_baselines_with_honest_flags():
     names = controllers.names()
-    assert names[:6] == ["of2", "pid", *BASELINES]
+    assert names[:6] == ["of2", "pid", *sorted(BASELINES)]
     info = {i.name: i for i in controllers.available()}
     assert not info["of2"].reads_velocity and not info["of2"].needs_model and info["of2"].commands == "torque"
     assert info["pid"].commands == "position" and not info["pid"].reads_velocity

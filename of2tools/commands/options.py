@@ -189,8 +189,4 @@ def range_option(rng: vocab.Range, *flags: str, **extra: Any) -> Any:
     return typer.Option(*flags, min=rng.lo, max=rng.hi, help=rng.help, **extra)
 
 
-def choice_help(choice: vocab.Choice) -> str:
-    return choice.help
-
-
 DEFAULT_NS = wire.DEFAULT_NAMESPACE

@@ -29,6 +29,7 @@ from typing import IO, Any
 from mcap.exceptions import McapError
 from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema)
 from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import MCAP0_MAGIC as MAGIC  # the file's leading and trailing bytes, as mcap writes them
 from mcap.writer import CompressionType, Writer
 
 from of2 import recording, wire
@@ -36,7 +37,6 @@ from of2.errors import RecordingError
 
 from services.recorder.writer import CHUNK_SIZE, ChannelStats
 
-MAGIC = b"\x89MCAP0\r\n"
 RECORD_LIMIT = 1 << 30  # a record claiming more than 1 GiB is damage, not data
 
 

@@ -79,7 +79,6 @@ LOCAL_RAY_SYSTEM_CONFIG = {"health_check_period_ms": 5000, "health_check_timeout
 # Failures of Ray itself, not of the trial: the job is run again once on a fresh Ray.
 RAY_INFRA_ERRORS = ("LocalRayletDiedError", "NodeDiedError", "RaySystemError", "WorkerCrashedError",
                     "ObjectLostError", "OwnerDiedError")
-PER_JOINT = ("error_norm", "torque_controller", "torque_total", "rms_error")
 
 
 class SweepError(OF2Error):

@@ -35,7 +35,6 @@ from of2.service import GcPauses, Service, serve_until_stopped
 from . import of2_law  # noqa: F401  (the default law's compiled step loads at start-up, not inside a configure)
 from .core import Answerer, configure
 
-PID_MODES = {"position": wire.POSITION_MODE, "raw": wire.RAW_POSITION_MODE}  # vocab.PID_MODE → JointCommand mode
 NAMES = list(robot.JOINT_NAMES)
 # JointStates the bus may hold for the controller before Zenoh pushes back on the sim.
 STATE_CHANNEL_CAPACITY = 256

@@ -144,11 +144,6 @@ class ArmKinematics:
     def has_frame(self, name: str) -> bool:
         return name in self.parent_of
 
-    def world_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """name → (position (3,) m, quaternion (4,) w x y z) in the world, at the last set_joints."""
-        d = self.data
-        return {self._names[b]: (d.xpos[b].copy(), d.xquat[b].copy()) for b in range(1, self.model.nbody)}
-
     # --- geometry ------------------------------------------------------------------
     def primitives(self) -> list[Primitive]:
         """Every visible geom as a Foxglove primitive attached to its body's frame.

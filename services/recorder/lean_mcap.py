@@ -38,10 +38,10 @@ from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header,
                           Metadata, MetadataIndex, Schema, Statistics, SummaryOffset)
+from mcap.writer import MCAP0_MAGIC as MAGIC  # the file's leading and trailing bytes, as mcap writes them
 
 __all__ = ["LeanWriter", "MAGIC"]
 
-MAGIC = b"\x89MCAP0\r\n"
 # opcode, record length, channel id, sequence, log time, publish time (MCAP Message record)
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.size  # 31 bytes: 9 of record head, 22 of fixed fields

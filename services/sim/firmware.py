@@ -71,8 +71,6 @@ from .actuator import joint_tuple
 from .model import ARM_LINKS, GRAVITY, rpy_to_quat
 
 VELOCITY_GUARDS = vocab.VELOCITY_GUARD.values
-# Brake gain of the "damp" velocity guard (N·m·s/rad): full effort at twice the velocity limit.
-VELOCITY_GUARD_GAIN = EFFORT_LIMIT / VELOCITY_LIMIT
 PID_VELOCITIES = vocab.PID_VELOCITY.values  # ("true", "encoder"): the contract's vocabulary
 VELOCITY_LIMIT_SOURCES = vocab.VELOCITY_LIMITS.values  # ("urdf", "paper")
 E1 = 3  # index of e1 in the joint order
@@ -524,7 +522,7 @@ class Firmware:
         # bound on ∫e dt (rad·s) so that |I·∫e| ≤ i_limit; joints without I keep no integral
         np.divide(np.array(gains.i_limit), par[_I], out=par[_I_BOUND], where=par[_I] > 0.0)
         par[_VMAX] = velocity_limits(self.options.velocity_limits)
-        par[_GUARD_GAIN] = EFFORT_LIMIT / par[_VMAX]
+        par[_GUARD_GAIN] = EFFORT_LIMIT / par[_VMAX]  # the damp guard's brake (N·m·s/rad): full effort at 2× the limit
         par[_EFFORT], par[_POS_LO], par[_POS_HI] = EFFORT_LIMIT, POSITION_LOWER, POSITION_UPPER
         self._par = par
         self.velocity_limit = par[_VMAX]  # rad/s, (7,): the limits in force (limiter, velocity watch)

@@ -31,7 +31,6 @@ import numpy as np
 
 from of2 import vocab, wire
 
-INTERFACES = vocab.INTERFACE.values  # ("ideal", "baxter-sdk")
 SDK_DEFAULT_RATE_HZ = 100.0  # Rethink SDK wiki: default of the SDK's joint publishers/subscribers
 SDK_LATENCY_S = 0.0046  # ≈1.6 ms over ROS + 3 × 1 ms cycles inside the robot (documented, approximate)
 SDK_JITTER_S = 0.001  # the listener is polled once per 1 ms asynchronously; ROS jitter unpublished

@@ -196,8 +196,6 @@ ARM_LINKS: tuple[Link, ...] = (
 )
 
 LINK_NAMES = tuple(link.name for link in ARM_LINKS)
-# Bodies carrying a degree of freedom, in joint order [s0 … w2].
-MOVING_LINKS = tuple(link.name for link in ARM_LINKS if link.joint is not None)
 
 # Primitive visuals where the URDF has meshes or boxes (link, type, size, pos), all link frame.
 _EXTRA_VISUALS = (

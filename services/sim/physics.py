@@ -568,12 +568,6 @@ class BaxterSim:
         """Exact link angles (rad, (7,) copy), without encoder noise or quantisation."""
         return np.array(self.data.qpos[self._qadr], dtype=float)
 
-    def motor_position(self) -> np.ndarray:
-        """SEA motor angles θ (rad, (7,) copy); equals the link angles for rigid actuators."""
-        if self._sea:
-            return np.array(self.data.qpos[self._mqadr], dtype=float)
-        return self.true_position()
-
     # --- configuration at run time ---------------------------------------------------
     @property
     def payload_kg(self) -> float:

@@ -179,11 +179,5 @@ def markdown_table() -> str:
     return "\n".join(rows) + "\n"
 
 
-def as_dicts() -> list[dict]:
-    """The priors as JSON-ready maps (for recordings' metadata and the report)."""
-    return [{"name": p.name, "unit": p.unit, "nominal": list(_as_tuple(p.nominal)), "low": list(_as_tuple(p.low)),
-             "high": list(_as_tuple(p.high)), "status": p.status, "reason": p.reason} for p in PRIORS]
-
-
 if __name__ == "__main__":  # python -m services.sim.priors: the table for docs/design.md
     print(markdown_table(), end="")
