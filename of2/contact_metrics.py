@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from .metrics import _signal  # (N,) finite float64, or ValueError naming the argument
+from .metrics import as_signal  # (N,) finite float64, or ValueError naming the argument
 
 __all__ = ["peak_force", "contact_impulse", "place_error", "place_success",
            "DEFAULT_PLACE_TOLERANCE", "DEFAULT_REST_TOLERANCE"]
@@ -35,7 +35,7 @@ def peak_force(f: np.ndarray) -> float:
     Args:
         f: normal-force magnitudes, (N,) N, ≥ 0.
     """
-    return float(np.max(_signal("f", f)))
+    return float(np.max(as_signal("f", f)))
 
 
 def contact_impulse(t: np.ndarray, f: np.ndarray) -> float:
@@ -49,7 +49,7 @@ def contact_impulse(t: np.ndarray, f: np.ndarray) -> float:
         Σₖ f[k]·Δtₖ with Δtₖ = t[k+1] − t[k] and, for the last sample, the median step
         (0 for a single sample).
     """
-    ts, fs = _signal("t", t), _signal("f", f)
+    ts, fs = as_signal("t", t), as_signal("f", f)
     if ts.shape != fs.shape:
         raise ValueError(f"t and f must have the same shape, got {ts.shape} and {fs.shape}")
     dt = np.diff(ts)

@@ -43,7 +43,7 @@ def _joint_signal(name: str, x: np.ndarray) -> np.ndarray:
     return a
 
 
-def _signal(name: str, x: np.ndarray) -> np.ndarray:
+def as_signal(name: str, x: np.ndarray) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
     if a.ndim != 1 or a.shape[0] < 1:
         raise ValueError(f"{name} must have shape (N,) with N >= 1, got {a.shape}")
@@ -97,7 +97,7 @@ def total_abs_avg_torque(tau: np.ndarray) -> float:
 
 
 def _deviation(x: np.ndarray, target: float | np.ndarray) -> np.ndarray:
-    a = _signal("x", x)
+    a = as_signal("x", x)
     tgt = np.asarray(target, dtype=np.float64)
     if tgt.ndim != 0 and tgt.shape != a.shape:
         raise ValueError(f"target must be a scalar or have the shape of x {a.shape}, got {tgt.shape}")
@@ -145,7 +145,7 @@ def time_to_return(
     Raises:
         ValueError: shapes differ, non-finite input, tol ≤ 0, or no sample at/after t_ref.
     """
-    ts = _signal("t", t)
+    ts = as_signal("t", t)
     dev = _deviation(x, target)
     if ts.shape != dev.shape:
         raise ValueError(f"t and x must have the same shape, got {ts.shape} and {dev.shape}")
@@ -225,7 +225,7 @@ def spectral_peak(x: np.ndarray, dt: float, min_hz: float = LIMIT_CYCLE_MIN_HZ,
         of Σ x² (mean included) and of Σ (x − mean)² (the varying part), each 0–1. All
         zero when N < 8 or nothing lies above ``min_hz``.
     """
-    a = _signal("x", x)
+    a = as_signal("x", x)
     if isinstance(dt, bool) or not math.isfinite(float(dt)) or float(dt) <= 0.0:
         raise ValueError(f"dt must be positive and finite, got {dt!r}")
     n = a.shape[0]

@@ -180,7 +180,7 @@ def test_pick_place_replays_take_the_sampled_priors_and_run(tmp_path):
     import numpy as np
 
     from of2 import robot
-    from of2tools.studies.calibrate import _pick_place_jobs
+    from of2tools.studies.calibrate import pick_place_jobs
     from of2tools.paper.teach import Demo, pick_place_specs
     from of2tools.studies.sweep import run_job
 
@@ -192,7 +192,7 @@ def test_pick_place_replays_take_the_sampled_priors_and_run(tmp_path):
     p = plan(PICK)
     replays = {c: pick_place_specs(demo, c, p.pick_place_replays, tail=0.0) for c in ("pid", "of2")}
     values = {"speed_ratio": 0.5, "interface.state_rate_hz": 250.0, "effects.sea_hysteresis[wrist]": 0.3}
-    jobs = _pick_place_jobs(p, values, replays, 0)
+    jobs = pick_place_jobs(p, values, replays, 0)
     assert len(jobs) == 4 and [j.spec.controller for j in jobs] == ["pid", "pid", "of2", "of2"]
     for j, rep in zip(jobs, replays["pid"] + replays["of2"]):
         s = j.spec
@@ -206,17 +206,17 @@ def test_pick_place_replays_take_the_sampled_priors_and_run(tmp_path):
 
 
 def test_pick_place_row_is_judged_against_the_papers_torques():
-    from of2tools.studies.calibrate import PICK_PLACE_ROW, _intervals, _judge
+    from of2tools.studies.calibrate import PICK_PLACE_ROW, predicted_intervals, judge_criterion
     from of2tools.paper.setup import PAPER_PICK_PLACE_TORQUE as PAPER
 
     p = plan(PICK)
     # OF² at the paper's value, PID at 0.5× and 2× the paper's: the paper's ratio lies inside
     preds = [{"rows": {PICK_PLACE_ROW: {"of2": {"torque": PAPER["of2"]}, "pid": {"torque": PAPER["pid"] * f}}}}
              for f in (0.5, 1.0, 2.0)]
-    iv = _intervals(p, preds)
+    iv = predicted_intervals(p, preds)
     assert iv[PICK_PLACE_ROW]["torque"]["n"] == 3
     crit = next(c for c in p.criteria if c.id == "pick-ratio")
-    j = _judge(p, crit, preds, iv)
+    j = judge_criterion(p, crit, preds, iv)
     assert j["passed"] and j["rows"][0]["paper"] == pytest.approx(PAPER["pid"] / PAPER["of2"])
     far = [{"rows": {PICK_PLACE_ROW: {"of2": {"torque": PAPER["pid"]}, "pid": {"torque": PAPER["pid"]}}}}]
-    assert not _judge(p, crit, far, _intervals(p, far))["passed"]
+    assert not judge_criterion(p, crit, far, predicted_intervals(p, far))["passed"]

@@ -23,13 +23,13 @@ from of2 import controllers, robot, wire
 from of2tools.bench import controllers as bc
 from of2tools.run import gains_file
 from of2tools.run.trial import TrialSpec, nominal_model_mjcf
-from services.controller.laws import _common
+from services.controller.laws import common
 from services.controller.laws.nominal import NominalModel
 from services.controller.of2_law import OF2Law
 from services.controller.trajectories import from_spec
 
 ROOT = Path(__file__).resolve().parents[1]
-BASELINES = ("pd-gravity", "computed-torque", "rise", "nn")
+BASELINES = ("computed-torque", "nn", "pd-gravity", "rise")  # as controllers.names() lists them: sorted
 
 
 def test_the_installed_metadata_registers_exactly_pyproject_s_controllers():
@@ -42,7 +42,7 @@ def test_the_installed_metadata_registers_exactly_pyproject_s_controllers():
 
 def test_registry_lists_of2_pid_and_the_four_baselines_with_honest_flags():
     names = controllers.names()
-    assert names[:6] == ["of2", "pid", *sorted(BASELINES)]
+    assert names[:6] == ["of2", "pid", *BASELINES]
     info = {i.name: i for i in controllers.available()}
     assert not info["of2"].reads_velocity and not info["of2"].needs_model and info["of2"].commands == "torque"
     assert info["pid"].commands == "position" and not info["pid"].reads_velocity
@@ -52,7 +52,7 @@ def test_registry_lists_of2_pid_and_the_four_baselines_with_honest_flags():
 
 
 def test_unknown_controller_names_the_registered_ones():
-    with pytest.raises(controllers.UnknownController, match="registered: of2, pid, pd-gravity"):
+    with pytest.raises(controllers.UnknownController, match="registered: of2, pid, computed-torque, nn, pd-gravity, rise"):
         controllers.load("lqr")
     with pytest.raises(ValueError, match="no controller named 'lqr'"):
         TrialSpec(controller="lqr")
@@ -129,7 +129,7 @@ def test_nominal_inertia_constant_is_the_models_diagonal_at_q0():
     mujoco.mj_forward(m, d)
     full = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, d, full)
-    np.testing.assert_allclose(_common.NOMINAL_INERTIA_Q0, np.diag(full)[:7], rtol=5e-3)
+    np.testing.assert_allclose(common.NOMINAL_INERTIA_Q0, np.diag(full)[:7], rtol=5e-3)
 
 
 def test_nominal_inverse_dynamics_at_rest_is_inertia_times_acceleration_without_gravity():
@@ -281,7 +281,7 @@ def test_paper_run_keeps_the_further_controllers_and_their_cost():
 
 
 def test_baselines_section_puts_each_recorded_value_in_its_cell(tmp_path):
-    from of2tools.paper import report
+    from of2tools.report.experiments import baselines  # as the imports below: the report loads matplotlib
     from of2tools.paper import analyze
     from of2tools.paper import run as paper_run
     from of2tools.paper import setup
@@ -299,7 +299,7 @@ def test_baselines_section_puts_each_recorded_value_in_its_cell(tmp_path):
                                               "torque_controller": {"mean": 1.5, "n": 1},
                                               "torque_total": {"mean": 50.0, "n": 1}}}
     lines: list[str] = []
-    report._baselines(lines.append, run, groups, tmp_path, lambda p: str(p))
+    baselines(lines.append, run, groups, tmp_path, lambda p: str(p))
     text = "\n".join(lines)
     assert "| rise | 10.00 | 11.00 | 12.00 | 13.00 |" in text
     assert "| OF² | — | — | — | — |" in text  # no OF² recordings given: shown as missing, never invented

@@ -195,9 +195,9 @@ def test_the_rest_pose_points_the_gripper_down_beside_the_table(sim):
     sim.reset(np.array(setup.TEACH_REST_POSE))
     pos, quat = sim.body_poses()["right_gripper"]
     assert np.allclose(pos, [0.55, -0.55, 0.10], atol=2e-3)
-    from services.sim.scenario import _rotation
+    from services.sim.scenario import rotation_matrix
 
-    assert _rotation(quat)[:, 2] @ [0.0, 0.0, -1.0] > 0.999
+    assert rotation_matrix(quat)[:, 2] @ [0.0, 0.0, -1.0] > 0.999
 
 
 def test_a_push_is_applied_for_its_duration_and_recorded(sim):

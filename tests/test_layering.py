@@ -54,6 +54,39 @@ def test_no_project_import_hides_in_a_function(package):
     assert offenders == [], f"function-local project imports: {offenders}"
 
 
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def private_imports(source: str, where: str) -> list[str]:
+    """Every import in ``source`` of a private name (``from x import _y``) or of a private
+    module (any ``_part`` of its dotted path, relative or absolute), as ``where:line``."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom):
+            if any(_private(p) for p in (node.module or "").split(".")) or any(_private(a.name) for a in node.names):
+                found.append(f"{where}:{node.lineno}")
+        elif isinstance(node, ast.Import) and any(_private(p) for a in node.names for p in a.name.split(".")):
+            found.append(f"{where}:{node.lineno}")
+    return found
+
+
+def test_no_private_name_or_module_is_imported_across_modules():
+    """A leading underscore means "this module's own": another module (a test included) that
+    needs it is using an unwritten contract. Make the name public or go through one that is."""
+    offenders = [hit for pkg in (*PROJECT, "tests", "scripts") for f in sorted((ROOT / pkg).rglob("*.py"))
+                 for hit in private_imports(f.read_text(), str(f.relative_to(ROOT)))]
+    assert offenders == [], f"imports of private names or modules: {offenders}"
+
+
+def test_the_private_import_check_sees_each_form():
+    sources = ["from services.sim.service import state_message, _hidden", "from ._common import as_vec",
+               "from services.controller.laws import _common", "import services._private.mod"]
+    for src in sources:
+        assert private_imports(src, "x.py") == ["x.py:1"], src
+    assert private_imports("from __future__ import annotations\nfrom of2 import wire", "x.py") == []
+
+
 def test_architecture_diagram_is_generated_from_the_code():
     graph = runpy.run_path(str(ROOT / "scripts" / "architecture_graph.py"))
     doc = (ROOT / "docs" / "architecture.md").read_text()

@@ -29,10 +29,10 @@ from of2.jit import F64, kernel
 from of2.robot import EFFORT_LIMIT, PAPER_Q0, POSITION_LOWER, POSITION_UPPER
 from of2.wire import POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
 from services.controller.of2_law import OF2Law
-from services.controller.trajectories import ElbowSine, Hold, StepTo, _out, _times
+from services.controller.trajectories import ElbowSine, Hold, StepTo, shaped_sample, as_times
 from services.sim.firmware import TUNED_PID_GAINS_SEA, Firmware, FirmwareOptions, GravityModel
 from services.sim.model import build_mjcf
-from services.sim.physics import BaxterSim, SimConfig, _as_index
+from services.sim.physics import BaxterSim, SimConfig, as_index
 
 
 def _random_poses(n: int, seed: int) -> np.ndarray:
@@ -82,13 +82,13 @@ def test_sim_reports_the_nominal_gravity_at_the_measured_angles(actuator):
 
 
 def test_addresses_become_slices_only_when_evenly_spaced():
-    assert _as_index([1, 3, 5, 7]) == slice(1, 8, 2)
-    assert _as_index([0, 1, 2]) == slice(0, 3, 1)
-    arr = _as_index([0, 2, 3])
+    assert as_index([1, 3, 5, 7]) == slice(1, 8, 2)
+    assert as_index([0, 1, 2]) == slice(0, 3, 1)
+    arr = as_index([0, 2, 3])
     assert isinstance(arr, np.ndarray) and arr.tolist() == [0, 2, 3]
     x = np.arange(20.0)
     for adr in ([1, 3, 5, 7, 9, 11, 13], [0, 1, 2, 3, 4, 5, 6], [4, 2, 9]):
-        np.testing.assert_array_equal(x[_as_index(adr)], x[np.array(adr)])
+        np.testing.assert_array_equal(x[as_index(adr)], x[np.array(adr)])
 
 
 def test_sim_state_arrays_are_copies_not_views_of_mujoco():
@@ -144,14 +144,14 @@ def test_state_into_refuses_anything_but_a_writable_5_by_7_float64_array(out):
 
 
 def test_the_step_path_refuses_addresses_it_cannot_view():
-    from services.sim.physics import SimError, _view
+    from services.sim.physics import SimError, view_of
 
     x = np.arange(10.0)
-    v = _view(x, slice(1, 8, 2))
+    v = view_of(x, slice(1, 8, 2))
     x[3] = -1.0
     assert v[1] == -1.0  # a view follows the data
     with pytest.raises(SimError, match="evenly spaced"):
-        _view(x, np.array([0, 1, 3]))
+        view_of(x, np.array([0, 1, 3]))
 
 
 @pytest.mark.parametrize("traj", [ElbowSine(omega=1.0), ElbowSine(omega=2.0), Hold(PAPER_Q0),
@@ -159,8 +159,8 @@ def test_the_step_path_refuses_addresses_it_cannot_view():
 def test_sampling_at_a_float_is_bit_identical_to_the_array_path(traj):
     for t in np.linspace(0.0, 20.0, 4001).tolist():
         fast = traj.sample(t)
-        ts, scalar = _times(np.float64(t))
-        slow = _out(traj._evaluate(ts), scalar)
+        ts, scalar = as_times(np.float64(t))
+        slow = shaped_sample(traj._evaluate(ts), scalar)
         for a, b in zip(fast, slow):
             assert a.shape == (7,)
             np.testing.assert_array_equal(a, b)

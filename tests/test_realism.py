@@ -22,7 +22,7 @@ from services.sim.firmware import (
     GravityModel,
 )
 from services.sim.physics import BaxterSim, SimConfig
-from services.sim.service import _sim_config_params
+from services.sim.service import sim_config_params
 
 DT = 0.001
 E1, S1, W2 = 3, 1, 6
@@ -238,11 +238,11 @@ def test_switches_are_refused_when_misspelled_or_out_of_range():
 ])
 def test_the_sim_refuses_bad_switch_maps_at_its_boundary(config, match):
     with pytest.raises(ValueError, match=match):
-        _sim_config_params({"config": config})
+        sim_config_params({"config": config})
 
 
 def test_the_sim_builds_the_switches_from_maps():
-    cfg = SimConfig(**_sim_config_params({"config": {"firmware": {"pid_velocity": "encoder"},
+    cfg = SimConfig(**sim_config_params({"config": {"firmware": {"pid_velocity": "encoder"},
                                                      "effects": {"s1_spring": True},
                                                      "sea": {"spring_stiffness": [843.0] * 4 + [750.0] * 3}}}))
     assert cfg.firmware.pid_velocity == "encoder" and cfg.effects.s1_spring and cfg.sea.spring_stiffness[6] == 750.0

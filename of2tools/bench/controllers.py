@@ -27,7 +27,7 @@ from typing import Any, Callable
 import numpy as np
 
 from of2 import controllers, metrics, robot, wire
-from services.controller.laws import _common, rise
+from services.controller.laws import common, rise
 from services.controller.trajectories import from_spec
 from services.sim.physics import BaxterSim, SimConfig
 
@@ -189,7 +189,7 @@ def bench_section(duration: float = 2.0, nn_duration: float = 1.0, sizes: tuple[
 def _sweep_params(name: str, value: float) -> dict:
     """The parameters of candidate ``value`` of ``name``'s sweep (the gain shapes of the laws)."""
     if name == "pd-gravity":
-        kp, kd = _common.pd_gains(value)
+        kp, kd = common.pd_gains(value)
         return {"kp": list(kp), "kd": list(kd)}
     if name == "computed-torque":
         return {"omega_n": value}

@@ -41,7 +41,7 @@ from services.recorder.writer import TrialWriter
 from services.sim.interface import InterfaceLink, InterfaceProfile
 from services.sim.physics import BaxterSim, SimConfig
 from services.sim.scenario import Scenario, ScenarioSpec
-from services.sim.service import STATE_ROWS_SHAPE, SimService, _sim_config_params, state_message
+from services.sim.service import STATE_ROWS_SHAPE, SimService, sim_config_params, state_message
 
 from of2 import analysis
 from of2tools.run.trial import (TrialSpec, controller_configure, interface_params, new_trial_id, sim_config, trial_metadata,
@@ -70,7 +70,7 @@ def engine_sim_config(spec: TrialSpec, sim_overrides: dict[str, Any] | None = No
     nested = {k: params.pop(k) for k in ("sea", "firmware", "effects") if isinstance(params.get(k), dict)}
     for k, v in nested.items():  # the sim service's own conversion of its maps (and its refusals)
         try:
-            params[k] = _sim_config_params({"config": {k: v}})[k]
+            params[k] = sim_config_params({"config": {k: v}})[k]
         except ValueError as exc:
             raise ValueError(str(exc).replace(f"config.{k}", f"unknown {k} setting(s) in")) from None
         except TypeError as exc:
@@ -357,7 +357,7 @@ def run_teach_inprocess(spec, *, record: Path | None = None, trial_id: str | Non
     :func:`of2tools.paper.teach.run_teach` records through the services). ``metrics`` is
     empty; ``data.events`` holds the grasp and release events."""
     trial_id = trial_id or new_trial_id(spec.label)
-    cfg = SimConfig(**_sim_config_params({"config": {"actuator": spec.actuator, "payload_kg": 0.0,
+    cfg = SimConfig(**sim_config_params({"config": {"actuator": spec.actuator, "payload_kg": 0.0,
                                                       "seed": int(spec.seed), "pick_object": True}}))
     t0_ns = time.time_ns()
     meta = {"spec": spec.to_dict(), "trial_id": trial_id, "t0_ns": t0_ns, "scenario": spec.scenario}

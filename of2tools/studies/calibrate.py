@@ -242,7 +242,7 @@ def _pick_place_replays(plan: Plan, log: Callable[[str], None]) -> dict[str, lis
     return {c: pick_place_specs(demo, c, plan.pick_place_replays) for c in ("pid", "of2")}
 
 
-def _pick_place_jobs(plan: Plan, values: dict[str, Any], replays: dict[str, list], sample: int) -> list[TrialJob]:
+def pick_place_jobs(plan: Plan, values: dict[str, Any], replays: dict[str, list], sample: int) -> list[TrialJob]:
     jobs = []
     for c, specs in replays.items():
         for rep in specs:
@@ -388,7 +388,7 @@ def calibrate(plan: Plan, out: Path, *, address: str | None = None, workers: int
             meta.append({"sample": i, "fit": fit["number"], "trial_length_s": fit["trial_length_s"], "values": vals})
             jobs.extend(_jobs(plan, vals, ("pid", "of2"), i))
             if i < plan.pick_place_samples:
-                jobs.extend(_pick_place_jobs(plan, vals, replays, i))
+                jobs.extend(pick_place_jobs(plan, vals, replays, i))
         rows = []
         for job, row in runner.run(jobs):
             rows.append((job, row))
@@ -431,8 +431,8 @@ def calibrate(plan: Plan, out: Path, *, address: str | None = None, workers: int
                 cell[c] = {"torque": float(np.mean([_torque(plan, r) for r in rs]))}
             pred["rows"][PICK_PLACE_ROW] = cell
         preds.append(pred)
-    intervals = _intervals(plan, preds)
-    crit = [_judge(plan, c, preds, intervals) for c in plan.criteria]
+    intervals = predicted_intervals(plan, preds)
+    crit = [judge_criterion(plan, c, preds, intervals) for c in plan.criteria]
     cal = Calibration(plan=plan.name, plan_sha256=plan.sha256, fits=fits, best=kept[0], predictions=preds,
                       intervals=intervals, criteria=crit, trials=total, failed=failed[0], failures=failures,
                       wall_s=time.perf_counter() - t0, fit_wall_s=fit_wall, backend=backend, workers=n_workers,
@@ -447,7 +447,7 @@ def _q(vals: list[float], q: tuple[float, float]) -> list[float]:
     return [float(np.quantile(a, q[0])), float(np.median(a)), float(np.quantile(a, q[1]))] if a.size else []
 
 
-def _intervals(plan: Plan, preds: list[dict]) -> dict:
+def predicted_intervals(plan: Plan, preds: list[dict]) -> dict:
     """{row: {metric: {"of2": [lo, median, hi], "pid": …, "diff": …, "ratio": …, "n": …}}}."""
     out = {}
     for (w, m) in TABLE_I_CONDITIONS:
@@ -472,7 +472,7 @@ def _intervals(plan: Plan, preds: list[dict]) -> dict:
     return out
 
 
-def _judge(plan: Plan, c: Criterion, preds: list[dict], iv: dict) -> dict:
+def judge_criterion(plan: Plan, c: Criterion, preds: list[dict], iv: dict) -> dict:
     rows = []
     if c.metric == "pick_place_torque":
         table = [(PICK_PLACE_ROW, "torque", PAPER_PICK_PLACE_TORQUE)]

@@ -94,7 +94,7 @@ def _check_in_limits(name: str, q: np.ndarray) -> None:
         raise ValueError(f"{name} outside the joint limits: {details}")
 
 
-def _times(t: object) -> tuple[np.ndarray, bool]:
+def as_times(t: object) -> tuple[np.ndarray, bool]:
     """(N,) float64 times and whether the input was a scalar."""
     arr = np.asarray(t, dtype=np.float64)
     if arr.ndim > 1:
@@ -104,7 +104,7 @@ def _times(t: object) -> tuple[np.ndarray, bool]:
     return np.atleast_1d(arr), arr.ndim == 0
 
 
-def _out(sample: TrajectorySample, scalar: bool) -> TrajectorySample:
+def shaped_sample(sample: TrajectorySample, scalar: bool) -> TrajectorySample:
     if scalar:
         return TrajectorySample(sample.q[0], sample.qd[0], sample.qdd[0])
     return sample
@@ -118,12 +118,12 @@ class Trajectory:
 
     def sample(self, t: float | np.ndarray) -> TrajectorySample:
         """q_d, q̇_d, q̈_d at time(s) t (s): (7,) arrays for a scalar t, (N, 7) for (N,) times."""
-        if type(t) is float:  # the 1 kHz loop's case: the same evaluation, without _times' array checks
+        if type(t) is float:  # the 1 kHz loop's case: the same evaluation, without as_times' array checks
             if not math.isfinite(t):
                 raise ValueError("t must be finite")
             return self._evaluate_at(t)
-        ts, scalar = _times(t)
-        return _out(self._evaluate(ts), scalar)
+        ts, scalar = as_times(t)
+        return shaped_sample(self._evaluate(ts), scalar)
 
     def q_d(self, t: float | np.ndarray) -> np.ndarray:
         """q_d(t), rad: (7,) or (N, 7)."""

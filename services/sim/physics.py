@@ -171,15 +171,15 @@ def _addresses(m: mujoco.MjModel, prefix: str, kind: str) -> np.ndarray:
     return np.array([getattr(m.joint(f"{prefix}_{j}"), kind)[0] for j in JOINTS])
 
 
-def _view(a: np.ndarray, index: slice | np.ndarray) -> np.ndarray:
+def view_of(a: np.ndarray, index: slice | np.ndarray) -> np.ndarray:
     """``a[index]`` as a view that follows ``a`` (``index`` must be a slice: our MJCF's
-    joints always sit at evenly spaced addresses, :func:`_as_index`)."""
+    joints always sit at evenly spaced addresses, :func:`as_index`)."""
     if not isinstance(index, slice):
         raise SimError(f"joint addresses {index.tolist()} are not evenly spaced; the step path needs views")
     return a[index]
 
 
-def _as_index(adr: np.ndarray) -> slice | np.ndarray:
+def as_index(adr: np.ndarray) -> slice | np.ndarray:
     """A slice for evenly spaced addresses (indexing then gives a view, not a gathered
     copy: ~0.1 µs instead of ~0.5 µs per access on the step path), else the array."""
     adr = np.asarray(adr, dtype=int)
@@ -343,25 +343,25 @@ class BaxterSim:
         m = self.model
         self._sea = cfg.actuator == "sea"
         # Addresses as slices where they are evenly spaced (always, for our MJCF): views, not gathers.
-        self._qadr = _as_index([m.joint(f"right_{j}").qposadr[0] for j in JOINTS])
-        self._vadr = _as_index([m.joint(f"right_{j}").dofadr[0] for j in JOINTS])
+        self._qadr = as_index([m.joint(f"right_{j}").qposadr[0] for j in JOINTS])
+        self._vadr = as_index([m.joint(f"right_{j}").dofadr[0] for j in JOINTS])
         if self._sea:
-            self._mqadr = _as_index([m.joint(f"motor_{j}").qposadr[0] for j in JOINTS])
-            self._mvadr = _as_index([m.joint(f"motor_{j}").dofadr[0] for j in JOINTS])
+            self._mqadr = as_index([m.joint(f"motor_{j}").qposadr[0] for j in JOINTS])
+            self._mvadr = as_index([m.joint(f"motor_{j}").dofadr[0] for j in JOINTS])
             sp = cfg.sea.as_arrays()
             self._k_s = sp["spring_stiffness"]
             self._b_s = sp["spring_damping"]
             self._sea_par = np.array([sp["spring_stiffness"], sp["torque_kp"], sp["torque_kd"], sp["spring_damping"]])
         else:
             self._sea_par = np.zeros((4, N_JOINTS))  # never read: the kernels' SEA rows run for SEA only
-        self._act = _as_index([m.actuator(f"act_{j}").id for j in JOINTS])
+        self._act = as_index([m.actuator(f"act_{j}").id for j in JOINTS])
         # MjData's arrays are numpy views of buffers fixed for the data's life (mj_resetData and
         # mj_step write into them): taken once here, as attributes they cost ~0.15 µs per access
         # and a sliced view ~0.3 µs, a dozen times a step (docs/performance.md, issue 13).
         d = self.data
         self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
-        self._link_q = _view(d.qpos, self._qadr)  # true link angles (strided view)
-        self._link_v = _view(d.qvel, self._vadr)  # link velocities (strided view)
+        self._link_q = view_of(d.qpos, self._qadr)  # true link angles (strided view)
+        self._link_v = view_of(d.qvel, self._vadr)  # link velocities (strided view)
         # The same addresses as integer rows for the kernels (motor rows repeat the link rows
         # for rigid actuators; the kernels that read them run for SEA only).
         rows = [_addresses(m, "right", "qposadr"), _addresses(m, "motor" if self._sea else "right", "qposadr"),

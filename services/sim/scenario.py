@@ -269,9 +269,9 @@ class Scenario:
         """``magnitude`` N, horizontal, along the tangent of s0's rotation at the push point."""
         poses = self.sim.body_poses()
         origin, quat = poses["right_upper_shoulder"]
-        axis = _rotation(quat)[:, 2]
+        axis = rotation_matrix(quat)[:, 2]
         pos, bq = poses[push.body]
-        point = pos + (_rotation(bq) @ np.array(push.point) if push.point is not None else 0.0)
+        point = pos + (rotation_matrix(bq) @ np.array(push.point) if push.point is not None else 0.0)
         tangent = np.cross(axis, point - origin)
         tangent[2] = 0.0
         n = float(np.linalg.norm(tangent))
@@ -307,7 +307,7 @@ class Scenario:
     def _operate(self, t: float) -> None:
         poses = self.sim.body_poses()
         pos, quat = poses[GRIPPER_BODY]
-        out = self._operator.step(t, pos, _rotation(quat))
+        out = self._operator.step(t, pos, rotation_matrix(quat))
         if out.action:
             self._grasp_action(out.action, t, scheduled=False)
         if out.phase == "done" and self._op_force.any():
@@ -365,7 +365,7 @@ class Scenario:
         return out
 
 
-def _rotation(quat_wxyz: np.ndarray) -> np.ndarray:
+def rotation_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
     w, x, y, z = (float(v) for v in quat_wxyz)
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -377,4 +377,4 @@ def _rotation(quat_wxyz: np.ndarray) -> np.ndarray:
 def _local(pose: tuple[np.ndarray, np.ndarray], point_world: np.ndarray) -> np.ndarray:
     """A world point in the frame of a body at ``pose`` (position, quaternion)."""
     pos, quat = pose
-    return _rotation(quat).T @ (np.asarray(point_world) - pos)
+    return rotation_matrix(quat).T @ (np.asarray(point_world) - pos)

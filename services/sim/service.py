@@ -148,7 +148,7 @@ class SimService(Service):
         q0 = np.array(require_vector(params, "q0", default=list(robot.PAPER_Q0)))
         if np.any(q0 < robot.POSITION_LOWER) or np.any(q0 > robot.POSITION_UPPER):
             raise ValueError(f"q0 {q0.tolist()} is outside the joint limits")
-        cfg = SimConfig(**_sim_config_params(params))
+        cfg = SimConfig(**sim_config_params(params))
         if self.sim is None or cfg != self.sim_config:
             self.sim = BaxterSim(cfg)
             self.sim_config = cfg
@@ -560,7 +560,7 @@ def command_array(cmd: dict) -> np.ndarray:
     return np.asarray(cmd["command"], dtype=float)
 
 
-def _sim_config_params(params: dict) -> dict:
+def sim_config_params(params: dict) -> dict:
     """SimConfig keyword arguments from control params (unknown keys refused)."""
     allowed = {"actuator", "payload_kg", "speed_ratio", "gravity_comp", "encoder_resolution",
                "encoder_noise_std", "seed", "pick_object", "velocity_guard", *_NESTED}

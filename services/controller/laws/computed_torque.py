@@ -15,7 +15,7 @@ import numpy as np
 from of2.controllers import ControllerContext, ControllerError, Param
 from of2.wire import TORQUE_MODE
 
-from ._common import EstimatedVelocityLaw
+from .common import EstimatedVelocityLaw
 from .nominal import NominalModel
 
 OMEGA_N = 40.0  # rad/s, frozen by the tuning sweep (docs/controllers.md)

@@ -28,7 +28,7 @@ from of2.controllers import ControllerContext, Param, VelocityEstimator
 from of2.wire import TORQUE_MODE
 
 from . import pd_gravity
-from ._common import NOMINAL_INERTIA_Q0, as_vec, rates
+from .common import NOMINAL_INERTIA_Q0, as_vec, rates
 
 N_IN = 36
 LEARNING_RATE = 30.0  # F = G, frozen by the tuning sweep (docs/controllers.md)

@@ -13,7 +13,7 @@ import numpy as np
 from of2.controllers import ControllerContext, Param
 from of2.wire import TORQUE_MODE
 
-from ._common import EstimatedVelocityLaw, as_vec, pd_gains
+from .common import EstimatedVelocityLaw, as_vec, pd_gains
 
 # Frozen by the tuning sweep of docs/controllers.md (tracking ω = 1 rad/s, no payload, SEA):
 # ω_n that minimised Eq. (33) among those without saturation.

@@ -24,7 +24,7 @@ from of2.controllers import ControllerContext, Param, VelocityEstimator
 from of2.robot import PAPER_K1
 from of2.wire import TORQUE_MODE
 
-from ._common import NOMINAL_INERTIA_Q0, as_vec, rates
+from .common import NOMINAL_INERTIA_Q0, as_vec, rates
 
 OMEGA_N = 10.0  # rad/s, frozen by the tuning sweep (docs/controllers.md)
 VELOCITY_CUTOFF_HZ = 20.0
