@@ -7,7 +7,7 @@ the OF² law's step (services/controller/of2_law.py) are loops over the 7 joints
 plain Python functions on float64 arrays and scalars. :func:`kernel` compiles such a
 function with numba for the one signature it is called with. Compiled, a firmware tick is
 one call of ~1 µs instead of ~20 numpy calls of 0.5–1.5 µs each on 7-element arrays
-(docs/performance.md, issue 13).
+(docs/performance.md).
 
 * **The same arithmetic.** No ``fastmath``: every operation is the IEEE double operation
   of the numpy code it replaced, in the same order, so the sim's results are bit-identical

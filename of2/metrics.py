@@ -173,7 +173,7 @@ def time_to_return(
     return float(ts[k_return]) - origin
 
 
-# --- per-joint diagnostics (issue 11) ---------------------------------------------------
+# --- per-joint diagnostics ---------------------------------------------------------------
 # What decides a trial's Eq. (33)/(34): which joint, how much of it is a limit cycle, how
 # often the torque sits at its limit. Pure numpy, on the same (N, 7) arrays.
 

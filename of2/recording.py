@@ -47,7 +47,7 @@ METADATA_RECOVERY = "of2.recovery"
 ATTACHMENT_MODEL = "model.mjcf"
 MODEL_MEDIA_TYPE = "application/xml"
 
-TRIAL_SCENE = "scene"  # key in METADATA_TRIAL: Scene.to_dict() of the sim's scene (since issue 18)
+TRIAL_SCENE = "scene"  # key in METADATA_TRIAL: Scene.to_dict() of the sim's scene (older recordings lack it)
 CONTACT_FIELDS = ("arm_table", "object_table", "arm_object", "arm_floor")  # N, ContactState force fields
 _RECOVER_HINT = "if the recorder was killed, run `of2 recover IN OUT` on it first"
 

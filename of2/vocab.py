@@ -104,8 +104,8 @@ SPAWN = Choice("spawn", ("auto", "always", "never"), "auto",
 VELOCITY_GUARD = Choice("velocity_guard", ("monitor", "damp"), "monitor",
                         "What the sim does past a joint's velocity limit: monitor (count it) or damp.")
 
-# Issue 11: the robot interface and the firmware's realism switches (services/sim/interface.py,
-# services/sim/firmware.py FirmwareOptions). Defaults are the earlier twin's.
+# The robot interface and the firmware's realism switches (services/sim/interface.py,
+# services/sim/firmware.py FirmwareOptions). The defaults are the nominal twin's.
 INTERFACE = Choice("interface", ("ideal", "baxter-sdk"), "ideal",
                    "Robot interface: ideal (1 kHz, no delay, the paper's loop) or baxter-sdk (the documented SDK "
                    "path: states and commands at --state-rate, ≈4.6 ms latency plus jitter, zero-order hold).")

@@ -134,7 +134,7 @@ def up(
     console.print(f"[green]of2 up[/]: router {listen}, services {', '.join(wire.SERVICES)}; recordings in {out}. "
                   "Ctrl-C stops everything.")
     # Both signals set the stop flag explicitly: a process started with SIGINT ignored (a
-    # background job of a script, `of2 up &`) has no KeyboardInterrupt, and used to run on
+    # background job of a script, `of2 up &`) has no KeyboardInterrupt, and would run on
     # after `kill -INT` with its services.
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -9,7 +9,7 @@ the factory PID (every recorded array: t, q, q̇, effort, commanded effort, grav
 then 3,000 ticks through BaxterSim that cycle position, torque (random, overspeeding) and
 raw position commands with three firmware configurations (encoder-velocity PID without
 limiter feed-forward, damp guard and encoder noise; rigid actuators with 1 kg; the payload in
-the robot's gravity model with the paper's e1 limit). docs/performance.md, issue 13.
+the robot's gravity model with the paper's e1 limit). docs/performance.md.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue 18: the Python API over recordings (``of2.load``), ``of2 export``, ``of2 plot`` and the
+"""The Python API over recordings (``of2.load``), ``of2 export``, ``of2 plot`` and the
 CLI conventions (``--version``, completion, folders for files, 80-column tables, Zenoh errors).
 
 Known answers come from synthetic recordings written with the recorder's own

@@ -1,4 +1,4 @@
-"""Issue 18: ``of2.load(path).metrics()`` gives, for every kind of trial (tracking, pick and
+"""``of2.load(path).metrics()`` gives, for every kind of trial (tracking, pick and
 place, push, teaching), exactly the metrics ``of2 compare`` prints, from the recording alone.
 
 Known answers come from a synthetic pick-and-place recording written with the recorder's own

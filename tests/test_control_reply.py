@@ -45,7 +45,7 @@ def test_a_long_error_is_cut_by_the_sender_and_passes_the_receiver():
     assert reply["error"].startswith("ValueError: why why")
     assert reply["error"].endswith(f" … [cut to {BOUNDS['error']} of {len(reason)} characters]")
     assert codec.decode(wire.CONTROL_REPLY, codec.encode(reply)) == reply
-    # what the sender used to write is what the receiver refuses
+    # the uncut reason is what the receiver refuses
     with pytest.raises(InvalidMessage, match="error"):
         codec.decode(wire.CONTROL_REPLY, codec.encode({**reply, "error": reason}))
 
@@ -102,7 +102,7 @@ def test_a_long_exception_text_reaches_the_requester_cut(pair):
 
 def test_a_long_event_text_is_cut_not_dropped(pair):
     """Bus.event with a text past Event's maxLength: the event arrives, cut with the note
-    (it used to fail its own schema check and be dropped with only a local log line)."""
+    (uncut, it would fail its own schema check and be dropped with only a local log line)."""
     import threading
 
     server, client = pair

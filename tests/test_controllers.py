@@ -185,8 +185,8 @@ def test_the_nn_size_is_its_parameter():
     assert ctrl.W.shape == (38, 7) and ctrl.V.shape == (36, 37)
 
 
-# Eq. (33) over 1 s of the ω = 1 sine (SEA, no payload) with the frozen gains, measured on this
-# code (2026-12-16): of2 4.02, pid 0.66, pd-gravity 0.785, computed-torque 0.0571, rise 2.09, nn 0.321.
+# Eq. (33) over 1 s of the ω = 1 sine (SEA, no payload) with the frozen gains, as measured when
+# the gains were frozen (docs/controllers.md): of2 4.02, pid 0.66, pd-gravity 0.785, computed-torque 0.0571, rise 2.09, nn 0.321.
 # Bounds: 1.5 × the measured value; and a zero-gain law, whose error is the reference drifting
 # away from a sagging arm (8.6 rad here), must not pass.
 MEASURED_1S = {"pd-gravity": 0.785, "computed-torque": 0.0571, "rise": 2.09, "nn": 0.321}

@@ -1,4 +1,4 @@
-"""Per-joint diagnostics (issue 11): spectral peak, saturation, limit-cycle flags, totals."""
+"""Per-joint diagnostics: spectral peak, saturation, limit-cycle flags, totals."""
 
 from __future__ import annotations
 

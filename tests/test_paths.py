@@ -1,4 +1,4 @@
-"""Paths that users take and that nothing else exercised (audit finding 9): realtime
+"""Paths that users take and that nothing else exercised: realtime
 timing with the real controller, the trial CLI's flags reaching the sim (read back from
 the recording and from what the sim did), ``--spawn auto`` (the README's main command),
 the recorder's close when the expected counts never arrive, and ``of2 teach`` succeeding."""

@@ -1,7 +1,6 @@
-"""The fast paths of issue 13 give the answers of the paths they replace.
+"""The fast paths (docs/performance.md) give the answers of the paths they replace.
 
-* The sim's gravity compensation is the firmware's own GravityModel, compiled (since
-  2026-12-16; a second, payload-free MuJoCo model before): it is MuJoCo's bias force of the
+* The sim's gravity compensation is the firmware's own GravityModel, compiled: it is MuJoCo's bias force of the
   rigid arm to ~1e-13 N·m (not bit for bit: a different summation order).
 * Evenly spaced MuJoCo addresses become slices (views) on the step path.
 * A trajectory sampled at a Python float skips the array checks: bit-identical output.

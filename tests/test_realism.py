@@ -1,4 +1,4 @@
-"""Issue 11 realism switches: each one changes what it says it changes (and nothing when off).
+"""The realism switches: each one changes what it says it changes (and nothing when off).
 
 Every test compares the switch on against off on the same inputs, so a switch that does
 nothing fails it. Figures: bounds from the physics stated in each test, with margins.

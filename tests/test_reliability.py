@@ -1,4 +1,4 @@
-"""Reliability (issue 15): a hung controller, a full disk, a busy refusal, velocity_guard.
+"""Reliability: a hung controller, a full disk, a busy refusal, velocity_guard.
 
 Real services as OS processes over Zenoh on loopback, real MuJoCo, recordings read back
 with the mcap library. Every wait is on a condition with a timeout; nothing asserts on

@@ -135,6 +135,6 @@ def test_max_length_is_enforced(msg_type, path, max_len):
     msg[path[0]] = "x" * (max_len + 1)
     with pytest.raises(InvalidMessage, match=path[0]):
         codec.decode(msg_type, codec.encode(msg))
-    msg[path[0]] = "x" * 5000  # the audit's example: a 5,000-character trial_id
+    msg[path[0]] = "x" * 5000  # a 5,000-character trial_id
     with pytest.raises(InvalidMessage):
         codec.validate(msg_type, msg)

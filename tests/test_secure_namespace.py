@@ -1,4 +1,4 @@
-"""``of2 secure init --namespace NS``: the secure profile for any namespace (issue 15, item 4).
+"""``of2 secure init --namespace NS``: the secure profile for any namespace.
 
 The generated files are used for real: a router (a zenoh-python session in router mode
 loaded from the generated file, its listen endpoint moved to a free port), the three

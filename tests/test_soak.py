@@ -1,4 +1,4 @@
-"""Soak and chaos (issue 15, item 6).
+"""Soak and chaos.
 
 Soak: one ``of2 up`` (router + three service processes) serves many consecutive trials
 through its router; every trial must be clean (no gaps, nothing missing, nothing

@@ -224,7 +224,7 @@ def _kill_leftovers(marker: str) -> None:
 
 
 def test_effect_and_interface_parameters_reach_the_spec_and_the_priors():
-    """Issue 11's effects and the SDK interface are sweep parameters: into the TrialSpec (so
+    """The sim's effects and the SDK interface are sweep parameters: into the TrialSpec (so
     the services run them too), their ranges from the sim's priors table."""
     spec, sim = P.apply({"interface": "baxter-sdk", "effects": {"coulomb": (0.1,) * 7}},
                         {"effects.sea_hysteresis[wrist]": 0.3, "effects.sea_hysteresis[s0]": 1.0,

@@ -1,7 +1,7 @@
 """``of2 teach | trial pick-place | trial disturbance | compare | gains check | paper``.
 
 The paper's experiments 3 and 4, the comparison of recordings and the whole
-reproduction (issue #3). Every trial runs through the real services over Zenoh and is
+reproduction. Every trial runs through the real services over Zenoh and is
 recorded; every number printed is computed from the MCAP files.
 """
 

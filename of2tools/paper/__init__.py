@@ -1,4 +1,4 @@
-"""Reproducing the paper's experiments (issue #3): plans, analysis, comparison, report.
+"""Reproducing the paper's experiments: plans, analysis, comparison, report.
 
 * :mod:`of2tools.paper.setup` — the experiments as data: conditions, durations, the teaching
   operator's plan, the push, the paper's own numbers (labelled as such).

@@ -99,7 +99,7 @@ def controller_label(key: tuple) -> str:
 
 def tracking_condition(omega: float, payload_kg: float, actuator: str, duration: float, variant: str = "") -> tuple:
     """The structured condition of a tracking trial (what :func:`describe` groups by);
-    ``variant`` is :func:`variant_label` of a spec with non-default issue-11 settings."""
+    ``variant`` is :func:`variant_label` of a spec with non-default realism settings."""
     key = ("tracking", ("actuator", actuator), ("duration", float(duration)), ("omega", float(omega)),
            ("payload_kg", float(payload_kg)))
     return key + ((("variant", variant),) if variant else ())
@@ -118,7 +118,7 @@ def _trajectory_id(spec: dict) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:8]
 
 
-# Issue-11 settings that make a tracking condition different from the nominal twin: field →
+# Realism settings that make a tracking condition different from the nominal twin: field →
 # (default, label). A recording made before these existed has none of them: the defaults.
 _VARIANT_FIELDS = {
     "wrist_stiffness": (250.0, lambda v: f"wrist springs {float(v):.0f} N·m/rad"),
@@ -135,7 +135,7 @@ _VARIANT_FIELDS = {
 
 
 def variant_label(spec: dict) -> str:
-    """The condition suffix of a spec's non-default issue-11 settings ("" for the nominal twin),
+    """The condition suffix of a spec's non-default realism settings ("" for the nominal twin),
     e.g. ``", interface baxter-sdk"``. ``state_rate_hz`` counts only with a non-ideal interface."""
     parts = []
     for name, (default, label) in _VARIANT_FIELDS.items():

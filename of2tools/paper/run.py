@@ -160,7 +160,7 @@ def run_all(session: Session, plan: setup.Plan, progress: Progress, prefetch: Pr
         else:
             path = trial("sensitivity", spec)
         run.sensitivity[str(path)] = name
-    for name, spec in setup.variant_specs(plan.sensitivity_duration):  # issue 11: one prior moved at a time
+    for name, spec in setup.variant_specs(plan.sensitivity_duration):  # one prior moved at a time
         run.sensitivity[str(trial("sensitivity", spec))] = name
     run.wall_s["sensitivity"] = time.monotonic() - t0
 

@@ -72,7 +72,7 @@ SENSITIVITY_SETTINGS = {
     "series-elastic, PID raw position mode": ("sea", "raw", 1.0, False),
 }
 SENSITIVITY_OF2_FROM = "series-elastic (default), PID r=0.3"
-# Issue 11: Table I with one prior or documented setting moved (TrialSpec overrides) and the
+# Table I with one prior or documented setting moved (TrialSpec overrides) and the
 # controllers it concerns; run at the sensitivity duration beside the default setting above.
 WRIST_SWEEP = (250.0 / 3.0, 250.0, 750.0)  # N·m/rad: the wrist-spring prior's nominal and ×/÷ 3
 SENSITIVITY_VARIANTS: dict[str, tuple[dict, tuple[str, ...]]] = {

@@ -53,7 +53,7 @@ def robot_model_sensitivity(w, groups: dict, plan: setup.Plan) -> None:
 
 
 def variants(w, groups: dict, plan: setup.Plan) -> None:
-    """Table I under each issue-11 variant (one prior or setting moved), beside the nominal, and
+    """Table I under each variant (one prior or realism setting moved), beside the nominal, and
     the three-value wrist-stiffness sweep of OF²."""
     d = plan.sensitivity_duration
     nominal = table_values(groups, "sea", d)

@@ -64,7 +64,7 @@ class TrialSpec:
     label: str = ""
     pick_object: bool = False  # the pick-and-place object on the table (experiment 3)
     scenario: dict | None = None  # sim-side pushes/grasps/teaching (services/sim/scenario.py ScenarioSpec)
-    # Issue 11: robot interface and realism switches; the defaults are the earlier twin's.
+    # Robot interface and realism switches; the defaults are the nominal twin's.
     interface: str = vocab.INTERFACE.default
     state_rate_hz: float = vocab.STATE_RATE.default  # used by interface baxter-sdk only
     interface_latency_s: float | None = None  # baxter-sdk: state → command delay (s); None = the profile's
@@ -208,7 +208,7 @@ def nominal_model_mjcf() -> str:
 
 
 def sim_config(spec: TrialSpec) -> dict:
-    """The sim's reset ``config`` for a spec; the issue-11 switches only where they differ
+    """The sim's reset ``config`` for a spec; the realism switches only where they differ
     from the defaults (the sim records every value in its answer either way)."""
     cfg = {"actuator": spec.actuator, "payload_kg": float(spec.payload_kg), "speed_ratio": float(spec.speed_ratio),
            "encoder_noise_std": float(spec.encoder_noise_std), "seed": int(spec.seed),

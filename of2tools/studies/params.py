@@ -11,7 +11,7 @@ A parameter name is one of:
   ``motor_inertia``, ``torque_kp``, …), ``<joints>`` a comma list of joint names
   (``s0,s1``) or a group (``big`` = s0–e1, ``wrist`` = w0–w2, ``all``). The value
   replaces the nominal of those joints; the others keep theirs;
-* a physical effect of :class:`~services.sim.effects.EffectParams` (issue 11's switches):
+* a physical effect of :class:`~services.sim.effects.EffectParams` (the sim's realism switches):
   ``effects.<field>[<joints>]`` for a per-joint field (``sea_hysteresis``,
   ``sea_hysteresis_stiffness``, ``coulomb``, ``stiction``; joints as for ``sea``) or
   ``effects.<field>`` for a scalar one (``s1_spring_share``, …). These go into the

@@ -108,7 +108,7 @@ def configure(params: dict) -> Configured:
     pid_mode = vocab.PID_MODE.check(params.get("pid_mode", vocab.PID_MODE.default))
     gains = params.get("gains") or {}
     if kind == "pid" and isinstance(gains, dict) and "mode" not in gains:
-        gains = {**gains, "mode": pid_mode}  # the PID's mode as configure has always taken it
+        gains = {**gains, "mode": pid_mode}  # configure's pid_mode is the PID's mode unless its gains name one
     gains = controllers.validate_params(cls, gains)
     model = params.get("model")
     if cls.NEEDS_MODEL:

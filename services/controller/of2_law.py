@@ -42,7 +42,7 @@ equation by equation), then the sign term is added. The step itself (:func:`_adv
 the two 3×6 / 4×6 by 6×7 products and the sign term) is a loop compiled with numba
 (of2/jit.py), ~1 µs instead of ~5 µs of numpy calls on a 2-core machine; its sums run
 in index order, without the fused multiply-adds of the BLAS numpy calls for ``@``, so
-τ differs from that in the last bits (docs/performance.md, issue 13).
+τ differs from that in the last bits (docs/performance.md).
 
 Initial conditions (taken at the first :meth:`OF2Law.step` after construction or
 :meth:`OF2Law.reset`, where e(0) is the first sample of e)::

@@ -18,7 +18,7 @@ actuators:
   no payload, gravity only) at the measured angles, added to the controller's torque
   in every mode unless switched off; the sum is clipped to the effort limit as well.
 
-Realism switches (:class:`FirmwareOptions`, issue 11; the defaults keep the earlier twin):
+Realism switches (:class:`FirmwareOptions`; the defaults are the nominal twin's):
 
 * ``pid_velocity="encoder"``: the PID's derivative uses a first-order low-passed finite
   difference of the (quantised, noisy) encoder positions, as a joint board has, instead
@@ -41,7 +41,7 @@ in :mod:`services.sim.actuator`. Joint order [s0, s1, e0, e1, w0, w1, w2]; rad, 
 
 A tick's arithmetic is one compiled call (:func:`_firmware_tick`, a loop over the joints,
 ~1 µs) instead of some twenty numpy calls on 7-element arrays (~20 µs); the numbers are
-the same IEEE operations in the same order (docs/performance.md, issue 13). Mode logic
+the same IEEE operations in the same order (docs/performance.md). Mode logic
 that is not per-joint arithmetic, validation and the gravity model stay in Python.
 """
 
@@ -89,7 +89,7 @@ def velocity_limits(source: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class FirmwareOptions:
-    """Realism switches of the emulated firmware; the defaults are the earlier twin's.
+    """Realism switches of the emulated firmware; the defaults are the nominal twin's.
 
     Attributes:
         pid_velocity: ``"true"`` (the PID's derivative on the simulator's link velocity) or
@@ -483,7 +483,7 @@ class Firmware:
         dt: control period (s).
         velocity_guard: ``"monitor"`` (count joints over VELOCITY_LIMIT) or ``"damp"``
             (count, and limit the torque-mode torque on them); see :meth:`step`.
-        options: realism switches (:class:`FirmwareOptions`); default the earlier twin's.
+        options: realism switches (:class:`FirmwareOptions`); default all at their defaults.
         payload_kg: payload the robot's gravity model includes when ``options.gravity_payload``.
         spring_model: the robot's model of the S1 spring, q (rad, (7,)) → torque (N·m, (7,)),
             subtracted from the gravity compensation; None = no S1 spring.

@@ -357,7 +357,7 @@ class BaxterSim:
         self._act = as_index([m.actuator(f"act_{j}").id for j in JOINTS])
         # MjData's arrays are numpy views of buffers fixed for the data's life (mj_resetData and
         # mj_step write into them): taken once here, as attributes they cost ~0.15 µs per access
-        # and a sliced view ~0.3 µs, a dozen times a step (docs/performance.md, issue 13).
+        # and a sliced view ~0.3 µs, a dozen times a step (docs/performance.md).
         d = self.data
         self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
         self._link_q = view_of(d.qpos, self._qadr)  # true link angles (strided view)
@@ -376,7 +376,7 @@ class BaxterSim:
         self._floor_geom = m.geom("floor").id
         self._object_body = m.body("pick_object").id if cfg.pick_object else -1
         self._grasp_eq = m.equality("grasp").id if cfg.pick_object else -1
-        # Issue 11 effects: the S1 spring in the arm, its (possibly wrong) model in the firmware.
+        # The S1 spring effect: the spring in the arm, its (possibly wrong) model in the firmware.
         spring = S1Spring(cfg.effects.s1_spring_share, GravityModel().torque) if cfg.effects.s1_spring else None
         spring_model = None
         if spring is not None:

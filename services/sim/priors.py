@@ -8,8 +8,8 @@ and the interface profiles are checked against the nominal values here by the te
 (tests/test_priors.py), and the table is rendered into docs/design.md and into the
 report by :func:`markdown_table`.
 
-Literature search (2026-12-16, the project's search tool over public pages, code and
-docs): Rethink's SDK wiki documents the state/command path timing (100 Hz default,
+Literature search (the project's search tool over public pages, code and docs;
+docs/design.md says when): Rethink's SDK wiki documents the state/command path timing (100 Hz default,
 "reliably" up to 800 Hz; ≈1.6 ms over ROS plus three 1 ms cycles inside the robot),
 the speed ratio, the 0.2 s command timeout and the S1 gravity-assist springs; the URDF
 gives masses, limits and damping. No source found gives Baxter's SEA spring stiffness,

@@ -571,7 +571,7 @@ def sim_config_params(params: dict) -> dict:
     if unknown:
         raise ValueError(f"unknown sim config option(s): {', '.join(sorted(unknown))}; known: {', '.join(sorted(allowed))}")
     out = dict(cfg)
-    for name, cls in _NESTED.items():  # issue 11: maps of FirmwareOptions / EffectParams / SeaParams fields
+    for name, cls in _NESTED.items():  # maps of FirmwareOptions / EffectParams / SeaParams fields
         if name in out:
             sub = out[name]
             known = {f.name for f in dataclasses.fields(cls)}
