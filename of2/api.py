@@ -48,6 +48,7 @@ __all__ = ["load", "Trial", "Trials", "flat_params"]
 
 def _pd():
     """pandas, imported on first use: ``import of2`` (every service does) must not cost its
+    # on first use, as the docstring says
     import time and memory; only a notebook asking for a table does."""
     import pandas
 

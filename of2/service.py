@@ -152,8 +152,6 @@ def _json_like(obj: Any, depth: int = 0) -> bool:
 
 def require_vector(params: dict, name: str, n: int = 7, default: Any = None) -> list[float]:
     """A length-``n`` list of finite floats from control params, or ValueError."""
-    import math
-
     v = params.get(name, default)
     if v is None:
         raise ValueError(f"{name} is required")
@@ -388,6 +386,7 @@ def fine_timer_slack() -> None:
     """Ask Linux to end this thread's sleeps within 1 µs of their target instead of the
     default 50 µs slack (prctl PR_SET_TIMERSLACK); a no-op where that is unavailable."""
     try:
+        # inside the try: where ctypes cannot load, this is the documented no-op
         import ctypes
 
         ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK = 29, 1 ns

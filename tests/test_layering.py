@@ -87,6 +87,45 @@ def test_the_private_import_check_sees_each_form():
     assert private_imports("from __future__ import annotations\nfrom of2 import wire", "x.py") == []
 
 
+def unexplained_local_imports(source: str, where: str) -> list[str]:
+    """Every import inside a function with no reason beside it: a comment on its line, or
+    on a line of the block of imports it belongs to, or on the line just above that block."""
+    lines = source.splitlines()
+    found = []
+    for fn in ast.walk(ast.parse(source)):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        for node in ast.walk(fn):
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                k = node.lineno - 1
+                block = [lines[k]]
+                while k > 0 and lines[k - 1].strip().startswith(("from ", "import ", "#")):
+                    k -= 1
+                    block.append(lines[k])
+                if not any("#" in line for line in block):
+                    found.append(f"{where}:{node.lineno}")
+    return found
+
+
+# The bench's modules are left out while they are being split into one file per role.
+LOCAL_IMPORTS_UNCHECKED = ("of2tools/bench/", "of2tools/commands/bench.py")
+
+
+def test_every_function_local_import_says_why():
+    """A function-local import is deferred for a reason (start-up time, an optional or heavy
+    dependency, a process that must not load something): it says which, in one line."""
+    offenders = [hit for pkg in PROJECT for f in sorted((ROOT / pkg).rglob("*.py"))
+                 if not str(f.relative_to(ROOT)).startswith(LOCAL_IMPORTS_UNCHECKED)
+                 for hit in unexplained_local_imports(f.read_text(), str(f.relative_to(ROOT)))]
+    assert offenders == [], f"function-local imports without a reason: {offenders}"
+
+
+def test_the_local_import_check_sees_a_bare_one():
+    assert unexplained_local_imports("def f():\n    import ray\n", "x.py") == ["x.py:2"]
+    assert unexplained_local_imports("def f():\n    import ray  # heavy\n", "x.py") == []
+    assert unexplained_local_imports("def f():\n    # heavy\n    import ray\n    import zenoh\n", "x.py") == []
+
+
 def test_architecture_diagram_is_generated_from_the_code():
     graph = runpy.run_path(str(ROOT / "scripts" / "architecture_graph.py"))
     doc = (ROOT / "docs" / "architecture.md").read_text()

@@ -60,6 +60,7 @@ def _trial(path: Path, t_start: float | None, t_end: float | None) -> api.Trial:
 def write_table(trial: api.Trial, out: Path, fmt: ExportFormat, telemetry: bool = True) -> dict:
     """Write ``trial.steps()`` to ``out`` as Parquet (the trial's metadata ``of2.trial`` kept in
     the file's key-value metadata) or CSV; returns ``{"path", "rows", "columns"}``."""
+    # here, not at the top: pyarrow loads only where rows are written or read
     import pyarrow as pa
     import pyarrow.parquet as pq
 

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
+import numpy as np
 import typer
 import zenoh
 from rich import box
@@ -126,8 +127,6 @@ def print_json(obj: Any) -> None:
 
 
 def _default(o: Any) -> Any:
-    import numpy as np
-
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer)):

@@ -190,6 +190,7 @@ def pick_place_cmd(
     Reports Eq. (33), Eq. (34) both ways, contact peaks and impulses against the table and the cube, and
     whether the cube ended at the place spot, all computed from the MCAP files.
     """
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.paper.teach import load_demo, pick_place_specs
 
     logging.basicConfig(level=logging.WARNING)
@@ -273,6 +274,7 @@ def gains_check_cmd(
     Y_d by inverse dynamics of the rigid nominal model, minus the gravity compensation the robot adds;
     prints the margin per joint.
     """
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.paper import gains
     from of2tools.paper.teach import load_demo
     checks = []
@@ -329,6 +331,7 @@ def paper_cmd(
     Runs experiments 1–4 (the pick-and-place replays ten times per controller), the sensitivity study and the
     gain check, and writes DIR/report.md (Table I beside the paper's, Figures 2–6) from the recordings alone.
     """
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.paper.run import PaperRun, planned_trials, run_all
     from of2tools.report.build import write_report
 
@@ -339,6 +342,7 @@ def paper_cmd(
     if calibrate and calibration is not None:
         raise typer.BadParameter("--calibrate runs a new calibration; --calibration uses an existing one: pick one")
     if calibrate:
+        # here, not at the top: `of2 --help` and the other commands stay quick
         from of2tools.studies.calibrate import calibrate as run_calibration, small_plan
 
         console.print("[bold]calibrating the twin (small plan)…[/]")
@@ -370,6 +374,7 @@ def paper_cmd(
                     _Bar(planned_trials(plan, extra), f"of2 paper ({plan.name})") as bar:
                 run = run_all(session, plan, bar, prefetch, controllers=extra, gains=extra_gains)
             if extra:
+                # here, not at the top: `of2 --help` and the other commands stay quick
                 from of2tools.bench.controllers import bench_section
 
                 console.print("[bold]measuring every controller's per-step CPU cost…[/]")
@@ -393,8 +398,9 @@ def paper_cmd(
 
 def _more_controllers(more: str | None, gains: Path | None) -> tuple[tuple[str, ...], dict[str, dict]]:
     """The further controllers of ``--controllers`` and their parameters from ``--gains`` (per-controller tables)."""
-    from of2 import controllers
+    from of2 import controllers  # with the imports below: only --controllers needs them
 
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.run import gains_file
 
     if not more:

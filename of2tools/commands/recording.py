@@ -232,6 +232,7 @@ def recover_cmd(
 
     Keeps every message of every complete chunk, with schemas, channels and metadata, and says how many.
     """
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.recordings.recover import recover_file
 
     try:
@@ -272,6 +273,7 @@ def view_cmd(
 
     Without --connect, a router at tcp/127.0.0.1:7447 (`of2 up`) is used if one answers.
     """
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.recordings.live import LiveView
 
     logging.basicConfig(level=logging.WARNING)

@@ -59,6 +59,7 @@ def session_options(robot: RobotKind, ros_master: Optional[str], confirm_torque:
         if ros_master or confirm_torque or dry_run:
             raise typer.BadParameter("--ros-master, --confirm-torque and --dry-run need --robot ros")
         return {}
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.deploy.ros_local import RosServices
 
     def factory(namespace: str, out: Path):
@@ -75,6 +76,7 @@ def ros_sim_command(service: str, ros_master: Optional[str], log_level: str = "i
     if service != "sim":
         raise typer.BadParameter("--ros and --ros-master apply to `of2 serve sim` only (the bridge is `of2 bridge` "
                                  "or `of2 serve baxter_bridge`)")
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.deploy.ros_local import ros_available
 
     reason = ros_available()

@@ -52,6 +52,7 @@ def sweep_cmd(
     Resumable: trials already done in OUT are skipped. A failing trial becomes a row with status "failed" and its error;
     the exit code is 3 when any trial failed.
     """
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.studies.sweep import SweepError, SweepSpec, run_sweep
 
     try:
@@ -82,6 +83,7 @@ def sweep_cmd(
             raise fail(str(exc))
     sens = None
     if analyse and spec.design in ("morris", "saltelli") and summary.ran + summary.skipped:
+        # here, not at the top: `of2 --help` and the other commands stay quick
         from of2tools.studies.global_sensitivity import analyse as run_analysis
 
         sens = run_analysis(spec, folder)
@@ -113,6 +115,7 @@ def calibrate_cmd(
 
     Every pre-declared criterion is reported passed or failed; nothing of OF² is tuned.
     """
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.studies.calibrate import Plan, PlanError, calibrate, plot
 
     try:

@@ -16,6 +16,7 @@ import signal
 import subprocess
 import sys
 import time
+import xmlrpc.client
 from pathlib import Path
 
 from of2 import wire
@@ -50,8 +51,6 @@ def ros_env(master_uri: str, log_dir: Path | None = None) -> dict[str, str]:
 
 
 def _master_answers(uri: str) -> bool:
-    import xmlrpc.client
-
     try:
         code, _, _ = xmlrpc.client.ServerProxy(uri).getPid("/of2")
         return code == 1
@@ -60,8 +59,6 @@ def _master_answers(uri: str) -> bool:
 
 
 def _published(uri: str, topic: str) -> bool:
-    import xmlrpc.client
-
     try:
         code, _, topics = xmlrpc.client.ServerProxy(uri).getPublishedTopics("/of2", "")
         return code == 1 and any(t == topic for t, _ in topics)

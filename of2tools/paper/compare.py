@@ -95,6 +95,7 @@ class Prefetch:
     """
 
     def __init__(self, workers: int = 1):
+        # here, not at the top: only a prefetching report starts worker processes
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 

@@ -71,6 +71,7 @@ class GainCheck:
 
 def desired_torques(traj: Trajectory, duration: float, payload_kg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Y_d − g_nom(q_d) at 1 kHz over [0, duration]: (times (N,), torques (N, 7) N·m)."""
+    # here, not at the top: importing this module (sweep workers, the CLI) does not load MuJoCo
     import mujoco
 
 

@@ -53,6 +53,7 @@ class LiveView:
 
     def __init__(self, bus: Bus, host: str = "127.0.0.1", port: int = 8765, *, rate_hz: float = 50.0,
                  name: str = "of2 live"):
+        # here, not at the top: the Foxglove server's native module loads only for `of2 view`
         import foxglove
 
         self.bus = bus

@@ -183,6 +183,7 @@ class TrialResult:
 
 
 def software_versions() -> dict[str, str]:
+    # here, not at the top: only for their version strings (MuJoCo is heavy to load)
     import mujoco
     import zenoh
 

@@ -230,6 +230,7 @@ def _jobs(plan: Plan, values: dict[str, Any], controllers: tuple[str, ...], samp
 def _pick_place_replays(plan: Plan, log: Callable[[str], None]) -> dict[str, list]:
     """The replay specs per controller: one demonstration recorded in-process (zero-G, the
     simulated operator, as ``of2 paper`` records it through the services), replayed."""
+    # here, not at the top: the pick-and-place rows alone need the teaching engine
     from of2tools.run.inprocess import run_teach_inprocess
     from of2tools.paper.teach import TeachSpec, demo_from_data, pick_place_specs
 
@@ -328,6 +329,7 @@ Log = Callable[[str], None]
 def calibrate(plan: Plan, out: Path, *, address: str | None = None, workers: int | None = None,
               log: Log = lambda s: None, progress: Callable[[int, int], None] | None = None) -> Calibration:
     """Fit, predict, judge; everything into ``out`` (plan.lock.json first)."""
+    # here, not at the top: optuna loads only for a calibration run
     import optuna
 
     out = Path(out)
@@ -374,6 +376,7 @@ def calibrate(plan: Plan, out: Path, *, address: str | None = None, workers: int
         kept = ok[:plan.keep]
         # --- prediction: the kept fits × Sobol points of the unconstrained priors
         if plan.predict_params:
+            # here, not at the top: scipy.stats loads only for a Sobol design
             from scipy.stats import qmc
 
             d = len(plan.predict_params)
@@ -506,10 +509,11 @@ def load(out: Path) -> dict | None:
 
 def plot(cal: dict, path: Path) -> Path:
     """Predicted intervals (error bars) beside the paper's points, per Table I row and metric."""
+    # here, not at the top: matplotlib loads only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen, just above
 
     pick = cal["intervals"].get(PICK_PLACE_ROW)
     fig, axes = plt.subplots(1, 2, figsize=(9.8 if pick else 9, 3.4))

@@ -86,11 +86,13 @@ def analyse(spec: SweepSpec, out: Path) -> Sensitivity:
             res.skipped[name] = f"{int(np.isnan(y).sum())} of {len(y)} design points missing"
             continue
         if spec.design == "morris":
+            # here, not at the top: SALib loads only for its design
             from SALib.analyze import morris
 
             si = morris.analyze(problem, x, y, num_levels=4, seed=spec.seed)
             keys = ("mu_star", "sigma", "mu_star_conf")
         else:
+            # here, not at the top: SALib loads only for its design
             from SALib.analyze import sobol
 
             si = sobol.analyze(problem, y, calc_second_order=False, seed=spec.seed)
@@ -104,10 +106,11 @@ def analyse(spec: SweepSpec, out: Path) -> Sensitivity:
 def plot(res: Sensitivity, path: Path, outputs: list[str] | None = None) -> Path:
     """A bar chart of μ* (Morris) or ST (Sobol) per parameter for each output (a heat map
     when there are many outputs)."""
+    # here, not at the top: matplotlib loads only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen, just above
 
     key = "mu_star" if res.method == "morris" else "ST"
     outs = outputs or sorted(res.indices)

@@ -51,6 +51,7 @@ import socket
 import time
 import tomllib
 from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
@@ -211,6 +212,7 @@ class SweepSpec:
         if self.design == "random":
             u = np.random.default_rng(self.seed).random((self.samples, d))
         elif self.design == "sobol":
+            # here, not at the top: scipy.stats loads only for a Sobol design
             from scipy.stats import qmc
 
             u = qmc.Sobol(d, scramble=True, seed=self.seed).random(self.samples)
@@ -220,9 +222,11 @@ class SweepSpec:
             b = np.array(self.problem()["bounds"])
             return b[:, 0] + u * (b[:, 1] - b[:, 0])
         if self.design == "morris":
+            # here, not at the top: SALib loads only for its design
             from SALib.sample import morris
 
             return morris.sample(self.problem(), self.samples, num_levels=4, seed=self.seed)
+        # here, not at the top: SALib loads only for its design
         from SALib.sample import sobol
 
         return sobol.sample(self.problem(), self.samples, calc_second_order=False, seed=self.seed)
@@ -338,6 +342,7 @@ def _row_static(job: TrialJob, versions: dict) -> dict[str, Any]:
 
 def load_rows(out: Path) -> list[dict[str, Any]]:
     """Every row of a sweep folder, the latest per key (a resumed failure replaces its old row)."""
+    # here, not at the top: pyarrow loads only where rows are written or read
     import pyarrow.parquet as pq
 
     rows_dir = Path(out) / ROWS_DIR
@@ -370,6 +375,7 @@ class RowSink:
     def flush(self) -> None:
         if not self.buf:
             return
+        # here, not at the top: pyarrow loads only where rows are written or read
         import pyarrow as pa
         import pyarrow.parquet as pq
 
@@ -487,8 +493,6 @@ def run_sweep(spec: SweepSpec, out: Path, *, address: str | None = None, workers
 
 
 def _extra_versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
     out = {}
     for dist in ("ray", "pyarrow", "SALib", "optuna", "scipy"):
         try:
@@ -539,6 +543,7 @@ class Runner:
         return self
 
     def _start_ray(self) -> None:
+        # here, not at the top: Ray (seconds to import) loads only for a Ray backend
         import ray
 
         if not ray.is_initialized():
@@ -566,6 +571,7 @@ class Runner:
 
     def __exit__(self, *exc: object) -> None:
         if self._started:
+            # here, not at the top: Ray (seconds to import) loads only for a Ray backend
             import ray
 
             ray.shutdown()
@@ -578,6 +584,7 @@ class Runner:
             for job in jobs:
                 yield job, run_job(job, record_paths.get(job.key))
             return
+        # here, not at the top: Ray (seconds to import) loads only for a Ray backend
         import ray
 
         retry: list[TrialJob] = []
@@ -600,6 +607,7 @@ class Runner:
         if not self._started or self.address:
             return False
         try:
+            # here, not at the top: Ray (seconds to import) loads only for a Ray backend
             import ray
 
             procs = ray._private.worker.global_worker.node.all_processes.get("raylet") or []
@@ -610,6 +618,7 @@ class Runner:
     def _submit(self, jobs: list[TrialJob], record_paths: dict[str, str]):
         """(job, row, Ray itself failed) as each finishes; after an infrastructure failure
         the rest are not waited for on that Ray (they are returned as such at once)."""
+        # here, not at the top: Ray (seconds to import) loads only for a Ray backend
         import ray
 
         pending = {self._remote.remote(job, record_paths.get(job.key)): job for job in jobs}

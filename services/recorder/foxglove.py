@@ -240,6 +240,7 @@ def json_schema(schema_name: str) -> dict:
     if not schema_name.startswith("foxglove."):
         raise FoxgloveUnavailable(f"{schema_name!r} is not a Foxglove schema name")
     try:
+        # inside the try: recording goes on without the Foxglove schemas (below)
         import foxglove.messages as fm
     except ImportError as exc:  # the project depends on it, but keep recording possible without
         raise FoxgloveUnavailable(f"foxglove-sdk is not installed ({exc})") from None

@@ -65,6 +65,7 @@ class ArmKinematics:
     """
 
     def __init__(self, model_mjcf: str):
+        # here, not at the top: a recorder without a 3D view never loads MuJoCo
         import mujoco
 
         self._mj = mujoco
@@ -182,6 +183,7 @@ class ArmKinematics:
 def compile_model(model_mjcf: str):
     """The compiled MjModel, shared per MJCF text and process (compiling takes tens of
     ms; a model is only read here, each ArmKinematics has its own MjData)."""
+    # here, not at the top: a recorder without a 3D view never loads MuJoCo
     import mujoco
 
     try:

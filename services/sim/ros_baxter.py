@@ -202,6 +202,7 @@ class RosBaxter:
 
     def run(self, stop: threading.Event) -> None:
         """Start the node, publish and step until ``stop`` is set (rospy must be importable)."""
+        # here, not at the top: rospy and the Baxter messages exist only on a ROS machine
         import rospy
         from baxter_core_msgs.msg import AssemblyState, JointCommand, SEAJointState
         from sensor_msgs.msg import JointState

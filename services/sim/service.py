@@ -585,8 +585,6 @@ _NESTED = {"firmware": FirmwareOptions, "effects": EffectParams, "sea": SeaParam
 
 
 def _config_dict(cfg: SimConfig) -> dict:
-    import dataclasses
-
     out = {}
     for f in dataclasses.fields(cfg):
         v = getattr(cfg, f.name)
