@@ -1,13 +1,15 @@
-"""The one set of test helpers: the service stack (every test that needs the three
-services as processes gets them from :func:`service_stack`, through the ``stack`` fixture
-of conftest.py), waiting on conditions, watching ``events``, answering the sim from the
-test process, reading recordings back, and running services as client processes behind
-a router. Free ports come from :func:`of2.bus.free_tcp_port`; JointState examples from
-tests/messages.py."""
+"""The one set of test helpers: valid example messages (the one JointState factory),
+synthetic recording streams, the service stack (every test that needs the three services
+as processes gets them from :func:`service_stack`, through the ``stack`` fixture of
+conftest.py), waiting on conditions, watching ``events``, answering the sim from the test
+process, reading recordings back (through :func:`of2.recording.records`, the one reader),
+and running services as client processes behind a router. Free ports come from
+:func:`of2.bus.free_tcp_port`."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -18,16 +20,85 @@ from pathlib import Path
 from contextlib import contextmanager
 from typing import Callable, Iterable, Iterator
 
-from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata
 
-from of2 import codec, robot, wire
+from of2 import codec, recording, robot, wire
 from of2.bus import Bus, BusConfig, free_tcp_port
 from of2tools.deploy.local import LocalServices, service_args, service_command
+from services.sim.model import build_mjcf
 
 ROOT = Path(__file__).resolve().parents[1]
 # Give-up bound for a stack to come up (imports of MuJoCo/Zenoh on a loaded 2-core machine).
 STACK_START_TIMEOUT_S = 120.0
 NAMES = list(robot.JOINT_NAMES)
+ARM_MJCF = build_mjcf("rigid", table=True)  # the arm model an orchestrator sends with the recorder's open
+
+
+# ------------------------------------------------------------------ example messages
+
+def joint_state(seq: int = 0, t: float = 0.0, trial_id: str = "t", *, moving: bool = False) -> dict:
+    """A valid JointState: the arm at the paper's q0 (``moving``: the elbow on the paper's
+    sine at ω = 1 rad/s and s0 on a slow one, velocities growing with ``seq``)."""
+    if not moving:
+        return {"seq": seq, "t": t, "trial_id": trial_id, "names": NAMES, "position": robot.PAPER_Q0.tolist(),
+                "velocity": [0.0] * 7, "effort": [0.5] * 7, "commanded_effort": [0.1] * 7,
+                "gravity_model_effort": [0.4] * 7, "mode": 3, "holding": False}
+    q = list(robot.PAPER_Q0)
+    q[3] = 0.872 + (math.pi / 6) * math.sin(t)
+    q[0] = 0.3 * math.sin(0.5 * t)
+    return {"seq": seq, "t": t, "trial_id": trial_id, "names": NAMES, "position": q,
+            "velocity": [0.01 * seq] * 7, "effort": [1.5] * 7, "commanded_effort": [0.5] * 7,
+            "gravity_model_effort": [2.0] * 7, "mode": wire.TORQUE_MODE, "holding": False}
+
+
+def joint_command(seq: int = 0, t: float = 0.0, mode: int = 3, trial_id: str = "t") -> dict:
+    return {"seq": seq, "t": t, "trial_id": trial_id, "mode": mode, "names": NAMES, "command": [0.0] * 7}
+
+
+EXAMPLES = {
+    "JointState": joint_state(3, 0.003),
+    "JointCommand": joint_command(3, 0.003),
+    "Reference": {"seq": 3, "t": 0.003, "trial_id": "t", "q_d": robot.PAPER_Q0.tolist(), "qd_d": [0.0] * 7},
+    "ControllerTelemetry": {"seq": 3, "t": 0.003, "controller": "of2", "e": [0.0] * 7, "e_f": [0.0] * 7,
+                            "r_f": [0.0] * 7, "p": [0.0] * 7, "tau_d_hat": [0.0] * 7, "sgn": [0.0] * 7,
+                            "tau": [0.0] * 7, "mode": 3, "command": [0.0] * 7},
+    "Event": {"level": "info", "source": "sim", "text": "hello", "t_wall": time.time(), "code": "x", "t": 0.5,
+              "data": {"k": 1}},
+    "ContactState": {"seq": 3, "t": 0.003, "trial_id": "t", "arm_table": 0.0, "object_table": 1.96,
+                     "arm_object": 0.5, "arm_floor": 0.0, "count": 4, "grasping": False,
+                     "gripper_position": [0.6, -0.3, 0.1], "object_position": [0.65, -0.35, -0.175],
+                     "external_force": [0.0, 30.0, 0.0], "external_torque": [0.0, 0.0, 0.0]},
+    "RobotEfforts": {"seq": 3, "t": 0.003, "trial_id": "t", "names": NAMES, "commanded_effort": [0.1] * 7,
+                     "actual_effort": [0.5] * 7, "gravity_model_effort": [0.4] * 7, "gravity_only": [0.4] * 7,
+                     "hysteresis_model_effort": [0.0] * 7, "crosstalk_model_effort": [0.0] * 7},
+    "ControlRequest": {"op": "status", "params": {}},
+    "ControlReply": {"ok": True, "op": "status", "service": "sim", "data": {"running": False}},
+}
+
+
+def synthetic_stream(n: int, dt: float = 0.001, trial_id: str = "synthetic"):
+    """(suffix, message) of n control steps: state, command, reference, telemetry each."""
+    for k in range(n):
+        t = k * dt
+        st = joint_state(k, t, trial_id, moving=True)
+        base = {"seq": k, "t": t, "trial_id": trial_id}
+        tau = [0.1 * math.sin(t + j) for j in range(7)]
+        yield wire.JOINT_STATES, st
+        yield wire.JOINT_COMMAND, {**base, "mode": wire.TORQUE_MODE, "names": NAMES, "command": tau}
+        yield wire.REFERENCE, {**base, "q_d": st["position"], "qd_d": [0.0] * 7}
+        yield wire.TELEMETRY, {**base, "controller": "of2", "e": [1e-3] * 7, "e_f": [1e-4] * 7, "r_f": [0.0] * 7,
+                               "p": [0.0] * 7, "tau_d_hat": [0.0] * 7, "sgn": [0.9] * 7, "tau": tau,
+                               "mode": wire.TORQUE_MODE, "command": tau}
+
+
+def event(text: str, level: str = "info", code: str | None = "test", t: float | None = None) -> dict:
+    """A valid Event from the test."""
+    msg = {"level": level, "source": "test", "text": text, "t_wall": 1.7e9}
+    if code:
+        msg["code"] = code
+    if t is not None:
+        msg["t"] = t
+    return codec.validate("Event", msg)
 
 
 def unique_ns(prefix: str) -> str:
@@ -127,16 +198,32 @@ def wait_sim_done(bus: Bus, timeout: float) -> dict:
     return summ
 
 
+def read_messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    """topic → [(log_time, data)] of every channel (bus and viz/), in file order."""
+    topics: dict[int, str] = {}
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    for rec in recording.records(path):
+        if isinstance(rec, Channel):
+            topics[rec.id] = rec.topic
+        elif isinstance(rec, Message):
+            out.setdefault(topics[rec.channel_id], []).append((rec.log_time, bytes(rec.data)))
+    return out
+
+
+def read_json(path: Path, topic: str) -> list[dict]:
+    """The JSON messages of one topic, in file order."""
+    return [json.loads(d) for _lt, d in read_messages(path).get(topic, [])]
+
+
 def read_recording(path: Path, namespace: str) -> tuple[dict[str, list[dict]], dict[str, dict]]:
-    """(messages per key suffix in log order, metadata records with JSON-decoded values)."""
+    """(messages per bus key suffix in log-time order, metadata records with JSON-decoded values)."""
     prefix = namespace + "/"
     msgs: dict[str, list[dict]] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(log_time_order=True):
-            if channel.topic.startswith(prefix) and not channel.topic.startswith(prefix + "viz/"):
-                msgs.setdefault(channel.topic[len(prefix):], []).append(json.loads(message.data))
-        meta = {m.name: {k: json.loads(v) for k, v in m.metadata.items()} for m in reader.iter_metadata()}
+    for topic, items in read_messages(path).items():
+        if topic.startswith(prefix) and not topic.startswith(prefix + "viz/"):
+            msgs[topic[len(prefix):]] = [json.loads(d) for _lt, d in sorted(items, key=lambda item: item[0])]
+    meta = {r.name: {k: json.loads(v) for k, v in r.metadata.items()}
+            for r in recording.records(path) if isinstance(r, Metadata)}
     return msgs, meta
 
 

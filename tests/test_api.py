@@ -34,8 +34,7 @@ from of2tools.cli import app
 from of2tools.commands.trial import metrics_table
 from of2tools.run.trial import TrialSpec, run_trial
 from services.recorder.writer import TrialWriter
-from tests.kit import service_stack
-from tests.recordings import NAMES, event
+from tests.kit import NAMES, event, service_stack
 
 runner = CliRunner()
 T0 = 1_700_000_000_000_000_000

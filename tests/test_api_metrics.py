@@ -27,7 +27,7 @@ from of2tools.paper.teach import TeachSpec, load_demo, pick_place_specs, run_tea
 from of2tools.run.trial import run_trial
 from services.recorder.writer import TrialWriter
 from services.sim import model
-from tests.recordings import NAMES
+from tests.kit import NAMES
 
 runner = CliRunner()
 T0 = 1_700_000_000_000_000_000

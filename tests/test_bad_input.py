@@ -28,7 +28,7 @@ from of2tools.cli import app
 from of2.errors import InvalidMessage
 from of2tools.run.trial import TrialSpec, find_problems, run_trial
 
-from .messages import EXAMPLES, NAMES, joint_command, joint_state
+from tests.kit import EXAMPLES, NAMES, joint_command, joint_state
 from .kit import FakeController, read_recording, start_sim_trial, unique_ns, wait_for, wait_sim_done
 
 pytestmark = pytest.mark.integration

@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 from of2tools.cli import app
 from services.recorder.writer import TrialWriter
 
-from .messages import joint_state
+from tests.kit import joint_state
 from .kit import unique_ns
 
 runner = CliRunner()

@@ -14,7 +14,7 @@ import pytest
 from of2 import codec, wire
 from of2.errors import InvalidMessage
 
-from .messages import EXAMPLES
+from tests.kit import EXAMPLES
 
 
 def _event(**extra) -> dict:

@@ -21,7 +21,7 @@ from of2.bus import Bus, BusConfig, free_tcp_port
 from services.controller.service import ControllerService
 
 from .kit import unique_ns
-from .messages import joint_state
+from tests.kit import joint_state
 
 N = 150
 

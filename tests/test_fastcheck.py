@@ -22,7 +22,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from of2 import codec, fastcheck
 from of2.errors import InvalidMessage
 
-from .messages import EXAMPLES
+from tests.kit import EXAMPLES
 
 TYPES = codec.FAST_TYPES
 

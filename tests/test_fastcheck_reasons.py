@@ -17,7 +17,7 @@ from hypothesis import given, settings, strategies as st
 
 from of2 import codec, fastcheck
 
-from .messages import EXAMPLES
+from tests.kit import EXAMPLES
 
 I64_MAX = 2**63 - 1
 JOINTS = ["right_s0", "right_s1", "right_e0", "right_e1", "right_w0", "right_w1", "right_w2"]

@@ -26,10 +26,8 @@ from of2.bus import Bus, BusConfig, free_tcp_port
 from services.recorder import foxglove as fx
 from services.recorder.viz import FoxgloveDeriver
 from services.sim.model import build_mjcf
-from tests.recordings import ARM_MJCF as ARM
+from tests.kit import ARM_MJCF as ARM, event, joint_state, read_messages, synthetic_stream, unique_ns
 from services.recorder.writer import TrialWriter
-from tests.recordings import event, joint_state, read_messages, synthetic_stream
-from tests.kit import unique_ns
 
 REPO = Path(__file__).resolve().parents[1]
 TYPES = sorted(set(fx.FOXGLOVE_TYPES.values()))
@@ -138,7 +136,7 @@ def test_builders_give_valid_foxglove_messages():
     assert len(su["entities"][0]["cubes"]) == 1 and len(su["entities"][0]["cylinders"]) == 1
     with pytest.raises(ValueError):
         fx.scene_update(ns, [fx.Primitive("a", "cone", (1, 1, 1), (0, 0, 0), (1, 0, 0, 0), (1, 1, 1, 1))])
-    st = joint_state(3, 0.003)
+    st = joint_state(3, 0.003, "synthetic", moving=True)
     validate("foxglove.JointStates", fx.joint_states(ns, st["names"], st["position"], st["velocity"], st["effort"]))
     validate("foxglove.JointStates", fx.joint_states(ns, st["names"], st["position"]))
     for level, want in (("debug", 1), ("info", 2), ("warning", 3), ("error", 4), ("fatal", 5)):
@@ -218,12 +216,12 @@ def test_deriver_rates_follow_simulated_time():
     d = FoxgloveDeriver({}, model_mjcf=ARM, rate_hz=50.0, static_period_s=1.0)
     counts: dict[str, int] = {}
     for k in range(2000):
-        for s, data in d.derive(wire.JOINT_STATES, joint_state(k, k * 0.001), k):
+        for s, data in d.derive(wire.JOINT_STATES, joint_state(k, k * 0.001, "synthetic", moving=True), k):
             counts[s] = counts.get(s, 0) + 1
             validate(fx.FOXGLOVE_TYPES[s], json.loads(data))
     assert counts == {fx.VIZ_TRANSFORMS: 100, fx.VIZ_JOINT_STATES: 100, fx.VIZ_TRANSFORMS_STATIC: 2, fx.VIZ_SCENE: 2}
     # a new trial (time starts again) starts the 3D timeline again
-    again = dict(d.derive(wire.JOINT_STATES, joint_state(0, 0.0, trial_id="next"), 0))
+    again = dict(d.derive(wire.JOINT_STATES, joint_state(0, 0.0, trial_id="next", moving=True), 0))
     assert fx.VIZ_SCENE in again and fx.VIZ_TRANSFORMS in again
     assert d.derive(wire.JOINT_COMMAND, {"seq": 0}, 0) == []
 
@@ -238,7 +236,7 @@ def test_quiet_says_exactly_when_derive_gives_nothing():
     asked, plain = (FoxgloveDeriver({}, model_mjcf=ARM, rate_hz=50.0) for _ in range(2))
     emitted = quiet_seen = 0
     for k, (t, trial) in enumerate(zip(times, trials)):
-        msg = joint_state(k, t, trial_id=trial)
+        msg = joint_state(k, t, trial_id=trial, moving=True)
         want = plain.derive(wire.JOINT_STATES, msg, k)
         if asked.quiet(msg):
             quiet_seen += 1
@@ -256,12 +254,12 @@ def test_contact_states_place_the_pick_object():
     from services.recorder.viz import CONTACTS, OBJECT_FRAME
 
     d = FoxgloveDeriver({"spec": {"pick_object": True}}, model_mjcf=build_mjcf("rigid", pick_object=True))
-    first = dict(d.derive(wire.JOINT_STATES, joint_state(0, 0.0), 0))
+    first = dict(d.derive(wire.JOINT_STATES, joint_state(0, 0.0, "synthetic", moving=True), 0))
     static = {t["child_frame_id"] for t in json.loads(first[fx.VIZ_TRANSFORMS_STATIC])["transforms"]}
     assert OBJECT_FRAME in static  # at rest on the table until told otherwise
     moved = []
     for k in range(1, 1200):
-        d.derive(wire.JOINT_STATES, joint_state(k, k * 0.001), k)
+        d.derive(wire.JOINT_STATES, joint_state(k, k * 0.001, "synthetic", moving=True), k)
         out = d.derive(CONTACTS, {"seq": k, "t": k * 0.001, "object_position": [0.6, -0.3, -0.1 + k * 1e-4]}, k)
         for s, data in out:
             assert s == fx.VIZ_TRANSFORMS
@@ -270,7 +268,7 @@ def test_contact_states_place_the_pick_object():
             assert (tr["parent_frame_id"], tr["child_frame_id"]) == (fx.WORLD_FRAME, OBJECT_FRAME)
             moved.append(tr["translation"]["z"])
     assert 55 <= len(moved) <= 61 and moved == sorted(moved)  # 50 Hz of sim time
-    later = dict(d.derive(wire.JOINT_STATES, joint_state(2000, 2.0), 2000))
+    later = dict(d.derive(wire.JOINT_STATES, joint_state(2000, 2.0, "synthetic", moving=True), 2000))
     static = {t["child_frame_id"] for t in json.loads(later[fx.VIZ_TRANSFORMS_STATIC])["transforms"]}
     assert OBJECT_FRAME not in static and "table" in static
     # without a pick object in the model, contact states add nothing
@@ -414,7 +412,7 @@ def test_live_view_serves_bus_traffic_over_foxglove_websocket():
                 while time.monotonic() < deadline and (len(got[1]) < 50 or not got[2] or not got[3]):
                     if k < 200:  # keep publishing until the subscriptions are in place
                         for _ in range(20):
-                            pub.put(joint_state(k, k * 0.001))
+                            pub.put(joint_state(k, k * 0.001, "synthetic", moving=True))
                             k += 1
                         pub_bus.event("info", "live view test", code="lv")
                     try:

@@ -17,7 +17,7 @@ from of2 import wire
 from of2.bus import Bus, BusConfig, free_tcp_port
 from of2tools.deploy.local import service_args, service_command
 
-from .messages import joint_state
+from tests.kit import joint_state
 
 pytestmark = pytest.mark.integration
 

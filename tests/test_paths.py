@@ -17,7 +17,7 @@ from of2tools.run.trial import TrialLifecycle, TrialPlan, TrialSpec, run_trial
 
 from .independent import raw_messages
 from .kit import read_recording, unique_ns, wait_for
-from .messages import joint_state
+from tests.kit import joint_state
 
 pytestmark = pytest.mark.integration
 runner = CliRunner()

@@ -19,8 +19,7 @@ from of2.errors import RecordingError
 from of2tools.deploy.local import LocalServices
 from of2tools.recordings import recover as rc
 from services.recorder.writer import TrialWriter
-from tests.recordings import event, read_messages, synthetic_stream
-from tests.kit import unique_ns, wait_for
+from tests.kit import event, read_messages, synthetic_stream, unique_ns, wait_for
 
 T0 = 1_700_000_000_000_000_000
 

@@ -22,8 +22,7 @@ from of2tools.recordings.rerun import rerun_controller
 from of2tools.run.inprocess import run_inprocess
 from of2tools.run.trial import TrialSpec, run_trial
 from services.recorder.writer import TrialWriter
-from tests.recordings import ARM_MJCF, event, read_messages, synthetic_stream
-from tests.kit import unique_ns
+from tests.kit import ARM_MJCF, event, read_messages, synthetic_stream, unique_ns
 
 T0 = 1_700_000_000_000_000_000
 runner = CliRunner()

@@ -14,7 +14,7 @@ from hypothesis import given, settings, strategies as st
 from of2 import codec, wire
 from of2.errors import InvalidMessage
 
-from .messages import EXAMPLES
+from tests.kit import EXAMPLES
 
 
 @pytest.mark.parametrize("msg_type", wire.ALL_MESSAGE_TYPES)
