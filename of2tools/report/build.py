@@ -3,7 +3,7 @@
 :func:`write_report` reads every recording once (:func:`of2tools.paper.compare.compare_files`,
 the same function ``of2 compare`` prints), keeps the recordings the figures and the gain
 table need (:class:`~of2tools.report.values.Kept`), and writes the sections in order: the
-paper's experiments (:mod:`~of2tools.report.experiments`, with the gain condition from the
+paper's experiments (:mod:`~of2tools.report.paper_sections`, with the gain condition from the
 stored trajectories, :func:`of2tools.paper.gains.check_recording`, as ``of2 gains check
 FILES``, and the paper's Figures 2–6 drawn by :mod:`~of2tools.report.figures`), the
 studies (:mod:`~of2tools.report.studies`). The numbers and computed statements come from
@@ -21,7 +21,7 @@ from pathlib import Path
 
 from of2tools.paper import compare
 from of2tools.paper.run import PaperRun
-from of2tools.report.experiments import (baselines, differences, disturbance, durations, figures, gain_table,
+from of2tools.report.paper_sections import (baselines, differences, disturbance, durations, figures, gain_table,
                                          pick_place, priors_section, problems, readings, table_i, which_torque)
 from of2tools.report.studies import calibrated_twin_section, robot_model_sensitivity, sensitivity_section, variants
 from of2tools.report.values import Kept, table_values

@@ -11,14 +11,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from of2tools.paper import analyze, compare, setup
+from of2tools.paper import analyze, compare, experiments
 from of2tools.report.markdown import cell, mrad, ratio_range, single, yes
 from of2tools.report.values import lt, mean, setting_agreement, table_values
 from of2tools.studies import calibrate as cb
 from of2tools.studies import global_sensitivity as sa
 
 
-def robot_model_sensitivity(w, groups: dict, plan: setup.Plan) -> None:
+def robot_model_sensitivity(w, groups: dict, plan: experiments.Plan) -> None:
     w("## Sensitivity to the robot model")
     w("")
     w(f"Table I again ({plan.sensitivity_duration:g} s trials) under each setting. OF² does not use the PID's "
@@ -26,7 +26,7 @@ def robot_model_sensitivity(w, groups: dict, plan: setup.Plan) -> None:
       "trials of the default setting.")
     w("")
     verdicts = []
-    for name, (actuator, mode, ratio, _with_of2) in setup.SENSITIVITY_SETTINGS.items():
+    for name, (actuator, mode, ratio, _with_of2) in experiments.SENSITIVITY_SETTINGS.items():
         tv = table_values(groups, actuator, plan.sensitivity_duration, analyze.pid_key(mode, ratio))
         w(f"### {name}")
         w("")
@@ -52,7 +52,7 @@ def robot_model_sensitivity(w, groups: dict, plan: setup.Plan) -> None:
     decides(w, groups, plan)
 
 
-def variants(w, groups: dict, plan: setup.Plan) -> None:
+def variants(w, groups: dict, plan: experiments.Plan) -> None:
     """Table I under each variant (one prior or realism setting moved), beside the nominal, and
     the three-value wrist-stiffness sweep of OF²."""
     d = plan.sensitivity_duration
@@ -67,7 +67,7 @@ def variants(w, groups: dict, plan: setup.Plan) -> None:
     w("| variant | ω | kg | controller | Σ‖eᵢ‖₂ nominal | Σ‖eᵢ‖₂ variant | Δ | Σ RMS mrad nominal | Σ RMS mrad variant "
       "| what dominates the variant |")
     w("|---|---|---|---|---|---|---|---|---|---|")
-    for name, (over, which) in setup.SENSITIVITY_VARIANTS.items():
+    for name, (over, which) in experiments.SENSITIVITY_VARIANTS.items():
         tv = table_values(groups, "sea", d, variant=analyze.variant_label(over))
         for (om, m), row in tv.items():
             for c, label in (("pid", "PID"), ("of2", "OF²")):
@@ -81,24 +81,24 @@ def variants(w, groups: dict, plan: setup.Plan) -> None:
                   f"{delta} | {mrad(g0, 'error_rms_sum')} | {mrad(g, 'error_rms_sum')} | {flags or '—'} |")
     w("")
     w("Wrist-stiffness sweep (OF², Σ‖eᵢ‖₂ in rad; the wrist springs' stiffness is unpublished, nominal "
-      f"{setup.WRIST_SWEEP[1]:g} N·m/rad):")
+      f"{experiments.WRIST_SWEEP[1]:g} N·m/rad):")
     w("")
-    w("| ω | kg | " + " | ".join(f"{k:.0f} N·m/rad" for k in setup.WRIST_SWEEP) + " | spread (max − min) |")
-    w("|---|---|" + "---|" * (len(setup.WRIST_SWEEP) + 1))
-    for (om, m) in setup.TABLE_I_CONDITIONS:
+    w("| ω | kg | " + " | ".join(f"{k:.0f} N·m/rad" for k in experiments.WRIST_SWEEP) + " | spread (max − min) |")
+    w("|---|---|" + "---|" * (len(experiments.WRIST_SWEEP) + 1))
+    for (om, m) in experiments.TABLE_I_CONDITIONS:
         vals, cells = [], []
-        for k in setup.WRIST_SWEEP:
-            over = {} if k == setup.WRIST_SWEEP[1] else {"wrist_stiffness": k}
+        for k in experiments.WRIST_SWEEP:
+            over = {} if k == experiments.WRIST_SWEEP[1] else {"wrist_stiffness": k}
             g = table_values(groups, "sea", d, variant=analyze.variant_label(over))[(om, m)]["of2_group"]
             cells.append(cell(g, "error_norm"))
             if mean(g, "error_norm") is not None:
                 vals.append(mean(g, "error_norm"))
-        spread = f"{max(vals) - min(vals):.2f}" if len(vals) == len(setup.WRIST_SWEEP) else "—"
+        spread = f"{max(vals) - min(vals):.2f}" if len(vals) == len(experiments.WRIST_SWEEP) else "—"
         w(f"| {om:g} | {m:g} | " + " | ".join(cells) + f" | {spread} |")
     w("")
 
 
-def decides(w, groups: dict, plan: setup.Plan) -> None:
+def decides(w, groups: dict, plan: experiments.Plan) -> None:
     """Which robot properties decide the comparison: ratios of the sensitivity means above."""
     d = plan.sensitivity_duration
     sea = table_values(groups, "sea", d)
@@ -115,8 +115,8 @@ def decides(w, groups: dict, plan: setup.Plan) -> None:
     w(f"* Series elasticity (SEA ÷ rigid, no payload): OF² {ratio_range([(e(sea, k, 'of2'), e(rigid, k, 'of2')) for k in free])}, "
       f"PID {ratio_range([(e(sea, k, 'pid'), e(rigid, k, 'pid')) for k in free])}.")
     w(f"* The PID's speed-ratio limiter (r = 0.3 ÷ r = 1.0, SEA): "
-      f"{ratio_range([(e(sea, k, 'pid'), e(fast, k, 'pid')) for k in setup.TABLE_I_CONDITIONS])}; "
-      f"(r = 0.3 ÷ raw): {ratio_range([(e(sea, k, 'pid'), e(raw, k, 'pid')) for k in setup.TABLE_I_CONDITIONS])}.")
+      f"{ratio_range([(e(sea, k, 'pid'), e(fast, k, 'pid')) for k in experiments.TABLE_I_CONDITIONS])}; "
+      f"(r = 0.3 ÷ raw): {ratio_range([(e(sea, k, 'pid'), e(raw, k, 'pid')) for k in experiments.TABLE_I_CONDITIONS])}.")
     w(f"* The 1 kg payload (with ÷ without, SEA): OF² "
       f"{ratio_range([(e(sea, (om, 1.0), 'of2'), e(sea, (om, 0.0), 'of2')) for om in (1.0, 2.0)])}, PID "
       f"{ratio_range([(e(sea, (om, 1.0), 'pid'), e(sea, (om, 0.0), 'pid')) for om in (1.0, 2.0)])}.")
@@ -173,10 +173,10 @@ def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
           "the paper:", "",
           "| row (ω, m) | OF² error | paper | OF² torque | paper | PID−OF² error | PID/OF² torque |",
           "|---|---|---|---|---|---|---|"]
-    for (w, m) in setup.TABLE_I_CONDITIONS:
+    for (w, m) in experiments.TABLE_I_CONDITIONS:
         row = f"{w:g},{m:g}"
         iv = cal["intervals"][row]
-        p = setup.PAPER_TABLE_I[(w, m)]
+        p = experiments.PAPER_TABLE_I[(w, m)]
 
         def q(x):
             return "—" if not x else f"{single(x[1])} [{single(x[0])}, {single(x[2])}]"
@@ -186,7 +186,7 @@ def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
     pp = cal["intervals"].get(cb.PICK_PLACE_ROW)
     if pp:
         t = pp["torque"]
-        paper = setup.PAPER_PICK_PLACE_TORQUE
+        paper = experiments.PAPER_PICK_PLACE_TORQUE
         L += ["", f"Predicted pick-and-place torques (Eq. 34 averaged over each sample's replays, {t['n']} samples; "
               "the paper averages ten replays):", "",
               "| controller | twin | paper |", "|---|---|---|",

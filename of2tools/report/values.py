@@ -3,7 +3,7 @@
 The Table I values of a robot-model setting (:func:`table_values`), the paper's pattern as
 statements about them (:func:`pattern`), the torque views, what makes up a cell's error,
 ratios, and the recordings the report keeps while they are read (:class:`Kept`). The
-rendering modules (:mod:`~of2tools.report.experiments`, :mod:`~of2tools.report.studies`,
+rendering modules (:mod:`~of2tools.report.paper_sections`, :mod:`~of2tools.report.studies`,
 :mod:`~of2tools.report.figures`) lay these out.
 """
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 from of2.robot import JOINTS
-from of2tools.paper import analyze, compare, setup
+from of2tools.paper import analyze, compare, experiments
 from of2tools.paper.analyze import Recording
 from of2tools.paper.run import PaperRun
 
@@ -31,7 +31,7 @@ def table_values(groups: dict, actuator: str, duration: float, pid: tuple = anal
     variant's :func:`analyze.controller_key` (groups are looked up by structure, not label);
     ``variant`` the :func:`analyze.variant_label` of a moved prior ("" = nominal)."""
     out = {}
-    for (w, m) in setup.TABLE_I_CONDITIONS:
+    for (w, m) in experiments.TABLE_I_CONDITIONS:
         cond = analyze.tracking_condition(w, m, actuator, duration, variant)
         row = {}
         for key, ctl in (("of2", analyze.OF2_KEY), ("pid", pid)):
@@ -72,14 +72,14 @@ def pattern(values: dict, torque: str | None = "torque_controller") -> list[tupl
     if torque is not None:
         view = {"torque_controller": "controller torque", "torque_total": "total torque"}[torque]
         out.append((f"OF² torque < PID torque in all four conditions ({view}; *paper*: its one torque)",
-                    all_of(lt(v(w, m, "of2", torque), v(w, m, "pid", torque)) for (w, m) in setup.TABLE_I_CONDITIONS)))
+                    all_of(lt(v(w, m, "of2", torque), v(w, m, "pid", torque)) for (w, m) in experiments.TABLE_I_CONDITIONS)))
     return out
 
 
 def paper_values() -> dict:
     """The paper's Table I in the shape :func:`pattern` reads (torque under both names)."""
     out = {}
-    for key, row in setup.PAPER_TABLE_I.items():
+    for key, row in experiments.PAPER_TABLE_I.items():
         out[key] = {c: {"error_norm": row["error_norm"][c], "torque_controller": row["torque"][c],
                         "torque_total": row["torque"][c]} for c in ("of2", "pid")}
     return out
@@ -133,7 +133,7 @@ def torque_views(tv: dict) -> tuple[list[dict], dict[str, dict[str, int]]]:
     count = {"of2": {"controller": 0, "total": 0}, "pid": {"controller": 0, "total": 0}}
     for (om, m), row in tv.items():
         for c in ("pid", "of2"):
-            p = setup.PAPER_TABLE_I[(om, m)]["torque"][c]
+            p = experiments.PAPER_TABLE_I[(om, m)]["torque"][c]
             g = row[c + "_group"]
             tc, tt = mean(g, "torque_controller"), mean(g, "torque_total")
             out = {"omega": om, "payload": m, "controller": c, "paper": p, "group": g, "near": None}

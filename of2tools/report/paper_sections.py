@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 
 from of2 import controllers, robot
-from of2tools.paper import analyze, compare, gains, setup
+from of2tools.paper import analyze, compare, experiments, gains
 from of2tools.paper.compare import fmt
 from of2tools.paper.run import PaperRun
 from of2tools.report.figures import (FIGURES, JOINT_LABELS, fig_contacts, fig_disturbance, fig_joints,
@@ -75,16 +75,16 @@ def readings(w, keep: Kept) -> None:
       "gravity compensation only). A simulated person (services/sim/operator.py) pulls the gripper along "
       "waypoints with a force-limited spring-damper (≤ 30 N) and keeps it pointing down (≤ 3 N·m), slows "
       "down for the last 3 cm, grasps when the gripper has arrived and settled, carries the 0.2 kg cube "
-      f"25 cm and releases it. The demonstrated joint path is replayed downsampled to {setup.DEMO_RATE_HZ:g} Hz, "
+      f"25 cm and releases it. The demonstrated joint path is replayed downsampled to {experiments.DEMO_RATE_HZ:g} Hz, "
       "with the sim grasping and releasing at the demonstration's times; a grasp succeeds only if the "
       "gripper is within 4.5 cm of the cube's centre. Each replay has its own encoder-noise seed "
-      f"(σ = {setup.REPLAY_ENCODER_NOISE:g} rad).")
+      f"(σ = {experiments.REPLAY_ENCODER_NOISE:g} rad).")
     w("* Robustness: s0 moves to −π/6 from q0 (quintic step), then a horizontal push along the tangent of "
       "s0's rotation at the forearm's centre of mass.")
     w("")
 
 
-def table_i(w, tv: dict, plan: setup.Plan) -> None:
+def table_i(w, tv: dict, plan: experiments.Plan) -> None:
     w("## Table I — experiments 1 and 2 (series-elastic actuators, PID speed ratio 0.3)")
     w("")
     w(f"Ours: {plan.table_duration:g} s trials. *Paper*: Table I of the paper (20 s, real Baxter).")
@@ -93,7 +93,7 @@ def table_i(w, tv: dict, plan: setup.Plan) -> None:
       "| total PID | total OF² | *paper* τ PID | *paper* τ OF² |")
     w("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for (om, m), row in tv.items():
-        pp = setup.PAPER_TABLE_I[(om, m)]
+        pp = experiments.PAPER_TABLE_I[(om, m)]
         gp, go = row["pid_group"], row["of2_group"]
 
 
@@ -183,8 +183,8 @@ def which_torque(w, tv: dict) -> None:
         w(f"| {om:g} | {m:g} | {name} | {p} | {fmt(g['metrics']['torque_controller'])} | "
           f"{fmt(g['metrics']['torque_total'])} | {r['ratio_controller']:.2f} | {r['ratio_total']:.2f} | {r['near']} |")
     w("")
-    po = [r["torque"]["of2"] for r in setup.PAPER_TABLE_I.values()]
-    pp = [r["torque"]["pid"] for r in setup.PAPER_TABLE_I.values()]
+    po = [r["torque"]["of2"] for r in experiments.PAPER_TABLE_I.values()]
+    pp = [r["torque"]["pid"] for r in experiments.PAPER_TABLE_I.values()]
     w(f"Our data: the paper's OF² torques are nearer our OF² controller torque in "
       f"{count['of2']['controller']} of 4 conditions and nearer the total in {count['of2']['total']}; the "
       f"paper's PID torques are nearer our PID controller torque in {count['pid']['controller']} and nearer "
@@ -194,7 +194,7 @@ def which_torque(w, tv: dict) -> None:
     w("")
 
 
-def differences(w, tv: dict, plan: setup.Plan) -> None:
+def differences(w, tv: dict, plan: experiments.Plan) -> None:
     """Where and why our Table I differs from the paper's: ratios of the numbers above,
     and the robot constants that explain them."""
 
@@ -211,7 +211,7 @@ def differences(w, tv: dict, plan: setup.Plan) -> None:
     if plan.table_duration == 20.0:
         parts = []
         for (om, m), row in tv.items():
-            pp = setup.PAPER_TABLE_I[(om, m)]["error_norm"]
+            pp = experiments.PAPER_TABLE_I[(om, m)]["error_norm"]
             o, p = row["of2"]["error_norm"], row["pid"]["error_norm"]
             if o and p:
                 parts.append(f"ω = {om:g}, {m:g} kg: PID {p / pp['pid']:.2f}, OF² {o / pp['of2']:.2f}")
@@ -220,7 +220,7 @@ def differences(w, tv: dict, plan: setup.Plan) -> None:
     for c, name in (("pid", "PID"), ("of2", "OF²")):
         for om in (1.0, 2.0):
             a, b = tv[(om, 1.0)][c]["error_norm"], tv[(om, 0.0)][c]["error_norm"]
-            pa, pb = setup.PAPER_TABLE_I[(om, 1.0)]["error_norm"][c], setup.PAPER_TABLE_I[(om, 0.0)]["error_norm"][c]
+            pa, pb = experiments.PAPER_TABLE_I[(om, 1.0)]["error_norm"][c], experiments.PAPER_TABLE_I[(om, 0.0)]["error_norm"][c]
             if a and b:
                 ratios.append(f"{name} at ω = {om:g}: ours ×{a / b:.2f}, *paper* ×{pa / pb:.2f}")
     w("* **The payload** (error with 1 kg ÷ error without): " + "; ".join(ratios) + ". The payload's weight is "
@@ -231,7 +231,7 @@ def differences(w, tv: dict, plan: setup.Plan) -> None:
     p = [tv[k]["pid"]["torque_total"] for k in tv]
     if all(o) and all(p):
         worst = max(abs(a - b) / b for a, b in zip(o, p))
-        pr = [r["torque"]["pid"] / r["torque"]["of2"] for r in setup.PAPER_TABLE_I.values()]
+        pr = [r["torque"]["pid"] / r["torque"]["of2"] for r in experiments.PAPER_TABLE_I.values()]
         lo, hi = min(pr), max(pr)
         w(f"* **Total torque.** Our total Eq. (34) torques of the two controllers differ by at most "
           f"{worst * 100:.0f} % in any condition"
@@ -259,8 +259,8 @@ def pick_place(w, run: PaperRun, groups: dict, keep: Kept, rel) -> None:
     w("| controller | replays | Σ‖eᵢ‖₂ rad | Σ\\|avg τᵢ\\| ctrl N·m | Σ\\|avg τᵢ\\| total N·m | *paper* Σ\\|avg τᵢ\\| | "
       "table peak N | table impulse N·s | cube peak N | cube impulse N·s | placed (fraction) |")
     w("|---|---|---|---|---|---|---|---|---|---|---|")
-    paper = {analyze.OF2_KEY: setup.PAPER_PICK_PLACE_TORQUE["of2"],
-             analyze.pid_key(): setup.PAPER_PICK_PLACE_TORQUE["pid"]}
+    paper = {analyze.OF2_KEY: experiments.PAPER_PICK_PLACE_TORQUE["of2"],
+             analyze.pid_key(): experiments.PAPER_PICK_PLACE_TORQUE["pid"]}
     for row in group_rows(groups, "pick_place", lambda g, mm: [
             str(g["n"]), fmt(mm["error_norm"]), fmt(mm["torque_controller"]), fmt(mm["torque_total"]),
             str(paper.get(tuple(g["controller_key"]), "—")), fmt(mm["contact_table_peak"]),
@@ -326,7 +326,7 @@ def baselines(w, run: PaperRun, groups: dict, figdir: Path, rel) -> None:
             w(f"| {c} | (not installed here: {exc}) | |")
     w("")
     conds = [(wv, mv, analyze.tracking_condition(wv, mv, "sea", plan.table_duration))
-             for (wv, mv) in setup.TABLE_I_CONDITIONS]
+             for (wv, mv) in experiments.TABLE_I_CONDITIONS]
     for metric, head in (("error_norm", "Σ‖eᵢ‖₂ rad, Eq. (33)"), ("torque_controller", "Σ\\|avg τᵢ\\| controller N·m, Eq. (34)"),
                          ("torque_total", "Σ\\|avg τᵢ\\| total (with gravity compensation) N·m, Eq. (34)")):
         w(f"Table I, {head}, {plan.table_duration:g} s trials:")
