@@ -28,6 +28,9 @@ def test_effect_and_firmware_defaults_are_the_nominal_priors():
     assert e.coulomb == prior("effects.coulomb").nominal
     assert e.stiction == prior("effects.stiction").nominal
     assert e.stribeck_velocity == prior("effects.stribeck_velocity").nominal
+    assert e.link_damping == prior("effects.link_damping").nominal
+    assert e.no_load_speed_ratio == prior("effects.no_load_speed_ratio").nominal
+    assert not e.torque_speed_limit  # the prior is for when it is switched on
     assert e.s1_spring_share == prior("effects.s1_spring_share").nominal
     assert e.s1_spring_model_error == prior("effects.s1_spring_model_error").nominal
     assert f.velocity_filter_hz == prior("firmware.velocity_filter_hz").nominal

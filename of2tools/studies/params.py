@@ -13,9 +13,11 @@ A parameter name is one of:
   replaces the nominal of those joints; the others keep theirs;
 * a physical effect of :class:`~services.sim.effects.EffectParams` (the sim's realism switches):
   ``effects.<field>[<joints>]`` for a per-joint field (``sea_hysteresis``,
-  ``sea_hysteresis_stiffness``, ``coulomb``, ``stiction``; joints as for ``sea``) or
-  ``effects.<field>`` for a scalar one (``s1_spring_share``, …). These go into the
-  TrialSpec's ``effects`` map, so the services run them too;
+  ``sea_hysteresis_stiffness``, ``coulomb``, ``stiction``, ``link_damping``; joints as for
+  ``sea``) or ``effects.<field>`` for a scalar one (``s1_spring_share``,
+  ``no_load_speed_ratio``, …). These go into the TrialSpec's ``effects`` map, so the
+  services run them too. The switches (``s1_spring``, ``torque_speed_limit``) are not
+  parameters: put ``effects = {torque_speed_limit = true}`` in the base;
 * the robot interface's ``interface.state_rate_hz``, ``interface.latency_s``,
   ``interface.jitter_s`` (TrialSpec ``state_rate_hz``, ``interface_latency_s``,
   ``interface_jitter_s``; they need ``interface = "baxter-sdk"`` in the base).
@@ -55,7 +57,9 @@ SEA_FIELDS = tuple(f.name for f in dataclasses.fields(SeaParams))
 _SEA_RE = re.compile(r"^sea\.(\w+)\[([\w,]+)\]$")
 _EFFECTS_RE = re.compile(r"^effects\.(\w+)(?:\[([\w,]+)\])?$")
 _EFFECT_DEFAULTS = EffectParams()
-EFFECT_FIELDS = tuple(f.name for f in dataclasses.fields(EffectParams) if f.name != "s1_spring")
+# the on/off switches (s1_spring, torque_speed_limit) go in the base's effects map, not in a sweep
+EFFECT_FIELDS = tuple(f.name for f in dataclasses.fields(EffectParams)
+                      if not isinstance(getattr(_EFFECT_DEFAULTS, f.name), bool))
 EFFECT_JOINT_FIELDS = tuple(n for n in EFFECT_FIELDS if isinstance(getattr(_EFFECT_DEFAULTS, n), tuple))
 # interface.<field> → the TrialSpec field that carries it
 INTERFACE_FIELDS = {"interface.state_rate_hz": "state_rate_hz", "interface.latency_s": "interface_latency_s",

@@ -1,6 +1,6 @@
 """Physical effects of the real arm that the plain twin leaves out, each behind a switch.
 
-All are OFF by default (the defaults keep the twin's published numbers); their sizes are
+All are OFF by default (the defaults keep the twin's URDF numbers); their sizes are
 priors (services/sim/priors.py). Pure numpy, vectorised over the 7 joints: one call per
 control tick, no per-joint Python loop.
 
@@ -25,6 +25,17 @@ control tick, no per-joint Python loop.
   gravity compensation (the robot's spring model), so a real Baxter's ``actual_effort`` on
   s1 (the SEA deflection torque) would carry only the rest.
 
+* **Link viscous damping**: each link joint's MuJoCo ``damping`` (N·m·s/rad), by default
+  the URDF's 0.7 on every joint (a uniform placeholder in baxter_description, not a
+  measurement). It is always on; the option only changes its size per joint.
+* **Motor torque–speed limit**: the drive's available joint torque falls linearly with
+  speed, the DC-motor line through the effort limit E at rest and zero at the no-load
+  speed ω₀ = ``no_load_speed_ratio`` × the URDF velocity limit. While torque and motion
+  agree, τ ≤ E·(1 − |q̇|/ω₀) (and ≥ 0: past ω₀ the motor delivers nothing in that
+  direction); a braking torque keeps E. It bounds the torque the joint is asked for (the
+  firmware's output: the SEA torque loop's reference, or the rigid actuator's torque), at
+  the link speed, before the actuator acts on it. Off by default.
+
 Joint order [s0 … w2]; rad, rad/s, N·m.
 """
 
@@ -35,17 +46,19 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from of2.robot import N_JOINTS, PAPER_Q0
+from of2.robot import DAMPING, EFFORT_LIMIT, N_JOINTS, PAPER_Q0, VELOCITY_LIMIT
 
 from .actuator import joint_tuple
 
 S1 = 1  # index of s1 in the joint order
 _ZEROS = (0.0,) * N_JOINTS
+URDF_DAMPING = tuple(float(b) for b in DAMPING)  # baxter.urdf: 0.7 on every joint
+_SWITCHES = ("s1_spring", "torque_speed_limit")
 
 
 @dataclass(frozen=True)
 class EffectParams:
-    """Switches and sizes of the physical effects (all off by default).
+    """Switches and sizes of the physical effects (all off by default; link damping at the URDF's).
 
     Attributes:
         coulomb: link-side Coulomb friction per joint (N·m, ≥ 0).
@@ -57,6 +70,11 @@ class EffectParams:
         s1_spring: put the S1 gravity-assist spring in the arm (and its model in the firmware).
         s1_spring_share: fraction of s1's gravity torque the spring carries (0–1).
         s1_spring_model_error: relative error of the robot's spring model (−0.5 … 0.5).
+        link_damping: viscous damping of each link joint (N·m·s/rad, ≥ 0); the URDF's 0.7
+            by default.
+        torque_speed_limit: limit each joint's torque by the motor's torque–speed line.
+        no_load_speed_ratio: the no-load speed ω₀ as a multiple of the URDF velocity limit
+            (> 0; used when ``torque_speed_limit`` is on).
     """
 
     coulomb: tuple[float, ...] = _ZEROS
@@ -67,13 +85,16 @@ class EffectParams:
     s1_spring: bool = False
     s1_spring_share: float = 0.5
     s1_spring_model_error: float = 0.0
+    link_damping: tuple[float, ...] = URDF_DAMPING
+    torque_speed_limit: bool = False
+    no_load_speed_ratio: float = 1.5
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "s1_spring":
+            if f.name in _SWITCHES:
                 if not isinstance(v, bool):
-                    raise ValueError(f"EffectParams.s1_spring must be true or false, not {v!r}")
+                    raise ValueError(f"EffectParams.{f.name} must be true or false, not {v!r}")
                 continue
             if f.type == "tuple[float, ...]" or isinstance(v, (tuple, list)):
                 arr = joint_tuple("EffectParams", f.name, v)
@@ -91,6 +112,13 @@ class EffectParams:
         if not -0.5 <= self.s1_spring_model_error <= 0.5:
             raise ValueError(f"EffectParams.s1_spring_model_error must be in [-0.5, 0.5], "
                              f"not {self.s1_spring_model_error}")
+        if self.no_load_speed_ratio <= 0.0:
+            raise ValueError(f"EffectParams.no_load_speed_ratio must be > 0, not {self.no_load_speed_ratio}")
+
+    @property
+    def no_load_speed(self) -> np.ndarray | None:
+        """ω₀ of each joint (rad/s, (7,)) when the torque–speed limit is on, else None."""
+        return self.no_load_speed_ratio * VELOCITY_LIMIT if self.torque_speed_limit else None
 
     @property
     def frictionloss(self) -> tuple[float, ...]:
@@ -102,6 +130,20 @@ class EffectParams:
         """True when any effect that needs a per-tick torque is switched on."""
         return (self.s1_spring or any(s > c for s, c in zip(self.stiction, self.coulomb))
                 or any(h > 0.0 for h in self.sea_hysteresis))
+
+
+def torque_speed_envelope(tau: np.ndarray, qd: np.ndarray, no_load_speed: np.ndarray,
+                          peak: np.ndarray = EFFORT_LIMIT) -> np.ndarray:
+    """``tau`` (N·m, (7,)) clipped to the motor's torque–speed line at speeds ``qd`` (rad/s).
+
+    The bounds are peak·(1 − q̇/ω₀) clipped to [0, peak] above and peak·(−1 − q̇/ω₀)
+    clipped to [−peak, 0] below (ω₀ = ``no_load_speed``, peak = the effort limit): the
+    torque that pushes along the motion shrinks to zero at ω₀, a braking one keeps the peak.
+    """
+    s = qd / no_load_speed
+    hi = np.clip(peak * (1.0 - s), 0.0, peak)
+    lo = np.clip(peak * (-1.0 - s), -peak, 0.0)
+    return np.clip(tau, lo, hi)
 
 
 class S1Spring:

@@ -229,7 +229,8 @@ def _short(joint_name: str) -> str:
 
 def build_mjcf(actuator: str = "sea", payload_kg: float = 0.0, table: bool = True, pick_object: bool = False,
                sea: SeaParams | None = None, rigid_armature: bool = True, integrator: str = INTEGRATOR,
-               timestep: float = TIMESTEP, joint_frictionloss: tuple[float, ...] | None = None) -> str:
+               timestep: float = TIMESTEP, joint_frictionloss: tuple[float, ...] | None = None,
+               joint_damping: tuple[float, ...] | None = None) -> str:
     """MJCF text of Baxter's right arm on a fixed torso.
 
     Args:
@@ -247,6 +248,8 @@ def build_mjcf(actuator: str = "sea", payload_kg: float = 0.0, table: bool = Tru
         timestep: physics timestep (s).
         joint_frictionloss: dry friction of each link joint (N·m, (7,), ≥ 0; MuJoCo
             ``frictionloss``); None = none (services/sim/effects.py EffectParams).
+        joint_damping: viscous damping of each link joint (N·m·s/rad, (7,), ≥ 0); None = the
+            URDF's (of2.robot.DAMPING).
 
     Returns:
         The MJCF document as a string. Bodies are named after URDF links; joints
@@ -271,6 +274,9 @@ def build_mjcf(actuator: str = "sea", payload_kg: float = 0.0, table: bool = Tru
     friction = (0.0,) * len(JOINTS) if joint_frictionloss is None else tuple(float(v) for v in joint_frictionloss)
     if len(friction) != len(JOINTS) or not all(math.isfinite(v) and v >= 0.0 for v in friction):
         raise ValueError(f"joint_frictionloss must be {len(JOINTS)} finite values >= 0, not {joint_frictionloss!r}")
+    damping = tuple(float(v) for v in (DAMPING if joint_damping is None else joint_damping))
+    if len(damping) != len(JOINTS) or not all(math.isfinite(v) and v >= 0.0 for v in damping):
+        raise ValueError(f"joint_damping must be {len(JOINTS)} finite values >= 0, not {joint_damping!r}")
 
     children: dict[str, list[Link]] = {}
     for link in ARM_LINKS:
@@ -319,7 +325,7 @@ def build_mjcf(actuator: str = "sea", payload_kg: float = 0.0, table: bool = Tru
             i = joint_index[link.joint]
             armature = sea.motor_inertia[i] if (actuator == "rigid" and rigid_armature) else 0.0
             w(f'{ind}  <joint name="{link.joint}" type="hinge" axis="0 0 1"'
-              f' range="{float(POSITION_LOWER[i])!r} {float(POSITION_UPPER[i])!r}" damping="{float(DAMPING[i])!r}"'
+              f' range="{float(POSITION_LOWER[i])!r} {float(POSITION_UPPER[i])!r}" damping="{damping[i]!r}"'
               f' frictionloss="{friction[i]!r}" armature="{armature!r}"'
               + (f' solreffriction="{FRICTION_SOLREF[0]!r} {FRICTION_SOLREF[1]!r}"' if friction[i] > 0.0 else "")
               + "/>")

@@ -31,7 +31,7 @@ from of2.jit import F64, I64, MAT, VEC, VOID, kernel, types
 from of2.robot import DEFAULT_SPEED_RATIO, ENCODER_RESOLUTION, JOINTS, N_JOINTS, POSITION_LOWER, POSITION_UPPER
 
 from .actuator import SeaParams, sea_motor_torque
-from .effects import EffectParams, JointEffects, S1Spring
+from .effects import EffectParams, JointEffects, S1Spring, torque_speed_envelope
 from .firmware import (VELOCITY_GUARDS, Firmware, FirmwareOptions, GravityModel, PidGains, frozen_record,
                        tuned_pid_gains)
 from .model import ACTUATORS, INTEGRATOR, LINK_NAMES, build_mjcf, payload_inertia
@@ -336,7 +336,8 @@ class BaxterSim:
         cfg = self.config
         self.xml = build_mjcf(cfg.actuator, payload_kg=cfg.payload_kg, table=cfg.table, pick_object=cfg.pick_object,
                               sea=cfg.sea, rigid_armature=cfg.rigid_armature, integrator=cfg.integrator,
-                              timestep=cfg.timestep, joint_frictionloss=cfg.effects.frictionloss)
+                              timestep=cfg.timestep, joint_frictionloss=cfg.effects.frictionloss,
+                              joint_damping=cfg.effects.link_damping)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         self._warnings = self.data.warning.number  # live view of MuJoCo's warning counters
@@ -383,6 +384,7 @@ class BaxterSim:
             scale = 1.0 + cfg.effects.s1_spring_model_error
             spring_model = lambda q: scale * spring.torque(q)  # noqa: E731
         self._effects = JointEffects(cfg.effects, cfg.timestep, self._sea, spring) if cfg.effects.active else None
+        self._no_load_speed = cfg.effects.no_load_speed  # None: no torque–speed limit
         self.firmware = Firmware(cfg.pid, cfg.speed_ratio, cfg.gravity_comp, cfg.timestep,
                                  velocity_guard=cfg.velocity_guard, options=cfg.firmware,
                                  payload_kg=cfg.payload_kg, spring_model=spring_model)
@@ -459,6 +461,8 @@ class BaxterSim:
         # Firmware.step validates mode, shape and finiteness before it changes any state.
         out = self.firmware.step(mode, command, self._meas_q, qd)
         tau = out.joint_torque
+        if self._no_load_speed is not None:
+            tau = torque_speed_envelope(tau, qd, self._no_load_speed)
         if self._sea:
             _drive_sea(tau, self._qpos, self._qvel, qd, self._adr, self._sea_par, self._ctrl)
         else:

@@ -12,7 +12,7 @@ Literature search (the project's search tool over public pages, code and docs;
 docs/design.md says when): Rethink's SDK wiki documents the state/command path timing (100 Hz default,
 "reliably" up to 800 Hz; ≈1.6 ms over ROS plus three 1 ms cycles inside the robot),
 the speed ratio, the 0.2 s command timeout and the S1 gravity-assist springs; the URDF
-gives masses, limits and damping. No source found gives Baxter's SEA spring stiffness,
+gives masses, limits and a uniform 0.7 N·m·s/rad damping placeholder. No source found gives Baxter's SEA spring stiffness,
 motor or gearbox inertia, torque-loop gains, friction, hysteresis, firmware PID gains,
 encoder noise or the velocity filter of the joint boards. Those ranges are wide on
 purpose. A per-joint value is a 7-tuple in the joint order [s0, s1, e0, e1, w0, w1, w2].
@@ -105,11 +105,24 @@ PRIORS: tuple[Prior, ...] = (
           _per_joint(20000.0, 5000.0), "unpublished",
           "initial slope of the Dahl hysteresis branch (how fast the loop's torque builds after a "
           "reversal); a few times the spring rate; chosen."),
-    # --- joint-side friction (services/sim/effects.py) ------------------------------------
-    Prior("effects.coulomb", "N·m", _per_joint(0.0, 0.0), _per_joint(0.0, 0.0), _per_joint(3.0, 1.0),
+    # --- joint-side damping and friction (services/sim/effects.py) ------------------------------------
+    Prior("effects.link_damping", "N·m·s/rad", _per_joint(0.7, 0.7), _per_joint(0.7, 0.7),
+          _per_joint(10.0, 5.0), "unpublished",
+          "link-side viscous damping of each joint (MuJoCo joint damping). baxter.urdf gives 0.7 with "
+          "friction 0.0 on every one of its 17 <dynamics> tags, the head pan and the two fixed hand joints "
+          "included: a uniform placeholder, not a measurement. Nobody publishes a measured Baxter "
+          "damping. Public hints at its order: Rethink's joint_torque_springs.py example caps its "
+          "(controller) damping gains at 10 / 7.5 / 7.5 / 5 / 1.5 / 1.5 / 1.0 (cfg/JointSpringsExample.cfg), "
+          "the rpiRobotics Baxter dynamic model uses 7 / 7 / 5 / 5 / 3 / 3 / 3 and calls them toy numbers. "
+          "Range: the URDF's 0.7 up to 10 (big joints) and 5 (wrists: above both sources' wrist figures). "
+          "The default stays 0.7 (no documented fact says otherwise); the PID rows of Table I cannot "
+          "constrain it, OF²'s prediction hangs on it (the third calibration plan)."),
+    Prior("effects.coulomb", "N·m", _per_joint(0.0, 0.0), _per_joint(0.0, 0.0), _per_joint(5.0, 2.0),
           "unpublished", "link-side dry friction of bearings and cable pass-throughs (MuJoCo frictionloss); "
-          "unpublished; off by default (today's numbers)."),
-    Prior("effects.stiction", "N·m", _per_joint(0.0, 0.0), _per_joint(0.0, 0.0), _per_joint(4.5, 1.5),
+          "unpublished (the URDF's friction 0.0 is the same placeholder as its damping); 0–5 N·m on the "
+          "big joints (≤ 10 % of their 50 N·m effort limits, s1 5 %), 0–2 N·m on the wrists (≈13 % of "
+          "15 N·m); off by default (the URDF's 0)."),
+    Prior("effects.stiction", "N·m", _per_joint(0.0, 0.0), _per_joint(0.0, 0.0), _per_joint(7.5, 3.0),
           "unpublished", "breakaway friction at rest (≥ Coulomb, Stribeck drop to Coulomb over "
           "effects.stribeck_velocity); up to 1.5 × the Coulomb range; off by default."),
     Prior("effects.stribeck_velocity", "rad/s", 0.02, 0.005, 0.1, "unpublished",
@@ -123,6 +136,13 @@ PRIORS: tuple[Prior, ...] = (
     Prior("effects.s1_spring_model_error", "1", 0.0, -0.2, 0.2, "unpublished",
           "relative error of the robot's own spring model (what its gravity compensation subtracts); "
           "0 = exact."),
+    # --- motor torque–speed limit (services/sim/effects.py) ------------------------------
+    Prior("effects.no_load_speed_ratio", "1", 1.5, 1.0, 2.0, "unpublished",
+          "the drive's no-load speed as a multiple of the URDF velocity limit (1.5 rad/s big joints, "
+          "4 rad/s wrists): the available torque falls linearly from the effort limit at rest to zero "
+          "there. A velocity limit is usually set below the motor's no-load speed, so ≥ 1; Baxter's "
+          "motors, gear ratios and torque-loop bandwidth are unpublished, so up to 2 (1.5 is the middle, "
+          "not a measurement). Used only when effects.torque_speed_limit is on (off by default)."),
     # --- firmware (services/sim/firmware.py) -------------------------------------------------
     Prior("firmware.pid_gains", "N·m/rad, N·m/(rad·s), N·m·s/rad", 1.0, 0.1, 30.0, "unpublished",
           "Baxter's firmware PID gains are unpublished; the twin uses baxter_simulator's public gains, "
