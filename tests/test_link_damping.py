@@ -46,7 +46,7 @@ def _free_decay(damping_w2: float, time_constants: float = 2.0) -> tuple[float, 
     dof = sim.model.joint("right_w2").dofadr[0]
     inertia = 1.0 / np.linalg.inv(mass)[dof, dof]
     steps = max(1, int(round(time_constants * inertia / damping_w2 / DT)))
-    step = np.linalg.solve(mass + DT * np.diag(sim.model.dof_damping), mass)
+    step = np.linalg.solve(mass + DT * np.diag(damping), mass)  # the damping asked for
     predicted = np.linalg.matrix_power(step, steps) @ sim.data.qvel
     for _ in range(steps):
         sim.step(TORQUE_MODE, np.zeros(7))
