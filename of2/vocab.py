@@ -13,6 +13,7 @@ Units are in each range's ``unit``; ``help`` is the text users see in ``--help``
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 from enum import Enum
 from functools import cached_property
@@ -90,6 +91,55 @@ class Range:
         return int(value) if self.integer else float(value)
 
 
+
+@dataclass(frozen=True)
+class Flag:
+    """An on/off switch.
+
+    Attributes:
+        name: the field name.
+        default: True or False.
+        help: one line for ``--help``.
+    """
+
+    name: str
+    default: bool
+    help: str
+
+    def check(self, value: Any, owner: str = "") -> bool:
+        """``value`` if it is True or False, else a ValueError naming the field."""
+        if not isinstance(value, bool):
+            where = f"{owner}." if owner else ""
+            raise ValueError(f"{where}{self.name} must be true or false, not {value!r}")
+        return value
+
+
+Term = Choice | Range | Flag
+
+
+def switch(term: Term) -> Any:
+    """A dataclass field declared by its vocabulary term: the term's default, and the term
+    in the field's metadata (``"vocab"``), where :func:`check_fields`, the CLI, TrialSpec
+    and the sweeps find its range, choices, default and help. The one declaration of a sim
+    switch is its option dataclass's field (docs/architecture.md, "Adding a sim switch")."""
+    return dataclasses.field(default=term.default, metadata={"vocab": term})
+
+
+def terms(cls: type) -> dict[str, Term]:
+    """Field name → vocabulary term of every field of dataclass ``cls`` declared by :func:`switch`."""
+    return {f.name: f.metadata["vocab"] for f in dataclasses.fields(cls) if "vocab" in f.metadata}
+
+
+def check_fields(obj: Any, owner: str | None = None, *, normalise: bool = True) -> None:
+    """Check every :func:`switch` field of the frozen dataclass instance ``obj`` against its
+    term (ValueError naming ``owner.field``; ``owner`` defaults to the class name) and, with
+    ``normalise``, store the checked value (a Range's int as a float)."""
+    who = type(obj).__name__ if owner is None else owner
+    for name, term in terms(type(obj)).items():
+        value = term.check(getattr(obj, name), who)
+        if normalise:
+            object.__setattr__(obj, name, value)
+
 # --- choices -------------------------------------------------------------------
 CONTROLLER = Choice("controller", ("of2", "pid"), "of2",  # the paper's two; plug-ins add more (of2.controllers)
                     "of2: the paper's law in torque mode; pid: the factory position controller.")
@@ -116,6 +166,18 @@ VELOCITY_LIMITS = Choice("velocity_limits", ("urdf", "paper"), "urdf",
                          "Joint velocity limits of the speed-ratio limiter and the velocity watch: urdf (e1 1.5 "
                          "rad/s) or paper (e1 2 rad/s).")
 
+# --- switches ------------------------------------------------------------------
+LIMITER_FEEDFORWARD = Flag("limiter_feedforward", True,
+                           "PID position mode: the speed-ratio limiter's setpoint rate feeds the derivative "
+                           "(default), or the derivative acts on the measured velocity only.")
+GRAVITY_PAYLOAD = Flag("gravity_payload", False,
+                       "Put the payload into the robot's own gravity model (Baxter's URDF configuration allows "
+                       "it); default: outside it, as in the paper.")
+S1_SPRING = Flag("s1_spring", False,
+                 "Add Baxter's S1 gravity-assist spring (and the robot's spring model) to the twin.")
+TORQUE_SPEED_LIMIT = Flag("torque_speed_limit", False,
+                          "Limit each joint's torque by the motor's torque-speed line (services/sim/effects.py).")
+
 # --- ranges --------------------------------------------------------------------
 OMEGA = Range("omega", 1e-3, 10.0, 1.0, "rad/s",
               "ω (rad/s) of q_d,e1 = 0.872 + (π/6) sin(ωt); the paper uses 1 and 2.")
@@ -135,13 +197,9 @@ STATE_RATE = Range("state_rate_hz", 1.0, 1000.0, 100.0, "Hz",
                    "default 100, reliable up to ~800). The controller runs at this rate.")
 VELOCITY_FILTER = Range("velocity_filter_hz", 0.1, 1000.0, 50.0, "Hz",
                         "--pid-velocity encoder: cut-off of the first-order low-pass on the encoder difference.")
+S1_SPRING_SHARE = Range("s1_spring_share", 0.0, 1.0, 0.5, "",
+                        "--s1-spring: fraction of s1's gravity torque the spring carries.")
+S1_SPRING_MODEL_ERROR = Range("s1_spring_model_error", -0.5, 0.5, 0.0, "",
+                              "--s1-spring: relative error of the robot's model of the spring.")
 WRIST_STIFFNESS = Range("wrist_stiffness", 10.0, 5000.0, 250.0, "N·m/rad",
                         "SEA spring stiffness of the wrists w0–w2 (a prior, unpublished; nominal 250).")
-
-#: Every TrialSpec field declared here, by name.
-# The controller is not a closed choice: any registered plug-in (of2.controllers) is valid, so
-# TrialSpec and the controller service check it against the registry; CONTROLLER names the paper's two.
-TRIAL_CHOICES = {c.name: c for c in (ACTUATOR, PID_MODE, TIMING, INTERFACE, PID_VELOCITY, VELOCITY_LIMITS,
-                                          VELOCITY_GUARD)}
-TRIAL_RANGES = {r.name: r for r in (OMEGA, PAYLOAD, DURATION, SPEED_RATIO, ENCODER_NOISE, COMMAND_TIMEOUT, SEED,
-                                    STATE_RATE, VELOCITY_FILTER, WRIST_STIFFNESS)}

@@ -218,14 +218,14 @@ def test_tuned_gains_by_actuator():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"pid_velocity": "fast"}, r"pid_velocity must be one of \('true', 'encoder'\), not 'fast'"),
-    ({"velocity_filter_hz": 0.05}, r"velocity_filter_hz must be a number in \[0.1, 1000\] Hz, not 0.05"),
+    ({"pid_velocity": "fast"}, r"FirmwareOptions.pid_velocity must be one of true, encoder, not 'fast'"),
+    ({"velocity_filter_hz": 0.05}, r"FirmwareOptions.velocity_filter_hz = 0.05 must be a number in \[0.1, 1000\] Hz"),
     ({"velocity_filter_hz": 1000.5}, "velocity_filter_hz"),
     ({"velocity_filter_hz": True}, "velocity_filter_hz"),
     ({"velocity_filter_hz": math.nan}, "velocity_filter_hz"),
     ({"velocity_filter_hz": "50"}, "velocity_filter_hz"),
-    ({"limiter_feedforward": 1}, "limiter_feedforward must be true or false, not 1"),
-    ({"gravity_payload": "yes"}, "gravity_payload must be true or false, not 'yes'"),
+    ({"limiter_feedforward": 1}, "FirmwareOptions.limiter_feedforward must be true or false, not 1"),
+    ({"gravity_payload": "yes"}, "FirmwareOptions.gravity_payload must be true or false, not 'yes'"),
     ({"velocity_limits": "ros"}, "velocity_limits must be one of"),
 ])
 def test_firmware_options_refusals(kwargs, match):

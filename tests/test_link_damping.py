@@ -16,9 +16,9 @@ import pytest
 
 from of2.robot import DAMPING, EFFORT_LIMIT, PAPER_Q0, VELOCITY_LIMIT
 from of2.wire import TORQUE_MODE
-from of2tools.engine import engine_sim_config
-from of2tools.params import apply, resolve
-from of2tools.trial import TrialSpec
+from of2tools.run.inprocess import engine_sim_config
+from of2tools.studies.params import apply, resolve
+from of2tools.run.trial import TrialSpec
 from services.sim.effects import EffectParams, torque_speed_envelope
 from services.sim.model import build_mjcf
 from services.sim.physics import BaxterSim, SimConfig

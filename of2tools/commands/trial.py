@@ -73,14 +73,11 @@ def trial_tracking(
     velocity_filter: Annotated[float, range_option(vocab.VELOCITY_FILTER, "--velocity-filter")] = vocab.VELOCITY_FILTER.default,
     velocity_limits: Annotated[VelocityLimits, typer.Option(help=vocab.VELOCITY_LIMITS.help)] = vocab.VELOCITY_LIMITS.default,
     limiter_feedforward: Annotated[bool, typer.Option(
-        "--limiter-feedforward/--no-limiter-feedforward",
-        help="PID position mode: the speed-ratio limiter's setpoint rate feeds the derivative (default), "
-             "or the derivative acts on the measured velocity only.")] = True,
+        "--limiter-feedforward/--no-limiter-feedforward", help=vocab.LIMITER_FEEDFORWARD.help)
+    ] = vocab.LIMITER_FEEDFORWARD.default,
     gravity_payload: Annotated[bool, typer.Option(
-        "--gravity-payload", help="Put the payload into the robot's own gravity model (Baxter's URDF "
-                                  "configuration allows it); default: outside it, as in the paper.")] = False,
-    s1_spring: Annotated[bool, typer.Option(
-        "--s1-spring", help="Add Baxter's S1 gravity-assist spring (and the robot's spring model) to the twin.")] = False,
+        "--gravity-payload", help=vocab.GRAVITY_PAYLOAD.help)] = vocab.GRAVITY_PAYLOAD.default,
+    s1_spring: Annotated[bool, typer.Option("--s1-spring", help=vocab.S1_SPRING.help)] = vocab.S1_SPRING.default,
     wrist_stiffness: Annotated[float, range_option(vocab.WRIST_STIFFNESS, "--wrist-stiffness")] = vocab.WRIST_STIFFNESS.default,
     spawn: Annotated[Spawn, typer.Option(help=vocab.SPAWN.help)] = vocab.SPAWN.default,
     mode: Mode = "peer", connect: Connect = None, config: ZConfig = None, namespace: Namespace = DEFAULT_NS,

@@ -28,6 +28,9 @@ from of2.errors import ControlError, ServiceUnavailable, TrialFailed
 from of2tools.run.health import HealthWatch
 from of2tools.deploy.local import LocalServices
 from of2.recording import Scene
+from services.sim.actuator import SeaParams
+from services.sim.effects import EffectParams
+from services.sim.firmware import FirmwareOptions
 from services.sim.interface import InterfaceProfile
 from services.sim.model import build_mjcf, scene
 
@@ -47,35 +50,36 @@ class TrialSpec:
 
     kind: str = "tracking"
     controller: str = vocab.CONTROLLER.default
-    omega: float = vocab.OMEGA.default
-    payload_kg: float = vocab.PAYLOAD.default
-    duration: float = vocab.DURATION.default
-    actuator: str = vocab.ACTUATOR.default
-    speed_ratio: float = vocab.SPEED_RATIO.default
-    pid_mode: str = vocab.PID_MODE.default
-    timing: str = vocab.TIMING.default
-    seed: int = vocab.SEED.default
-    encoder_noise_std: float = vocab.ENCODER_NOISE.default
-    command_timeout: float = vocab.COMMAND_TIMEOUT.default
-    velocity_guard: str = vocab.VELOCITY_GUARD.default  # the sim firmware's handling of joints past their velocity limit
+    omega: float = vocab.switch(vocab.OMEGA)
+    payload_kg: float = vocab.switch(vocab.PAYLOAD)
+    duration: float = vocab.switch(vocab.DURATION)
+    actuator: str = vocab.switch(vocab.ACTUATOR)
+    speed_ratio: float = vocab.switch(vocab.SPEED_RATIO)
+    pid_mode: str = vocab.switch(vocab.PID_MODE)
+    timing: str = vocab.switch(vocab.TIMING)
+    seed: int = vocab.switch(vocab.SEED)
+    encoder_noise_std: float = vocab.switch(vocab.ENCODER_NOISE)
+    command_timeout: float = vocab.switch(vocab.COMMAND_TIMEOUT)
+    velocity_guard: str = vocab.switch(vocab.VELOCITY_GUARD)  # the sim firmware's handling of joints past their velocity limit
     q0: tuple[float, ...] = tuple(robot.PAPER_Q0.tolist())
     gains: dict | None = None
     trajectory: dict | None = None
     label: str = ""
     pick_object: bool = False  # the pick-and-place object on the table (experiment 3)
     scenario: dict | None = None  # sim-side pushes/grasps/teaching (services/sim/scenario.py ScenarioSpec)
-    # Robot interface and realism switches; the defaults are the nominal twin's.
-    interface: str = vocab.INTERFACE.default
-    state_rate_hz: float = vocab.STATE_RATE.default  # used by interface baxter-sdk only
+    # The robot interface and the sim's switches: each field's term (range or choices,
+    # default, help) is the one its sim option dataclass declares (of2/vocab.py).
+    interface: str = vocab.switch(vocab.INTERFACE)
+    state_rate_hz: float = vocab.switch(vocab.STATE_RATE)  # used by interface baxter-sdk only
     interface_latency_s: float | None = None  # baxter-sdk: state → command delay (s); None = the profile's
     interface_jitter_s: float | None = None  # baxter-sdk: spread of that delay (s); None = the profile's
-    pid_velocity: str = vocab.PID_VELOCITY.default
-    velocity_filter_hz: float = vocab.VELOCITY_FILTER.default
-    velocity_limits: str = vocab.VELOCITY_LIMITS.default
-    limiter_feedforward: bool = True
-    gravity_payload: bool = False  # the payload inside the robot's gravity model
-    s1_spring: bool = False  # the S1 gravity-assist spring (and the robot's model of it)
-    wrist_stiffness: float = vocab.WRIST_STIFFNESS.default
+    pid_velocity: str = vocab.switch(vocab.PID_VELOCITY)
+    velocity_filter_hz: float = vocab.switch(vocab.VELOCITY_FILTER)
+    velocity_limits: str = vocab.switch(vocab.VELOCITY_LIMITS)
+    limiter_feedforward: bool = vocab.switch(vocab.LIMITER_FEEDFORWARD)
+    gravity_payload: bool = vocab.switch(vocab.GRAVITY_PAYLOAD)  # the payload inside the robot's gravity model
+    s1_spring: bool = vocab.switch(vocab.S1_SPRING)  # the S1 gravity-assist spring (and the robot's model of it)
+    wrist_stiffness: float = vocab.switch(vocab.WRIST_STIFFNESS)
     effects: dict | None = None  # further services/sim/effects.py EffectParams (friction, hysteresis, …)
 
     def __post_init__(self) -> None:
@@ -86,10 +90,7 @@ class TrialSpec:
             cls = controllers.load(self.controller)  # open set: the registered plug-ins
         except controllers.ControllerError as exc:
             bad(str(exc))
-        for name, choice in vocab.TRIAL_CHOICES.items():
-            choice.check(getattr(self, name))
-        for name, rng in vocab.TRIAL_RANGES.items():
-            rng.check(getattr(self, name))
+        vocab.check_fields(self, owner="", normalise=False)  # every switch(…) field against its term
         if len(self.q0) != 7:
             bad("q0 must have 7 joint angles")
         q0 = np.asarray(self.q0, dtype=float)
@@ -97,9 +98,6 @@ class TrialSpec:
             bad(f"q0 {self.q0} is outside the joint limits")
         if not isinstance(self.pick_object, bool) or not (self.scenario is None or isinstance(self.scenario, dict)):
             bad("pick_object must be true/false and scenario a map (or None)")
-        for name in ("limiter_feedforward", "gravity_payload", "s1_spring"):
-            if not isinstance(getattr(self, name), bool):
-                bad(f"{name} must be true or false, not {getattr(self, name)!r}")
         if self.effects is not None and not isinstance(self.effects, dict):
             bad(f"effects must be a map of EffectParams fields (services/sim/effects.py), not {self.effects!r}")
         if self.interface != "ideal":
@@ -209,25 +207,22 @@ def nominal_model_mjcf() -> str:
 
 
 def sim_config(spec: TrialSpec) -> dict:
-    """The sim's reset ``config`` for a spec; the realism switches only where they differ
-    from the defaults (the sim records every value in its answer either way)."""
+    """The sim's reset ``config`` for a spec; the firmware's and the effects' switches only
+    where they differ from their defaults (the sim records every value in its answer either way)."""
     cfg = {"actuator": spec.actuator, "payload_kg": float(spec.payload_kg), "speed_ratio": float(spec.speed_ratio),
            "encoder_noise_std": float(spec.encoder_noise_std), "seed": int(spec.seed),
            "velocity_guard": spec.velocity_guard, **({"pick_object": True} if spec.pick_object else {})}
-    firmware = {k: v for k, v in (("pid_velocity", spec.pid_velocity), ("velocity_filter_hz", spec.velocity_filter_hz),
-                                  ("velocity_limits", spec.velocity_limits),
-                                  ("limiter_feedforward", spec.limiter_feedforward),
-                                  ("gravity_payload", spec.gravity_payload))
-                if v != FIRMWARE_DEFAULTS[k]}
+    firmware = {name: getattr(spec, name) for name, term in vocab.terms(FirmwareOptions).items()
+                if getattr(spec, name) != term.default}
     if firmware:
         cfg["firmware"] = firmware
     effects = dict(spec.effects or {})
-    if spec.s1_spring:
-        effects["s1_spring"] = True
+    effects.update({name: getattr(spec, name) for name, term in vocab.terms(EffectParams).items()
+                    if name in TRIAL_EFFECT_SWITCHES and getattr(spec, name) != term.default})
     if effects:
         cfg["effects"] = effects
     if spec.wrist_stiffness != vocab.WRIST_STIFFNESS.default:
-        cfg["sea"] = {"spring_stiffness": list(WRIST_BASE_STIFFNESS) + [float(spec.wrist_stiffness)] * 3}
+        cfg["sea"] = {"spring_stiffness": list(SeaParams().spring_stiffness[:4]) + [float(spec.wrist_stiffness)] * 3}
     return cfg
 
 
@@ -248,10 +243,8 @@ def control_dt(spec: TrialSpec) -> float:
     return 0.001 if spec.interface == "ideal" else 1.0 / float(spec.state_rate_hz)
 
 
-FIRMWARE_DEFAULTS = {"pid_velocity": vocab.PID_VELOCITY.default, "velocity_filter_hz": vocab.VELOCITY_FILTER.default,
-                     "velocity_limits": vocab.VELOCITY_LIMITS.default, "limiter_feedforward": True,
-                     "gravity_payload": False}
-WRIST_BASE_STIFFNESS = (843.0, 843.0, 843.0, 843.0)  # s0–e1 springs, unchanged by wrist_stiffness (priors)
+# The EffectParams switches a TrialSpec carries as fields of its own (the others go in its effects map).
+TRIAL_EFFECT_SWITCHES = ("s1_spring",)
 
 
 # The controller is declared hung (a fault of the trial) after this long without answering

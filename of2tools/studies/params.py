@@ -26,9 +26,8 @@ A parameter name is one of:
 :func:`of2tools.run.inprocess.run_inprocess`.
 
 The priors (every unpublished model parameter: nominal, plausible range, reason) belong to
-the sim (``services/sim/priors.py``, the model-realism work). :func:`prior_range` looks a
-name up there when that table is present, so a sweep or a plan may say ``prior = true``
-instead of typing a range; without the table, ranges are given in the file.
+the sim (``services/sim/priors.py``). :func:`prior_range` looks a name up there, so a sweep
+or a plan may say ``prior = true`` instead of typing a range.
 """
 
 from __future__ import annotations
@@ -40,15 +39,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from of2.robot import JOINTS, N_JOINTS
+from services.sim import priors as sim_priors
 from services.sim.actuator import SeaParams
 from services.sim.effects import EffectParams
 
 from of2tools.run.trial import TrialSpec
-
-try:  # the model-realism issue's table; optional until it lands
-    from services.sim import priors as _sim_priors
-except ImportError:  # pragma: no cover - depends on the branch
-    _sim_priors = None
 
 GROUPS = {"big": tuple(range(4)), "wrist": (4, 5, 6), "all": tuple(range(N_JOINTS))}
 SPEC_FIELDS = tuple(f.name for f in dataclasses.fields(TrialSpec))
@@ -172,12 +167,10 @@ def _plain(v: Any) -> Any:
 
 
 def prior_range(name: str) -> tuple[float, float, float] | None:
-    """(nominal, low, high) of ``name`` in the sim's priors table, or None when there is no
-    table or no entry. A ``sea.<field>[<joints>]`` name uses the entry ``sea.<field>``:
-    the nominal, low and high of the first selected joint (the groups share their values)."""
-    table = getattr(_sim_priors, "PRIORS", None)
-    if table is None:
-        return None
+    """(nominal, low, high) of ``name`` in the sim's priors table, or None when it has no
+    entry. A ``sea.<field>[<joints>]`` name uses the entry ``sea.<field>``: the nominal,
+    low and high of the first selected joint (the groups share their values)."""
+    table = sim_priors.PRIORS
     tgt = resolve(name)
     key = (f"sea.{tgt.field}" if tgt.kind == "sea" else
            _EFFECT_PRIOR.get(tgt.field, f"effects.{tgt.field}") if tgt.kind == "effects" else name.split("[")[0])

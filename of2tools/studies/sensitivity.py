@@ -16,16 +16,22 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable
 
-from of2 import metrics, robot
+from of2 import metrics, robot, vocab
 
 from of2tools.run.inprocess import EngineResult, run_inprocess
 from of2tools.run.trial import TrialSpec
 
+# The wrist springs' nominal (of2/vocab.py WRIST_STIFFNESS) and the factor they are moved by.
+WRIST_NOMINAL = vocab.WRIST_STIFFNESS.default
+WRIST_FACTOR = 3.0
+
 # Factors of the one-at-a-time study: name → (what changes, TrialSpec overrides). Each is a
 # prior (services/sim/priors.py) or a documented setting moved to the other end of its range.
 FACTORS: dict[str, tuple[str, dict[str, Any]]] = {
-    "wrist_stiffness_low": ("wrist springs 83 N·m/rad (nominal/3)", {"wrist_stiffness": 250.0 / 3}),
-    "wrist_stiffness_high": ("wrist springs 750 N·m/rad (nominal×3)", {"wrist_stiffness": 750.0}),
+    "wrist_stiffness_low": (f"wrist springs {WRIST_NOMINAL / WRIST_FACTOR:.0f} N·m/rad (nominal/{WRIST_FACTOR:g})",
+                            {"wrist_stiffness": WRIST_NOMINAL / WRIST_FACTOR}),
+    "wrist_stiffness_high": (f"wrist springs {WRIST_NOMINAL * WRIST_FACTOR:.0f} N·m/rad (nominal×{WRIST_FACTOR:g})",
+                             {"wrist_stiffness": WRIST_NOMINAL * WRIST_FACTOR}),
     "pid_velocity_encoder": ("PID derivative on filtered encoder differences (50 Hz)", {"pid_velocity": "encoder"}),
     "limiter_no_feedforward": ("limiter rate not fed to the PID's derivative", {"limiter_feedforward": False}),
     "velocity_limits_paper": ("e1 velocity limit 2 rad/s (paper) instead of 1.5 (URDF)", {"velocity_limits": "paper"}),

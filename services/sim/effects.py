@@ -46,6 +46,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from of2 import vocab
 from of2.robot import DAMPING, EFFORT_LIMIT, N_JOINTS, PAPER_Q0, VELOCITY_LIMIT
 
 from .actuator import joint_tuple
@@ -53,7 +54,6 @@ from .actuator import joint_tuple
 S1 = 1  # index of s1 in the joint order
 _ZEROS = (0.0,) * N_JOINTS
 URDF_DAMPING = tuple(float(b) for b in DAMPING)  # baxter.urdf: 0.7 on every joint
-_SWITCHES = ("s1_spring", "torque_speed_limit")
 
 
 @dataclass(frozen=True)
@@ -82,20 +82,20 @@ class EffectParams:
     stribeck_velocity: float = 0.02
     sea_hysteresis: tuple[float, ...] = _ZEROS
     sea_hysteresis_stiffness: tuple[float, ...] = (4000.0,) * 4 + (1000.0,) * 3
-    s1_spring: bool = False
-    s1_spring_share: float = 0.5
-    s1_spring_model_error: float = 0.0
+    s1_spring: bool = vocab.switch(vocab.S1_SPRING)
+    s1_spring_share: float = vocab.switch(vocab.S1_SPRING_SHARE)
+    s1_spring_model_error: float = vocab.switch(vocab.S1_SPRING_MODEL_ERROR)
     link_damping: tuple[float, ...] = URDF_DAMPING
-    torque_speed_limit: bool = False
+    torque_speed_limit: bool = vocab.switch(vocab.TORQUE_SPEED_LIMIT)
     no_load_speed_ratio: float = 1.5
 
     def __post_init__(self) -> None:
+        vocab.check_fields(self)  # the switches and ranges declared in of2/vocab.py
+        declared = vocab.terms(EffectParams)
         for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name in _SWITCHES:
-                if not isinstance(v, bool):
-                    raise ValueError(f"EffectParams.{f.name} must be true or false, not {v!r}")
+            if f.name in declared:
                 continue
+            v = getattr(self, f.name)
             if f.type == "tuple[float, ...]" or isinstance(v, (tuple, list)):
                 arr = joint_tuple("EffectParams", f.name, v)
                 if min(arr) < 0.0 or (f.name == "sea_hysteresis_stiffness" and min(arr) <= 0.0):
@@ -107,11 +107,6 @@ class EffectParams:
             object.__setattr__(self, f.name, float(v))
         if self.stribeck_velocity <= 0.0:
             raise ValueError(f"EffectParams.stribeck_velocity must be > 0 rad/s, not {self.stribeck_velocity}")
-        if not 0.0 <= self.s1_spring_share <= 1.0:
-            raise ValueError(f"EffectParams.s1_spring_share must be in [0, 1], not {self.s1_spring_share}")
-        if not -0.5 <= self.s1_spring_model_error <= 0.5:
-            raise ValueError(f"EffectParams.s1_spring_model_error must be in [-0.5, 0.5], "
-                             f"not {self.s1_spring_model_error}")
         if self.no_load_speed_ratio <= 0.0:
             raise ValueError(f"EffectParams.no_load_speed_ratio must be > 0, not {self.no_load_speed_ratio}")
 

@@ -71,7 +71,6 @@ from .actuator import joint_tuple
 from .model import ARM_LINKS, GRAVITY, rpy_to_quat
 
 VELOCITY_GUARDS = vocab.VELOCITY_GUARD.values
-PID_VELOCITIES = vocab.PID_VELOCITY.values  # ("true", "encoder"): the contract's vocabulary
 VELOCITY_LIMIT_SOURCES = vocab.VELOCITY_LIMITS.values  # ("urdf", "paper")
 E1 = 3  # index of e1 in the joint order
 PAPER_E1_VELOCITY_LIMIT = 2.0  # rad/s, what the paper states for e1 (the URDF says 1.5)
@@ -101,23 +100,14 @@ class FirmwareOptions:
         gravity_payload: the robot's gravity model includes the payload mass.
     """
 
-    pid_velocity: str = "true"
-    velocity_filter_hz: float = 50.0
-    limiter_feedforward: bool = True
-    velocity_limits: str = "urdf"
-    gravity_payload: bool = False
+    pid_velocity: str = vocab.switch(vocab.PID_VELOCITY)
+    velocity_filter_hz: float = vocab.switch(vocab.VELOCITY_FILTER)
+    limiter_feedforward: bool = vocab.switch(vocab.LIMITER_FEEDFORWARD)
+    velocity_limits: str = vocab.switch(vocab.VELOCITY_LIMITS)
+    gravity_payload: bool = vocab.switch(vocab.GRAVITY_PAYLOAD)
 
     def __post_init__(self) -> None:
-        if self.pid_velocity not in PID_VELOCITIES:
-            raise ValueError(f"pid_velocity must be one of {PID_VELOCITIES}, not {self.pid_velocity!r}")
-        velocity_limits(self.velocity_limits)
-        f = self.velocity_filter_hz
-        if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or not 0.1 <= f <= 1000.0:
-            raise ValueError(f"velocity_filter_hz must be a number in [0.1, 1000] Hz, not {f!r}")
-        object.__setattr__(self, "velocity_filter_hz", float(f))
-        for name in ("limiter_feedforward", "gravity_payload"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be true or false, not {getattr(self, name)!r}")
+        vocab.check_fields(self)  # each field's range or choices, declared once in of2/vocab.py
 
 
 @dataclass(frozen=True)
