@@ -31,7 +31,6 @@ from of2tools.deploy.local import LocalServices
 from of2.recording import Scene
 from services.sim.actuator import SeaParams
 from services.sim.effects import EffectParams
-from services.sim.firmware import FirmwareOptions
 from services.sim.interface import InterfaceProfile
 from services.sim.model import build_mjcf, scene
 
@@ -217,6 +216,9 @@ def sim_config(spec: TrialSpec) -> dict:
     cfg = {"actuator": spec.actuator, "payload_kg": float(spec.payload_kg), "speed_ratio": float(spec.speed_ratio),
            "encoder_noise_std": float(spec.encoder_noise_std), "seed": int(spec.seed),
            "velocity_guard": spec.velocity_guard, **({"pick_object": True} if spec.pick_object else {})}
+    # here, not at the top: the firmware module compiles numba kernels, which the CLI loads only to run
+    from services.sim.firmware import FirmwareOptions
+
     firmware = {name: getattr(spec, name) for name, term in vocab.terms(FirmwareOptions).items()
                 if getattr(spec, name) != term.default}
     if firmware:
