@@ -107,15 +107,10 @@ def unexplained_local_imports(source: str, where: str) -> list[str]:
     return found
 
 
-# The bench's modules are left out while they are being split into one file per role.
-LOCAL_IMPORTS_UNCHECKED = ("of2tools/bench/", "of2tools/commands/bench.py")
-
-
 def test_every_function_local_import_says_why():
     """A function-local import is deferred for a reason (start-up time, an optional or heavy
     dependency, a process that must not load something): it says which, in one line."""
     offenders = [hit for pkg in PROJECT for f in sorted((ROOT / pkg).rglob("*.py"))
-                 if not str(f.relative_to(ROOT)).startswith(LOCAL_IMPORTS_UNCHECKED)
                  for hit in unexplained_local_imports(f.read_text(), str(f.relative_to(ROOT)))]
     assert offenders == [], f"function-local imports without a reason: {offenders}"
 

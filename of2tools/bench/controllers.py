@@ -230,6 +230,7 @@ def tune(name: str, progress: Progress = _quiet, condition: dict | None = None) 
 
 def main(argv: list[str] | None = None) -> None:
     """``python -m of2tools.bench.controllers tune [NAME …]`` prints the sweep as JSON."""
+    # only for the command line below (python -m of2tools.bench.controllers)
     import argparse
     import json
     import sys

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
@@ -13,6 +14,8 @@ import typer
 import zenoh
 from rich import box
 from rich.console import Console
+from rich.markup import escape
+from rich.progress import Progress, ProgressColumn, TaskID
 from rich.table import Table
 
 from of2 import controllers, recording, vocab, wire
@@ -23,19 +26,25 @@ from of2tools.run import gains_file
 
 console = Console(stderr=True, soft_wrap=True)  # no hard wraps in messages; human output on stderr, so --json stdout stays machine-readable
 
-Mode = Annotated[str, typer.Option("--mode", envvar="OF2_MODE",
+# Help panels (typer's rich_help_panel): a command's own options stay under "Options".
+BUS_PANEL = "Services and bus"
+OUTPUT_PANEL = "Output"
+TWIN_PANEL = "Twin and robot interface"
+ROS_PANEL = "Real robot (ROS 1)"
+
+Mode = Annotated[str, typer.Option("--mode", envvar="OF2_MODE", rich_help_panel=BUS_PANEL,
                                    help="Zenoh mode of this process: peer or client (router only for `of2 router`).")]
 Connect = Annotated[Optional[list[str]], typer.Option(
-    "--connect", "-e", envvar="OF2_CONNECT",
+    "--connect", "-e", envvar="OF2_CONNECT", rich_help_panel=BUS_PANEL,
     help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable). With it, running services are used.")]
 Listen = Annotated[Optional[list[str]], typer.Option(
-    "--listen", "-l", envvar="OF2_LISTEN", help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).")]
+    "--listen", "-l", envvar="OF2_LISTEN", rich_help_panel=BUS_PANEL, help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).")]
 ZConfig = Annotated[Optional[Path], typer.Option(
-    "--config", envvar="OF2_ZENOH_CONFIG", exists=True, dir_okay=False, readable=True,
+    "--config", envvar="OF2_ZENOH_CONFIG", exists=True, dir_okay=False, readable=True, rich_help_panel=BUS_PANEL,
     help="Zenoh JSON5 configuration file (e.g. deploy/secure/client-operator.json5); the flags above apply on top.")]
-Namespace = Annotated[str, typer.Option("--namespace", envvar="OF2_NAMESPACE",
+Namespace = Annotated[str, typer.Option("--namespace", envvar="OF2_NAMESPACE", rich_help_panel=BUS_PANEL,
                                         help="Key-expression prefix shared by every service of one robot.")]
-Json = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of tables.")]
+Json = Annotated[bool, typer.Option("--json", rich_help_panel=OUTPUT_PANEL, help="Print one JSON object on stdout instead of tables.")]
 
 
 RecordingPaths = Annotated[list[Path], typer.Argument(
@@ -78,6 +87,69 @@ def recording_files(paths: list[Path]) -> list[Path]:
         return recording.find_recordings(paths)
     except RecordingError as exc:
         raise typer.BadParameter(str(exc)) from None
+
+
+OUT_HELP = ("Folder the MCAP file ends up in (created if needed). Beside running services (`of2 up`, --connect) "
+            "their recorder writes into its own folder and the file is moved here; a recorder in a container "
+            "needs this folder bind-mounted as its own (docker-compose.yml). Service logs go here too when "
+            "the command starts its own services.")
+
+
+# Off a terminal (a CI log, a notebook's pipe) rich draws no bar: a plain line this often instead.
+PLAIN_PROGRESS_EVERY_S = 5.0
+
+
+def progress(*columns: str | ProgressColumn, transient: bool = True, unit: str = "") -> Progress:
+    """The progress display of a command: rich's bar on a terminal; elsewhere
+    :class:`PlainProgress`'s lines (``unit`` follows the counts there, e.g. " s sim")."""
+    if console.is_terminal:
+        return Progress(*columns, console=console, transient=transient)
+    return PlainProgress(unit=unit)
+
+
+class PlainProgress(Progress):
+    """rich's Progress without a live display: a plain line per task on stderr when it is
+    added, every :data:`PLAIN_PROGRESS_EVERY_S` as it advances, and once when it finishes."""
+
+    def __init__(self, unit: str = ""):
+        super().__init__(console=console, disable=True)
+        self.unit = unit
+        self._said: dict[TaskID, tuple[float, bool]] = {}  # task → (when last said, said finished)
+
+    def add_task(self, description: str, *args: Any, **kwargs: Any) -> TaskID:
+        task_id = super().add_task(description, *args, **kwargs)
+        self._say(task_id, force=True)
+        return task_id
+
+    def update(self, task_id: TaskID, *args: Any, **kwargs: Any) -> None:
+        super().update(task_id, *args, **kwargs)
+        self._say(task_id)
+
+    def advance(self, task_id: TaskID, advance: float = 1) -> None:
+        super().advance(task_id, advance)
+        self._say(task_id)
+
+    def _say(self, task_id: TaskID, force: bool = False) -> None:
+        task = next((t for t in self.tasks if t.id == task_id), None)
+        if task is None:
+            return
+        now = time.monotonic()
+        finished = task.total is not None and task.completed >= task.total
+        last, said_finished = self._said.get(task_id, (None, False))
+        due = last is None or now - last >= PLAIN_PROGRESS_EVERY_S or (finished and not said_finished)
+        if not (force or due) or (said_finished and not force):
+            return
+        self._said[task_id] = (now, finished)
+        count = (f"{task.completed:g}/{task.total:g}{self.unit} ({100 * task.completed / task.total:.0f} %)"
+                 if task.total else f"{task.completed:g}{self.unit}")
+        extra = "".join(f", {v}" for v in task.fields.values() if v not in (None, ""))
+        console.print(f"{task.description}: {count}{extra}, {task.elapsed or 0.0:.0f} s elapsed",
+                      markup=False, highlight=False)
+
+
+def announce(text: str) -> None:
+    """A line of plain text on stderr (what a command is about to use or do)."""
+    console.print(text, markup=False, highlight=False)
 
 
 Strict = Annotated[bool, typer.Option(
@@ -148,7 +220,7 @@ def _default(o: Any) -> Any:
 
 def fail(message: str, code: int = 1) -> "typer.Exit":
     """Print an error that says what to do, and return the Exit to raise."""
-    console.print(f"[bold red]error:[/] {message}")
+    console.print(f"[bold red]error:[/] {escape(message)}")  # a message is text: "[NAME]" is not markup
     return typer.Exit(code)
 
 
