@@ -46,9 +46,8 @@ METADATA_SUMMARY = "of2.summary"
 METADATA_RECOVERY = "of2.recovery"
 ATTACHMENT_MODEL = "model.mjcf"
 MODEL_MEDIA_TYPE = "application/xml"
-VIZ_PREFIX = "viz/"  # Foxglove channels: <ns>/viz/...
 
-TRIAL_SCENE = "scene"  # key in METADATA_TRIAL: Scene.to_dict() of the sim's scene (since issue 18)
+TRIAL_SCENE = "scene"  # key in METADATA_TRIAL: Scene.to_dict() of the sim's scene (older recordings lack it)
 TRIAL_SOFTWARE = "software"  # key in METADATA_TRIAL: {package or "machine": version} the trial ran with
 # The TRIAL_SOFTWARE entries that change a lockstep trial's numbers (docs/reproducibility.md).
 PHYSICS_VERSIONS = ("mujoco", "numpy", "numba", "machine")

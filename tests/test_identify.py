@@ -289,7 +289,7 @@ def test_sweep_and_calibrate_take_the_robot_parameters(tmp_path):
     sampled; `of2 calibrate`'s plan gets the same (its declared text unchanged)."""
     import tomllib
 
-    from of2tools.commands.sweep import _with_robot
+    from of2tools.commands.sweep import with_robot_params
     from of2tools.studies.calibrate import Plan
 
     rp_path = _file(tmp_path, {j: {"link_damping": 2.0} for j in ("w0", "w1", "w2")})
@@ -306,7 +306,7 @@ def test_sweep_and_calibrate_take_the_robot_parameters(tmp_path):
     text = (Path(__file__).resolve().parents[1] / "examples" / "calibrate-pid-total.toml").read_text()
     d = tomllib.loads(text)
     d["predict"]["param"].append({"name": "effects.link_damping[wrist]", "low": 0.7, "high": 10.0})
-    plan = _with_robot(Plan.from_dict(d, text), RP.load(rp_path))
+    plan = with_robot_params(Plan.from_dict(d, text), RP.load(rp_path))
     assert "effects.link_damping[wrist]" not in [p.name for p in plan.predict_params]
     assert plan.base["robot_params"]["joints"]["w1"] == {"link_damping": 2.0}
     assert plan.sha256 == Plan.from_dict(tomllib.loads(text), text).sha256

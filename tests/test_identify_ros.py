@@ -17,7 +17,7 @@ from of2 import recording
 from of2.bus import BusConfig
 from of2tools.commands.ros import command_mode
 from of2tools.studies.identify import NEUTRAL_POSE, fit_recording, identify_specs
-from services.controller.laws._common import pd_gains
+from services.controller.laws.common import pd_gains
 from of2tools.deploy.ros_local import RosServices, ros_available
 from of2tools.run.trial import Session
 

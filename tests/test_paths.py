@@ -1,4 +1,4 @@
-"""Paths that users take and that nothing else exercised (audit finding 9): realtime
+"""Paths that users take and that nothing else exercised: realtime
 timing with the real controller, the trial CLI's flags reaching the sim (read back from
 the recording and from what the sim did), ``--spawn auto`` (the README's main command),
 the recorder's close when the expected counts never arrive, and ``of2 teach`` succeeding."""
@@ -17,7 +17,7 @@ from of2tools.run.trial import TrialLifecycle, TrialPlan, TrialSpec, run_trial
 
 from .independent import raw_messages
 from .kit import read_recording, unique_ns, wait_for
-from .messages import joint_state
+from tests.kit import joint_state
 
 pytestmark = pytest.mark.integration
 runner = CliRunner()

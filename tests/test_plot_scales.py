@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from of2 import recording
 from of2tools.cli import app
-from of2tools.report.build import draw_joint_figure
+from of2tools.report.figures import draw_joint_figure
 from of2tools.run.inprocess import run_inprocess
 from of2tools.run.trial import TrialSpec
 

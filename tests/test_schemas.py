@@ -14,7 +14,7 @@ from hypothesis import given, settings, strategies as st
 from of2 import codec, wire
 from of2.errors import InvalidMessage
 
-from .messages import EXAMPLES
+from tests.kit import EXAMPLES
 
 
 @pytest.mark.parametrize("msg_type", wire.ALL_MESSAGE_TYPES)
@@ -135,6 +135,6 @@ def test_max_length_is_enforced(msg_type, path, max_len):
     msg[path[0]] = "x" * (max_len + 1)
     with pytest.raises(InvalidMessage, match=path[0]):
         codec.decode(msg_type, codec.encode(msg))
-    msg[path[0]] = "x" * 5000  # the audit's example: a 5,000-character trial_id
+    msg[path[0]] = "x" * 5000  # a 5,000-character trial_id
     with pytest.raises(InvalidMessage):
         codec.validate(msg_type, msg)

@@ -137,6 +137,7 @@ def bench_cmd(
     Starts its own services (separate processes on loopback) under a private namespace. Takes about
     3 minutes (--quick: about 1 minute). Prints a table on stderr; with --json, one JSON object on stdout.
     """
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.bench.harness import BenchConfig, median_figures, run_bench
     from of2.errors import OF2Error
 
@@ -178,6 +179,7 @@ def bench_cmd(
             if failed:
                 fig["failed_runs"] = failed
         if ros:  # an optional section of its own: of2tools/bench/ros.py
+            # here, not at the top: `of2 --help` and the other commands stay quick
             from of2tools.bench.ros import ros_bridge_bench
 
             try:
@@ -212,6 +214,7 @@ def _print_ros(ros: dict) -> None:
     t = Table(title="Baxter bridge over ROS 1 (realtime PID trial through the bridge)")
     t.add_column("figure", no_wrap=True)
     t.add_column("value", justify="right")
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.bench.ros import KEYS
 
     for key in KEYS:

@@ -4,7 +4,7 @@
   step with the trial's parameters as columns (:meth:`of2.api.Trial.steps`), so the data
   opens in pandas, polars, DuckDB or a spreadsheet without this package.
 * ``plot FILES… [--joints s1,e1,w1] [--out fig.png]`` draws tracking and torque per joint
-  with the report's figure code (:func:`of2tools.report.build.joint_figure`).
+  with the report's figure code (:func:`of2tools.report.figures.joint_figure`).
 
 Both take folders wherever they take files (every ``*.mcap`` under a folder), and skip and name
 files that are not readable recordings (``--strict``: stop at the first).
@@ -68,6 +68,7 @@ def _trial(path: Path, t_start: float | None, t_end: float | None) -> api.Trial:
 def write_table(trial: api.Trial, out: Path, fmt: ExportFormat, telemetry: bool = True) -> dict:
     """Write ``trial.steps()`` to ``out`` as Parquet (the trial's metadata ``of2.trial`` kept in
     the file's key-value metadata) or CSV; returns ``{"path", "rows", "columns"}``."""
+    # here, not at the top: pyarrow loads only where rows are written or read
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -149,7 +150,7 @@ def parse_joints(text: str | None) -> list[int]:
     """``"s1,e1,w1"`` → ``[1, 3, 5]`` (names as in :data:`of2.robot.JOINTS`, or ``right_`` names);
     ``all`` → every joint; None → the paper's s1, e1, w1."""
     if text is None:
-        from of2tools.report.build import FIG_JOINTS  # here, not at the top: `of2 --help` stays quick
+        from of2tools.report.figures import FIG_JOINTS  # here, not at the top: `of2 --help` stays quick
 
         return list(FIG_JOINTS)
     if text.strip().lower() == "all":
@@ -189,7 +190,7 @@ def plot_cmd(
     row share its y-axis (--y-scale own scales each plot to itself); legends sit right of the last column.
     Unreadable files are skipped and named (exit 1 only when none is readable, or with --strict).
     """
-    from of2tools.report.build import joint_figure  # here: the figure code imports the engine (numba)
+    from of2tools.report.figures import joint_figure  # here: the figure code imports the engine (numba)
     paths = recording_files(files)
     idx = parse_joints(joints)
     if out is not None and out.parent and not out.parent.exists():

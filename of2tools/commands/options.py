@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
+import numpy as np
 import typer
 import zenoh
 from rich import box
@@ -208,8 +209,6 @@ def print_json(obj: Any) -> None:
 
 
 def _default(o: Any) -> Any:
-    import numpy as np
-
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer)):
@@ -269,10 +268,6 @@ def gains_for(path: Path | None, controller: str) -> dict | None:
 def range_option(rng: vocab.Range, *flags: str, **extra: Any) -> Any:
     """A typer Option whose bounds and help come from a vocabulary range."""
     return typer.Option(*flags, min=rng.lo, max=rng.hi, help=rng.help, **extra)
-
-
-def choice_help(choice: vocab.Choice) -> str:
-    return choice.help
 
 
 DEFAULT_NS = wire.DEFAULT_NAMESPACE

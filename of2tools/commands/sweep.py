@@ -56,11 +56,12 @@ def sweep_cmd(
     Resumable: trials already done in OUT are skipped. A failing trial becomes a row with status "failed" and its error;
     the exit code is 3 when any trial failed.
     """
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.studies.sweep import SweepError, SweepSpec, load_rows, result_table, run_sweep
 
     try:
         spec = SweepSpec.load(spec_file)
-        spec = _with_robot(spec, robot_params_for(robot_params))
+        spec = with_robot_params(spec, robot_params_for(robot_params))
         jobs = spec.trials()
     except SweepError as exc:  # the spec file is the command's input: a usage error
         raise fail(str(exc), code=2)
@@ -87,6 +88,7 @@ def sweep_cmd(
             raise fail(str(exc))
     sens = None
     if analyse and spec.design in ("morris", "saltelli") and summary.ran + summary.skipped:
+        # here, not at the top: `of2 --help` and the other commands stay quick
         from of2tools.studies.global_sensitivity import analyse as run_analysis
 
         sens = run_analysis(spec, folder)
@@ -148,10 +150,11 @@ def calibrate_cmd(
 
     Every pre-declared criterion is reported passed or failed; nothing of OF² is tuned.
     """
+    # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.studies.calibrate import Plan, PlanError, calibrate, plot
 
     try:
-        plan = _with_robot(Plan.load(plan_file), robot_params_for(robot_params))
+        plan = with_robot_params(Plan.load(plan_file), robot_params_for(robot_params))
     except PlanError as exc:  # the plan file is the command's input: a usage error
         raise fail(str(exc), code=2)
     folder = out / plan.name
@@ -189,7 +192,7 @@ def calibrate_cmd(
     console.print(f"{cal.trials} trials ({cal.failed} failed) in {cal.wall_s:.0f} s on {cal.backend}; figure {fig}")
 
 
-def _with_robot(design, robot: dict | None):
+def with_robot_params(design, robot: dict | None):
     """A sweep or plan with a measured robot's parameters in its base (they replace the twin's
     priors); its sampled parameters that the robot fixes on every joint are dropped, with a note."""
     if robot is None:

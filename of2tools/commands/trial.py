@@ -109,13 +109,11 @@ def trial_tracking(
     velocity_limits: Annotated[VelocityLimits, typer.Option(rich_help_panel=TWIN_PANEL, help=vocab.VELOCITY_LIMITS.help)] = vocab.VELOCITY_LIMITS.default,
     limiter_feedforward: Annotated[bool, typer.Option(
         "--limiter-feedforward/--no-limiter-feedforward", rich_help_panel=TWIN_PANEL,
-        help="PID position mode: the speed-ratio limiter's setpoint rate feeds the derivative (default), "
-             "or the derivative acts on the measured velocity only.")] = True,
+        help=vocab.LIMITER_FEEDFORWARD.help)] = vocab.LIMITER_FEEDFORWARD.default,
     gravity_payload: Annotated[bool, typer.Option(
-        "--gravity-payload", rich_help_panel=TWIN_PANEL, help="Put the payload into the robot's own gravity model (Baxter's URDF "
-                                  "configuration allows it); default: outside it, as in the paper.")] = False,
+        "--gravity-payload", rich_help_panel=TWIN_PANEL, help=vocab.GRAVITY_PAYLOAD.help)] = vocab.GRAVITY_PAYLOAD.default,
     s1_spring: Annotated[bool, typer.Option(
-        "--s1-spring", rich_help_panel=TWIN_PANEL, help="Add Baxter's S1 gravity-assist spring (and the robot's spring model) to the twin.")] = False,
+        "--s1-spring", rich_help_panel=TWIN_PANEL, help=vocab.S1_SPRING.help)] = vocab.S1_SPRING.default,
     wrist_stiffness: Annotated[float, range_option(vocab.WRIST_STIFFNESS, "--wrist-stiffness", rich_help_panel=TWIN_PANEL)] = vocab.WRIST_STIFFNESS.default,
     robot_params: RobotParamsFile = None,
     spawn: Annotated[Spawn, typer.Option(help=vocab.SPAWN.help, rich_help_panel=BUS_PANEL)] = vocab.SPAWN.default,

@@ -1,4 +1,4 @@
-"""Reproducing the paper's experiments (issue #3): plans, analysis, comparison, report.
+"""Reproducing the paper's experiments: plans, analysis, comparison, report.
 
 * :mod:`of2tools.paper.experiments` — the experiments as data: conditions, durations, the teaching
   operator's plan, the push, the paper's own numbers (labelled as such).
@@ -11,5 +11,5 @@
 * :mod:`of2tools.paper.gains` — the gain condition Eq. (20) along the desired trajectories.
 * :mod:`of2tools.paper.run` — run everything in one session of services.
 
-The report itself is :mod:`of2tools.report.build`; the commands are in :mod:`of2tools.commands.paper`.
+The report itself is :mod:`of2tools.report` (written by :func:`of2tools.report.build.write_report`); the commands are in :mod:`of2tools.commands.paper`.
 """

@@ -367,7 +367,7 @@ def plot_fits(fits: list[JointFit], path: str | Any) -> Any:
     import matplotlib  # the plot is optional and matplotlib slow to import: only when asked for
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen, as matplotlib requires
 
     fig, axes = plt.subplots(len(fits), 1, figsize=(10, 2.4 * len(fits)), squeeze=False)
     for ax, f in zip(axes[:, 0], fits):

@@ -65,6 +65,7 @@ class ArmKinematics:
     """
 
     def __init__(self, model_mjcf: str):
+        # here, not at the top: a recorder without a 3D view never loads MuJoCo
         import mujoco
 
         self._mj = mujoco
@@ -144,11 +145,6 @@ class ArmKinematics:
     def has_frame(self, name: str) -> bool:
         return name in self.parent_of
 
-    def world_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """name → (position (3,) m, quaternion (4,) w x y z) in the world, at the last set_joints."""
-        d = self.data
-        return {self._names[b]: (d.xpos[b].copy(), d.xquat[b].copy()) for b in range(1, self.model.nbody)}
-
     # --- geometry ------------------------------------------------------------------
     def primitives(self) -> list[Primitive]:
         """Every visible geom as a Foxglove primitive attached to its body's frame.
@@ -187,6 +183,7 @@ class ArmKinematics:
 def compile_model(model_mjcf: str):
     """The compiled MjModel, shared per MJCF text and process (compiling takes tens of
     ms; a model is only read here, each ArmKinematics has its own MjData)."""
+    # here, not at the top: a recorder without a 3D view never loads MuJoCo
     import mujoco
 
     try:

@@ -18,7 +18,7 @@ actuators:
   no payload, gravity only) at the measured angles, added to the controller's torque
   in every mode unless switched off; the sum is clipped to the effort limit as well.
 
-Realism switches (:class:`FirmwareOptions`, issue 11; the defaults keep the earlier twin):
+Realism switches (:class:`FirmwareOptions`; the defaults are the nominal twin's):
 
 * ``pid_velocity="encoder"``: the PID's derivative uses a first-order low-passed finite
   difference of the (quantised, noisy) encoder positions, as a joint board has, instead
@@ -41,7 +41,7 @@ in :mod:`services.sim.actuator`. Joint order [s0, s1, e0, e1, w0, w1, w2]; rad, 
 
 A tick's arithmetic is one compiled call (:func:`_firmware_tick`, a loop over the joints,
 ~1 µs) instead of some twenty numpy calls on 7-element arrays (~20 µs); the numbers are
-the same IEEE operations in the same order (docs/performance.md, issue 13). Mode logic
+the same IEEE operations in the same order (docs/performance.md). Mode logic
 that is not per-joint arithmetic, validation and the gravity model stay in Python.
 """
 
@@ -71,9 +71,6 @@ from .actuator import joint_tuple
 from .model import ARM_LINKS, GRAVITY, rpy_to_quat
 
 VELOCITY_GUARDS = vocab.VELOCITY_GUARD.values
-# Brake gain of the "damp" velocity guard (N·m·s/rad): full effort at twice the velocity limit.
-VELOCITY_GUARD_GAIN = EFFORT_LIMIT / VELOCITY_LIMIT
-PID_VELOCITIES = vocab.PID_VELOCITY.values  # ("true", "encoder"): the contract's vocabulary
 VELOCITY_LIMIT_SOURCES = vocab.VELOCITY_LIMITS.values  # ("urdf", "paper")
 E1 = 3  # index of e1 in the joint order
 PAPER_E1_VELOCITY_LIMIT = 2.0  # rad/s, what the paper states for e1 (the URDF says 1.5)
@@ -91,7 +88,7 @@ def velocity_limits(source: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class FirmwareOptions:
-    """Realism switches of the emulated firmware; the defaults are the earlier twin's.
+    """Realism switches of the emulated firmware; the defaults are the nominal twin's.
 
     Attributes:
         pid_velocity: ``"true"`` (the PID's derivative on the simulator's link velocity) or
@@ -103,23 +100,14 @@ class FirmwareOptions:
         gravity_payload: the robot's gravity model includes the payload mass.
     """
 
-    pid_velocity: str = "true"
-    velocity_filter_hz: float = 50.0
-    limiter_feedforward: bool = True
-    velocity_limits: str = "urdf"
-    gravity_payload: bool = False
+    pid_velocity: str = vocab.switch(vocab.PID_VELOCITY)
+    velocity_filter_hz: float = vocab.switch(vocab.VELOCITY_FILTER)
+    limiter_feedforward: bool = vocab.switch(vocab.LIMITER_FEEDFORWARD)
+    velocity_limits: str = vocab.switch(vocab.VELOCITY_LIMITS)
+    gravity_payload: bool = vocab.switch(vocab.GRAVITY_PAYLOAD)
 
     def __post_init__(self) -> None:
-        if self.pid_velocity not in PID_VELOCITIES:
-            raise ValueError(f"pid_velocity must be one of {PID_VELOCITIES}, not {self.pid_velocity!r}")
-        velocity_limits(self.velocity_limits)
-        f = self.velocity_filter_hz
-        if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or not 0.1 <= f <= 1000.0:
-            raise ValueError(f"velocity_filter_hz must be a number in [0.1, 1000] Hz, not {f!r}")
-        object.__setattr__(self, "velocity_filter_hz", float(f))
-        for name in ("limiter_feedforward", "gravity_payload"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be true or false, not {getattr(self, name)!r}")
+        vocab.check_fields(self)  # each field's range or choices, declared once in of2/vocab.py
 
 
 @dataclass(frozen=True)
@@ -485,7 +473,7 @@ class Firmware:
         dt: control period (s).
         velocity_guard: ``"monitor"`` (count joints over VELOCITY_LIMIT) or ``"damp"``
             (count, and limit the torque-mode torque on them); see :meth:`step`.
-        options: realism switches (:class:`FirmwareOptions`); default the earlier twin's.
+        options: realism switches (:class:`FirmwareOptions`); default all at their defaults.
         payload_kg: payload the robot's gravity model includes when ``options.gravity_payload``.
         spring_model: the robot's model of the S1 spring, q (rad, (7,)) → torque (N·m, (7,)),
             subtracted from the gravity compensation; None = no S1 spring.
@@ -524,7 +512,7 @@ class Firmware:
         # bound on ∫e dt (rad·s) so that |I·∫e| ≤ i_limit; joints without I keep no integral
         np.divide(np.array(gains.i_limit), par[_I], out=par[_I_BOUND], where=par[_I] > 0.0)
         par[_VMAX] = velocity_limits(self.options.velocity_limits)
-        par[_GUARD_GAIN] = EFFORT_LIMIT / par[_VMAX]
+        par[_GUARD_GAIN] = EFFORT_LIMIT / par[_VMAX]  # the damp guard's brake (N·m·s/rad): full effort at 2× the limit
         par[_EFFORT], par[_POS_LO], par[_POS_HI] = EFFORT_LIMIT, POSITION_LOWER, POSITION_UPPER
         self._par = par
         self.velocity_limit = par[_VMAX]  # rad/s, (7,): the limits in force (limiter, velocity watch)

@@ -8,8 +8,8 @@ and the interface profiles are checked against the nominal values here by the te
 (tests/test_priors.py), and the table is rendered into docs/design.md and into the
 report by :func:`markdown_table`.
 
-Literature search (2026-12-16, the project's search tool over public pages, code and
-docs): Rethink's SDK wiki documents the state/command path timing (100 Hz default,
+Literature search (the project's search tool over public pages, code and docs;
+docs/design.md says when): Rethink's SDK wiki documents the state/command path timing (100 Hz default,
 "reliably" up to 800 Hz; ≈1.6 ms over ROS plus three 1 ms cycles inside the robot),
 the speed ratio, the 0.2 s command timeout and the S1 gravity-assist springs; the URDF
 gives masses, limits and a uniform 0.7 N·m·s/rad damping placeholder. No source found gives Baxter's SEA spring stiffness,
@@ -197,12 +197,6 @@ def markdown_table() -> str:
         rng = f"{_fmt_value(p.low)} … {_fmt_value(p.high)}"
         rows.append(f"| `{p.name}` | {_fmt_value(p.nominal)} | {rng} | {p.unit} | {p.status} | {p.reason} |")
     return "\n".join(rows) + "\n"
-
-
-def as_dicts() -> list[dict]:
-    """The priors as JSON-ready maps (for recordings' metadata and the report)."""
-    return [{"name": p.name, "unit": p.unit, "nominal": list(_as_tuple(p.nominal)), "low": list(_as_tuple(p.low)),
-             "high": list(_as_tuple(p.high)), "status": p.status, "reason": p.reason} for p in PRIORS]
 
 
 if __name__ == "__main__":  # python -m services.sim.priors: the table for docs/design.md

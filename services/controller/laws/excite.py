@@ -43,7 +43,7 @@ from of2.controllers import ControllerContext, ControllerError, Param
 from of2.robot import EFFORT_LIMIT, JOINTS, N_JOINTS, POSITION_LOWER, POSITION_UPPER, VELOCITY_LIMIT
 from of2.wire import TORQUE_MODE
 
-from ._common import as_vec, pd_gains
+from .common import as_vec, pd_gains
 from .pd_gravity import OMEGA_N as HOLD_OMEGA_N
 
 # Virtual spring of the tested joint: Rethink's joint-springs example caps its stiffness at
