@@ -26,12 +26,18 @@ every result names that hash. It says:
   ``samples`` (the first that many prediction samples also run them; default all). The
   paper's pick-and-place torques (Eq. 34 averaged over ten replays) become a row
   ``pick_place``;
+* ``[validate]`` (optional) the check of that reading: the first ``samples`` prediction
+  samples also run their Table I trials at full length (the sample's fitted T, rounded to
+  0.1 s), and ``validation`` in the result holds, per row and controller, the scaled
+  D-second Eq. 33 beside the full-length one;
 * ``[[criteria]]`` what decides, each with ``id``, ``kind`` and ``metric``
   (``error_norm``, ``torque``, or ``pick_place_torque`` for the pick-and-place row):
   ``sign`` — the share of predictions where PID − OF² has the paper's sign is at least
   ``min_share`` in every row; ``ratio`` — the paper's PID/OF² ratio lies in the
   predicted interval of the ratio in every row; ``contains`` — the paper's OF² value
-  lies in the predicted OF² interval in every row.
+  lies in the predicted OF² interval in every row; ``scaling`` (``metric = "error_norm"``,
+  needs ``[validate]``) — every validated trial's scaled Eq. 33 lies within ``tolerance``
+  (relative, default 0.1) of its full-length value.
 
 Reading Eq. 33 at another trial length: Σᵢ‖eᵢ‖₂ grows as √N for a steady periodic error,
 so a trial of D simulated seconds is read at length T as error × √(T/D) (an
@@ -62,7 +68,7 @@ from . import params as P
 from .paper.setup import PAPER_PICK_PLACE_TORQUE, PAPER_TABLE_I, TABLE_I_CONDITIONS
 from .sweep import Param, Runner, SweepError, TrialJob
 
-KINDS = ("sign", "ratio", "contains")
+KINDS = ("sign", "ratio", "contains", "scaling")
 METRICS = ("error_norm", "torque", "pick_place_torque")
 PICK_PLACE_ROW = "pick_place"
 TORQUES = ("torque_controller", "torque_total")
@@ -79,18 +85,21 @@ class Criterion:
     metric: str
     min_share: float = 0.9
     text: str = ""
+    tolerance: float = 0.1  # kind "scaling": relative
 
     @classmethod
     def from_dict(cls, d: dict) -> "Criterion":
-        bad = set(d) - {"id", "kind", "metric", "min_share", "text"}
+        bad = set(d) - {"id", "kind", "metric", "min_share", "text", "tolerance"}
         if bad:
             raise PlanError(f"[[criteria]] {d.get('id')!r}: unknown key(s) {sorted(bad)}")
         c = cls(str(d.get("id", "")), d.get("kind", ""), d.get("metric", ""), float(d.get("min_share", 0.9)),
-                str(d.get("text", "")))
+                str(d.get("text", "")), float(d.get("tolerance", 0.1)))
         if not c.id or c.kind not in KINDS or c.metric not in METRICS:
             raise PlanError(f"[[criteria]] {d}: needs id, kind in {KINDS}, metric in {METRICS}")
         if not 0 < c.min_share <= 1:
             raise PlanError(f"[[criteria]] {c.id}: min_share must be in (0, 1]")
+        if c.kind == "scaling" and (c.metric != "error_norm" or not 0 < c.tolerance < 1):
+            raise PlanError(f"[[criteria]] {c.id}: a scaling criterion judges error_norm, 0 < tolerance < 1")
         return c
 
 
@@ -117,6 +126,7 @@ class Plan:
     pick_place_replays: int = 0  # 0: no pick-and-place prediction
     pick_place_samples: int = 0
     teach_seed: int = 0
+    validate_samples: int = 0  # 0: no full-length check of the √(T/D) reading
 
     @property
     def sha256(self) -> str:
@@ -137,7 +147,7 @@ class Plan:
 
     @classmethod
     def from_dict(cls, d: dict, text: str = "") -> "Plan":
-        bad = set(d) - {"plan", "units", "fit", "predict", "criteria", "base", "pick_place"}
+        bad = set(d) - {"plan", "units", "fit", "predict", "criteria", "base", "pick_place", "validate"}
         if bad:
             raise PlanError(f"unknown table(s) {sorted(bad)}")
         pl, un, fi, pr = (d.get(k, {}) for k in ("plan", "units", "fit", "predict"))
@@ -187,6 +197,15 @@ class Plan:
                                        teach_seed=int(pp.get("teach_seed", 0)))
         if any(c.metric == "pick_place_torque" for c in plan.criteria) and not plan.pick_place_replays:
             raise PlanError("a pick_place_torque criterion needs a [pick_place] table")
+        va = d.get("validate")
+        if va is not None:
+            bad = set(va) - {"samples"}
+            n = va.get("samples", 1)
+            if bad or isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= plan.samples:
+                raise PlanError("[validate]: only samples, 1 ≤ samples ≤ predict.samples")
+            plan = dataclasses.replace(plan, validate_samples=n)
+        if any(c.kind == "scaling" for c in plan.criteria) and not plan.validate_samples:
+            raise PlanError("a scaling criterion needs a [validate] table")
         if plan.sample_rate_hz != 1000.0:
             raise PlanError("units.sample_rate_hz: the twin samples at its 1 kHz loop; the paper states 1 kHz")
         if not (1 <= plan.keep <= plan.fit_trials) or plan.fit_trials < 1 or plan.samples < 1:
@@ -200,7 +219,8 @@ class Plan:
         return plan
 
     def trial_count(self) -> int:
-        return 4 * self.fit_trials + 8 * self.samples + 2 * self.pick_place_replays * self.pick_place_samples
+        return (4 * self.fit_trials + 8 * self.samples + 2 * self.pick_place_replays * self.pick_place_samples
+                + 8 * self.validate_samples)
 
 
 def sample_values(params: tuple[Param, ...], u: np.ndarray) -> dict[str, Any]:
@@ -217,12 +237,13 @@ def sample_values(params: tuple[Param, ...], u: np.ndarray) -> dict[str, Any]:
     return out
 
 
-def _jobs(plan: Plan, values: dict[str, Any], controllers: tuple[str, ...], sample: int) -> list[TrialJob]:
+def _jobs(plan: Plan, values: dict[str, Any], controllers: tuple[str, ...], sample: int,
+          duration: float | None = None) -> list[TrialJob]:
     jobs = []
     for (w, m) in TABLE_I_CONDITIONS:
         for c in controllers:
-            spec, sim = P.apply({"duration": plan.duration, **plan.base}, {**values, "controller": c, "omega": w,
-                                                                           "payload_kg": m})
+            spec, sim = P.apply({"duration": duration or plan.duration, **plan.base},
+                                {**values, "controller": c, "omega": w, "payload_kg": m})
             jobs.append(TrialJob(sample=sample, values=dict(values), spec=spec, sim_overrides=sim))
     return jobs
 
@@ -267,13 +288,19 @@ def fit_length(plan: Plan, sim_errors: list[float]) -> float:
     return min(max(t, lo), hi)
 
 
-def at_rate(plan: Plan, row: dict) -> float:
+def full_length(fit_t: float) -> float:
+    """The duration (s) a validation trial runs for a fitted length ``fit_t``: rounded to 0.1 s."""
+    return round(float(fit_t), 1)
+
+
+def at_rate(plan: Plan, row: dict, duration: float | None = None) -> float:
     """A row's Eq. 33 read at the paper's sample rate: a trial whose states came at another
     rate (the SDK interface at 100 Hz has a tenth of the samples) is scaled by
-    √(D × rate / samples), the same √N reading; at 1 kHz the factor is exactly 1."""
+    √(D × rate / samples), the same √N reading; at 1 kHz the factor is exactly 1.
+    ``duration``: the trial's D (s), default the plan's."""
     err = float(row["error_norm"])
     n = row.get("samples")
-    expected = plan.duration * plan.sample_rate_hz
+    expected = (duration or plan.duration) * plan.sample_rate_hz
     return err if n is None or n == expected else err * math.sqrt(expected / float(n))
 
 
@@ -317,6 +344,7 @@ class Calibration:
     workers: int
     load_avg: tuple
     torque_reading: str = "torque_controller"  # the plan's reading of the paper's Eq. 34
+    validation: list = field(default_factory=list)  # the √(T/D) reading against full-length trials
 
     def to_dict(self) -> dict:
         return self.__dict__.copy()
@@ -389,13 +417,17 @@ def calibrate(plan: Plan, out: Path, *, address: str | None = None, workers: int
             jobs.extend(_jobs(plan, vals, ("pid", "of2"), i))
             if i < plan.pick_place_samples:
                 jobs.extend(_pick_place_jobs(plan, vals, replays, i))
+            if i < plan.validate_samples:
+                jobs.extend(_jobs(plan, vals, ("pid", "of2"), i, full_length(fit["trial_length_s"])))
         rows = []
         for job, row in runner.run(jobs):
             rows.append((job, row))
             tick(1)
         backend, n_workers = runner.backend, runner.workers
     by = {(j.sample, j.spec.controller, j.spec.omega, j.spec.payload_kg): r for j, r in rows
-          if j.spec.kind != "pick_place"}
+          if j.spec.kind != "pick_place" and j.spec.duration == plan.duration}
+    full = {(j.sample, j.spec.controller, j.spec.omega, j.spec.payload_kg): (j.spec.duration, r) for j, r in rows
+            if j.spec.kind != "pick_place" and j.spec.duration != plan.duration}
     pp: dict[tuple[int, str], list[dict]] = {}
     for j, r in rows:
         if j.spec.kind == "pick_place":
@@ -432,9 +464,11 @@ def calibrate(plan: Plan, out: Path, *, address: str | None = None, workers: int
             pred["rows"][PICK_PLACE_ROW] = cell
         preds.append(pred)
     intervals = _intervals(plan, preds)
-    crit = [_judge(plan, c, preds, intervals) for c in plan.criteria]
+    validation = _validation(plan, meta, by, full)
+    crit = [_judge(plan, c, preds, intervals, validation) for c in plan.criteria]
     cal = Calibration(plan=plan.name, plan_sha256=plan.sha256, fits=fits, best=kept[0], predictions=preds,
                       intervals=intervals, criteria=crit, trials=total, failed=failed[0], failures=failures,
+                      validation=validation,
                       wall_s=time.perf_counter() - t0, fit_wall_s=fit_wall, backend=backend, workers=n_workers,
                       load_avg=tuple(round(x, 2) for x in __import__("os").getloadavg()),
                       torque_reading=plan.torque)
@@ -472,8 +506,36 @@ def _intervals(plan: Plan, preds: list[dict]) -> dict:
     return out
 
 
-def _judge(plan: Plan, c: Criterion, preds: list[dict], iv: dict) -> dict:
+def _validation(plan: Plan, meta: list[dict], by: dict, full: dict) -> list[dict]:
+    """Per validated sample, row and controller: the D-second trial's Eq. 33 read at T by
+    √(T/D) beside the T-second trial's own (both at the paper's rate)."""
+    out = []
+    for m in meta[:plan.validate_samples]:
+        for (w, pm) in TABLE_I_CONDITIONS:
+            for c in ("pid", "of2"):
+                key = (m["sample"], c, w, pm)
+                short, (dur, long_row) = by.get(key), full.get(key, (None, None))
+                if short is None or long_row is None or short["status"] != "ok" or long_row["status"] != "ok":
+                    out.append({"sample": m["sample"], "row": f"{w:g},{pm:g}", "controller": c, "failed": True})
+                    continue
+                scaled = scale_error(plan, at_rate(plan, short), dur)
+                measured = at_rate(plan, long_row, dur)
+                out.append({"sample": m["sample"], "row": f"{w:g},{pm:g}", "controller": c, "length_s": dur,
+                            "scaled": scaled, "full": measured, "ratio": scaled / measured})
+    return out
+
+
+def _judge(plan: Plan, c: Criterion, preds: list[dict], iv: dict, validation: list[dict] | None = None) -> dict:
     rows = []
+    if c.kind == "scaling":
+        for v in validation or []:
+            ok = not v.get("failed") and abs(v["ratio"] - 1.0) <= c.tolerance
+            rows.append({"row": f"{v['row']} {v['controller']} #{v['sample']}", "passed": ok,
+                         **({"ratio": v["ratio"]} if "ratio" in v else {"why": "trial failed"})})
+        if not rows:
+            rows.append({"row": "validation", "passed": False, "why": "no validated trial"})
+        return {"id": c.id, "kind": c.kind, "metric": c.metric, "text": c.text,
+                "passed": all(r["passed"] for r in rows), "rows": rows}
     if c.metric == "pick_place_torque":
         table = [(PICK_PLACE_ROW, "torque", PAPER_PICK_PLACE_TORQUE)]
     else:

@@ -1000,6 +1000,43 @@ def sensitivity_section(sweep_dir: Path, figdir: Path, rel=str) -> list[str]:
     return L
 
 
+def interval_widths(cal: dict) -> list[str]:
+    """Markdown lines: how wide OF²'s predicted Eq. 33 interval is in each Table I row (hi/lo)
+    and where its ends lie against the paper's OF² value (× the paper's), so that a pass
+    that comes from wide priors says so."""
+    L = ["How wide the predicted OF² error intervals are (a criterion passed by a wide interval is a weak "
+         "pass):", "", "| row (ω, m) | interval hi/lo | low end / paper | high end / paper |", "|---|---|---|---|"]
+    ends = []
+    for (w, m) in setup.TABLE_I_CONDITIONS:
+        q = cal["intervals"][f"{w:g},{m:g}"]["error_norm"]["of2"]
+        paper = setup.PAPER_TABLE_I[(w, m)]["error_norm"]["of2"]
+        if not q:
+            L.append(f"| {w:g},{m:g} | — | — | — |")
+            continue
+        ends += [q[0] / paper, q[2] / paper]
+        L.append(f"| {w:g},{m:g} | {_v(q[2] / q[0])}× | {_v(q[0] / paper)}× | {_v(q[2] / paper)}× |")
+    if ends:
+        L += ["", f"Across the rows the interval ends lie at {_v(min(ends))}–{_v(max(ends))}× the paper's OF² error."]
+    return L
+
+
+def validation_table(cal: dict) -> list[str]:
+    """Markdown lines: the √(T/D) reading of Eq. 33 against full-length trials (``[validate]``)."""
+    L = ["Eq. 33 read by √(T/D) from the D-second trials beside full-length trials of the same sample "
+         "(the plan's `[validate]`):", "",
+         "| sample | row (ω, m) | controller | T (s) | scaled | full length | scaled / full |", "|---|---|---|---|---|---|---|"]
+    for v in cal["validation"]:
+        if v.get("failed"):
+            L.append(f"| {v['sample']} | {v['row']} | {v['controller']} | — | — | — | trial failed |")
+        else:
+            L.append(f"| {v['sample']} | {v['row']} | {v['controller'].upper()} | {_v(v['length_s'], 1)} | "
+                     f"{_v(v['scaled'])} | {_v(v['full'])} | {_v(v['ratio'], 3)} |")
+    ratios = [v["ratio"] for v in cal["validation"] if "ratio" in v]
+    if ratios:
+        L += ["", f"scaled / full: {_v(min(ratios), 3)}–{_v(max(ratios), 3)} over {len(ratios)} trial pairs."]
+    return L
+
+
 def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
     """Markdown lines: "Calibrated twin" from ``cal_dir/calibration.json`` (residuals of the
     PID fit, OF²'s predicted intervals beside the paper's values, each criterion)."""
@@ -1038,6 +1075,9 @@ def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
         L.append(f"| {row} | {q(iv['error_norm']['of2'])} | {_v(p['error_norm']['of2'], 1)} *paper* | "
                  f"{q(iv['torque']['of2'])} | {_v(p['torque']['of2'], 1)} *paper* | {q(iv['error_norm']['diff'])} | "
                  f"{q(iv['torque']['ratio'])} |")
+    L += ["", *interval_widths(cal)]
+    if cal.get("validation"):
+        L += ["", *validation_table(cal)]
     pp = cal["intervals"].get(cb.PICK_PLACE_ROW)
     if pp:
         t = pp["torque"]
@@ -1055,6 +1095,7 @@ def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
                      f"{r['row']}: {'ok' if r['passed'] else 'no'}"
                      + (f" (share {_v(r['share'])})" if "share" in r else "")
                      + (f" (paper {_v(r['paper'])} in [{_v(r['interval'][0])}, {_v(r['interval'][1])}]?)"
-                        if "interval" in r else "") for r in c["rows"]))
+                        if "interval" in r else "")
+                     + (f" (scaled/full {_v(r['ratio'], 3)})" if "ratio" in r else "") for r in c["rows"]))
     L += ["", f"![calibrated twin]({rel(fig)})", ""]
     return L

@@ -220,3 +220,41 @@ def test_pick_place_row_is_judged_against_the_papers_torques():
     assert j["passed"] and j["rows"][0]["paper"] == pytest.approx(PAPER["pid"] / PAPER["of2"])
     far = [{"rows": {PICK_PLACE_ROW: {"of2": {"torque": PAPER["pid"]}, "pid": {"torque": PAPER["pid"]}}}}]
     assert not _judge(p, crit, far, _intervals(p, far))["passed"]
+
+
+VALIDATED = TINY.replace('[[criteria]]\nid = "torque-sign"', '''[validate]
+samples = 1
+[[criteria]]
+id = "scaling"
+kind = "scaling"
+metric = "error_norm"
+tolerance = 0.5
+[[criteria]]
+id = "torque-sign"''', 1)
+
+
+def test_validation_runs_full_length_trials_and_judges_the_scaling(tmp_path):
+    p = plan(VALIDATED)
+    assert p.validate_samples == 1 and p.trial_count() == 4 * 2 + 8 * 2 + 8
+    cal = calibrate(p, tmp_path, workers=0)
+    assert cal.failed == 0 and len(cal.validation) == 8
+    t_len = cal.predictions[0]["trial_length_s"]
+    for v in cal.validation:
+        assert v["length_s"] == round(t_len, 1) and v["length_s"] != p.duration
+        assert v["ratio"] == pytest.approx(v["scaled"] / v["full"])
+    crit = cal.criteria[0]
+    assert crit["id"] == "scaling" and len(crit["rows"]) == 8
+    assert crit["passed"] == all(abs(v["ratio"] - 1) <= 0.5 for v in cal.validation)
+    # a full-length trial is a different trial: its Eq. 33 is not the scaled short one's
+    assert any(abs(v["ratio"] - 1.0) > 1e-6 for v in cal.validation)
+    from of2tools.report import calibrated_twin_section
+
+    md = "\n".join(calibrated_twin_section(tmp_path, tmp_path))
+    assert "| scaled / full |" in md and "interval hi/lo" in md
+
+
+def test_a_scaling_criterion_needs_its_validation():
+    with pytest.raises(PlanError, match="validate"):
+        plan(VALIDATED.replace("[validate]\nsamples = 1\n", ""))
+    with pytest.raises(PlanError, match="validate"):
+        plan(VALIDATED.replace("samples = 1\n[[criteria]]", "samples = 9\n[[criteria]]"))
