@@ -28,6 +28,19 @@ ROS_PACKAGES_HINT = "scripts/install-ros.sh (Debian's ROS 1: roscore, rospy, ros
 MASTER_START_S = 90.0  # roslaunch runs rosversion etc. first: slow on a loaded machine
 
 
+def stability_start_params(spec, robot_params: dict | None = None, map_path: Path | None = None) -> dict:
+    """The start request's extras for OF²'s stability check on the bridge: the controller's
+    name, OF²'s stability map (docs/data/stability-map.json, when present) and the robot's
+    known parameters (``link_damping``); nothing for another controller."""
+    if spec.controller != "of2":
+        return {"controller": spec.controller}
+    from .stability import MAP_PATH, load  # the map's home and reader (the sweep's imports: only for OF²)
+
+    smap = load(map_path or MAP_PATH)
+    return {"controller": "of2", **({"stability_map": smap} if smap is not None else {}),
+            **({"robot_params": dict(robot_params)} if robot_params else {})}
+
+
 def ros_available() -> str | None:
     """None when ROS 1 is usable from this Python, else the reason it is not."""
     if shutil.which("roscore") is None:

@@ -269,6 +269,39 @@ def test_torque_mode_needs_confirmation_and_an_enabled_robot(stack):
     assert status(bus)["robot"]["enabled"] is True
 
 
+def test_an_of2_torque_trial_on_an_unstable_link_is_warned_about(stack):
+    """The bridge looks the link up in OF²'s stability map before an OF² torque trial: at the
+    URDF's damping and a 5 ms loop the twin's OF² cycles, so the start warns (and still starts);
+    with heavy damping and a short loop it does not."""
+    from of2tools.ros_local import stability_start_params
+    from of2tools.stability import load
+
+    if load() is None:
+        pytest.fail("docs/data/stability-map.json is missing: python -m of2tools.stability run")
+    local, bus, out = stack
+    events = kit.EventLog(bus)
+    try:
+        reset(bus)
+        start = {"trial_id": "of2-unstable", "duration": 0.5, "timing": "realtime", "command_mode": "torque",
+                 "confirm_torque": True, "link_latency_s": 0.005, **stability_start_params(spec("of2"))}
+        reply = bus.request("sim", "start", start)
+        bus.request("sim", "stop", {})
+        check = reply["stability"]
+        assert check["stable"] is False and check["status"] == "limit_cycle", check
+        assert "placeholder" in check["link_damping_from"]
+        warned = events.wait_code("of2_unstable_link", 10)
+        assert warned and "not stable" in warned[0]["text"]
+        reset(bus)
+        calm = {**start, "trial_id": "of2-damped", "link_latency_s": 0.001,
+                **stability_start_params(spec("of2"), robot_params={"link_damping": [10.0] * 7})}
+        reply = bus.request("sim", "start", calm)
+        bus.request("sim", "stop", {})
+        assert reply["stability"]["stable"] is True and reply["stability"]["warning"] is None
+        assert len(events.with_code("of2_unstable_link")) == 1
+    finally:
+        events.close()
+
+
 def test_estop_through_the_bridge_holds_then_disables(stack):
     local, bus, out = stack
     result: dict = {}

@@ -59,13 +59,14 @@ def session_options(robot: RobotKind, ros_master: Optional[str], confirm_torque:
         if ros_master or confirm_torque or dry_run:
             raise typer.BadParameter("--ros-master, --confirm-torque and --dry-run need --robot ros")
         return {}
-    from ..ros_local import RosServices
+    from ..ros_local import RosServices, stability_start_params
 
     def factory(namespace: str, out: Path):
         return RosServices(namespace, out, master_uri=ros_master, dry_run=dry_run)
 
     def extra(spec) -> dict:
-        return {"command_mode": command_mode(spec), "confirm_torque": bool(confirm_torque)}
+        return {"command_mode": command_mode(spec), "confirm_torque": bool(confirm_torque),
+                **stability_start_params(spec)}
 
     return {"local_factory": factory, "start_extra": extra, "spawn": "auto" if connect else "always"}
 

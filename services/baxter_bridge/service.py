@@ -29,6 +29,14 @@ the explicit confirmation (``confirm_torque``); losing the ROS master or the rob
 stream mid-trial holds the arm (position mode at its current angles, sent over the
 TCPROS links that outlive the master) and ends the trial with a fault; ``estop`` holds,
 then disables. ``dry_run`` subscribes and logs what it would send, and sends nothing.
+
+Before an OF² torque trial the bridge looks the link up in OF²'s stability map (of2/stability.py;
+the map and the robot's known parameters come in the start request, of2tools/ros_local.py)
+and warns (an ``events`` warning, and ``stability`` in the start reply) when the link's latency
+lies where OF² with the paper's gains enters a limit cycle on a twin with that damping. The
+latency is the documented SDK path (≈4.6 ms, a controller answering at once) plus the
+state → command time this bridge measured in its previous trial (its median), or a
+``link_latency_s`` the request gives.
 """
 
 from __future__ import annotations
@@ -46,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from of2 import codec, robot, wire
+from of2 import codec, robot, stability, wire
 from of2.bus import Bus
 from of2.errors import InvalidMessage, ServiceUnavailable
 from of2.service import Service, require_number, require_vector, serve_until_stopped
@@ -154,6 +162,48 @@ def _pct(us: np.ndarray) -> dict:
             "n": int(us.size)}
 
 
+def of2_stability(params: dict, measured_loop_s: float | None, state_rate_hz: float) -> dict:
+    """What OF²'s stability map says about this link, for a start request's ``params``
+    (``stability_map``, ``robot_params.link_damping``, ``link_latency_s``) and the loop time the
+    bridge measured last (s, or None). Returns :func:`of2.stability.assess`'s answer with
+    ``latency_s``, ``link_damping``, where each came from, and ``warning`` (text or None).
+
+    Raises:
+        ValueError: a map or robot parameters that are not maps, or unusable values.
+    """
+    smap = params.get("stability_map")
+    rp = params.get("robot_params") or {}
+    if not isinstance(rp, dict):
+        raise ValueError("robot_params must be a map (e.g. {link_damping: [7 values]})")
+    if "link_damping" in rp:
+        damping, damping_from = rp["link_damping"], "the robot parameters given"
+    else:
+        damping, damping_from = robot.DAMPING.tolist(), "the URDF's uniform 0.7 placeholder (not measured)"
+    if params.get("link_latency_s") is not None:
+        latency = require_number(params, "link_latency_s", 0.0, lo=0.0, hi=1.0)
+        latency_from = "the start request"
+    elif measured_loop_s is not None:
+        latency = stability.SDK_PATH_LATENCY_S + measured_loop_s
+        latency_from = (f"the documented SDK path {stability.SDK_PATH_LATENCY_S * 1e3:g} ms + this bridge's "
+                        f"measured state → command time {measured_loop_s * 1e3:.2f} ms (previous trial, median)")
+    else:
+        latency = stability.SDK_PATH_LATENCY_S
+        latency_from = "the documented SDK path only (no trial has measured this link's loop yet)"
+    out: dict[str, Any] = {"latency_s": latency, "latency_from": latency_from, "link_damping": damping,
+                           "link_damping_from": damping_from, "state_rate_hz": float(state_rate_hz), "warning": None}
+    if smap is None:
+        return {**out, "stable": None, "status": "no map", "why": "no stability map in the start request"}
+    if not isinstance(smap, dict):
+        raise ValueError("stability_map must be a map (docs/data/stability-map.json)")
+    out.update(stability.assess(smap, damping, latency, state_rate_hz))
+    if out["stable"] is False:
+        out["warning"] = (f"OF² with the paper's gains is not stable on this link as known: latency "
+                          f"{latency * 1e3:.1f} ms ({latency_from}), link damping from {damping_from}, "
+                          f"{state_rate_hz:g} Hz: the stability map's {out['why']}. Measure the damping "
+                          "(of2 identify) or shorten the loop before trusting an OF² torque trial.")
+    return out
+
+
 class BaxterBridge(Service):
     """The robot on the Zenoh contract, a Baxter SDK client on ROS (see the module doc)."""
 
@@ -198,6 +248,7 @@ class BaxterBridge(Service):
         self._disable_at: float | None = None
         self._suppress_gravity = False
         self._rejected_mark = self.rejected.copy()
+        self._last_loop_s: float | None = None  # median state → command time of the last trial (s)
         self._mode_sent = wire.POSITION_MODE
         self._logged_dry = 0
         self._max_stall = 0.0
@@ -499,6 +550,8 @@ class BaxterBridge(Service):
             s["missed"] = max(0, s["published"] - s["received"] - s["stale"] - s["withheld"])
             s["late_ratio"] = s["late"] / max(1, s["received"])
             s["loop_rtt_us"] = _pct(tr["lat_total"][:n] * 1e6)
+            if n:
+                self._last_loop_s = float(np.median(tr["lat_total"][:n]))
             s["bridge_in_us"] = _pct(tr["lat_in"][:n] * 1e6)
             s["bridge_out_us"] = _pct(tr["lat_out"][:n] * 1e6)
             s["wall_s"] = time.perf_counter() - tr["started"]
@@ -621,6 +674,11 @@ class BaxterBridge(Service):
                 raise ValueError("refusing a torque-mode trial without the operator's confirmation: clear the "
                                  "workspace, keep the e-stop in hand and pass --confirm-torque "
                                  "(docs/real-robot.md)")
+        check = None
+        if command_mode == "torque" and params.get("controller") == "of2":
+            check = of2_stability(params, self._last_loop_s, self.config.state_rate_hz)
+            if check["warning"]:
+                self.bus.event("warning", check["warning"], code="of2_unstable_link")
         trial_id = str(params.get("trial_id", ""))[:128]
         steps = max(1, int(round(duration * self.config.state_rate_hz)))
         capacity = int(steps * 1.5) + 10
@@ -650,7 +708,7 @@ class BaxterBridge(Service):
         self.bus.event("info", f"trial {trial_id} started over ROS: {command_mode} mode, {duration:g} s"
                        + (" (dry run: nothing is sent)" if self.config.dry_run else ""), code="trial_started",
                        trial_id=trial_id)
-        return {"steps": steps}
+        return {"steps": steps, **({"stability": check} if check is not None else {})}
 
     def op_stop(self, params: dict) -> dict:
         self._finish("stopped by request" if self._active else None)
