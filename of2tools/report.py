@@ -10,6 +10,7 @@ Statements such as "OF² error < PID error at ω = 2" are computed, never typed.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import platform
@@ -285,12 +286,13 @@ class _Keep:
 
 def write_report(out: Path, run: PaperRun, *, command: str = "of2 paper",
                  prefetch: compare.Prefetch | None = None, calibration: Path | None = None,
-                 sweeps: tuple[Path, ...] = ()) -> Path:
+                 sweeps: tuple[Path, ...] = (), stability: Path | None = None) -> Path:
     """Compute everything from ``run``'s recordings and write ``out/report.md`` and ``out/figures/``.
 
     ``prefetch`` holds the recordings already analysed while the trials ran. ``calibration``:
     a calibration folder (``of2 calibrate``) for the "Calibrated twin" section; ``sweeps``:
-    sweep folders whose SALib indices get a section.
+    sweep folders whose SALib indices get a section; ``stability``: OF²'s stability map
+    (docs/data/stability-map.json) for its section.
     """
     out = Path(out)
     figdir = out / "figures"
@@ -346,6 +348,8 @@ def write_report(out: Path, run: PaperRun, *, command: str = "of2 paper",
         L.extend(sensitivity_section(sweep_dir, figdir, rel))
     if calibration is not None:
         L.extend(calibrated_twin_section(calibration, figdir, rel))
+    if stability is not None:
+        L.extend(stability_section(stability, figdir, rel))
     _variants(w, groups, plan)
     _priors(w)
     if run.controllers:
@@ -996,6 +1000,44 @@ def sensitivity_section(sweep_dir: Path, figdir: Path, rel=str) -> list[str]:
         if o.startswith("PID−OF²"):
             top = res.ranking(o)[:2]
             L.append(f"* {o}: decided most by " + ", ".join(f"`{p}` ({_v(v, 3)})" for p, v in top))
+    L.append("")
+    return L
+
+
+def stability_section(map_path: Path, figdir: Path, rel=str) -> list[str]:
+    """Markdown lines: OF²'s stability map (heat maps of Eq. 33 with each point's status, the
+    k₂ map, and the edges read off them), from the map file alone."""
+    from . import stability as st  # the map's plots (matplotlib): only when the section is asked for
+
+    m = json.loads(Path(map_path).read_text(encoding="utf-8"))
+    figs = st.plot(m, figdir)
+    n = st.counts(m)
+    t = m["trial"]
+    L = ["## OF²'s stability map", "",
+         f"One in-process trial per point ({m['run']['trials']} in all, {m['run']['failed']} failed): OF² with the "
+         f"paper's gains, ω = {t['omega']:g} rad/s, {t['payload_kg']:g} kg, {t['duration']:g} s, on the twin through "
+         f"the Baxter SDK interface without jitter, the same link damping on every joint, every other parameter at "
+         f"its nominal. A point is a **limit cycle** when {m['limit_cycle_rule']}. Cells: Eq. 33 read at 1 kHz; "
+         f"LC = limit cycle, ✕ = diverged. Of the {len(m['points'])} damping × latency × rate points "
+         f"{n['stable']} are stable, {n['limit_cycle']} cycle and {n['failed']} diverged.", "",
+         f"![stability map]({rel(figs[0])})", "", f"![k2 map]({rel(figs[1])})", ""]
+    L += ["| state rate | latency | least stable-making damping (N·m·s/rad) | Eq. 33 there |", "|---|---|---|---|"]
+    for rate in m["axes"]["state_rate_hz"]:
+        for lat in m["axes"]["latency_s"]:
+            pts = sorted((p for p in m["points"] if p["state_rate_hz"] == rate and p["latency_s"] == lat),
+                         key=lambda p: p["link_damping"])
+            # the smallest damping from which every larger grid damping is stable too
+            edge = next((p for i, p in enumerate(pts) if all(q["status"] == "stable" for q in pts[i:])), None)
+            L.append(f"| {rate:g} Hz | {lat * 1e3:g} ms | {_v(edge['link_damping'], 1) if edge else 'none ≤ ' + _v(pts[-1]['link_damping'], 1)} "
+                     f"| {_v(edge['error_norm']) if edge else '—'} |")
+    k = m["k2_map"]
+    L += ["", f"k₂ map (link damping {k['link_damping']:g}, {k['state_rate_hz']:g} Hz): the largest k₂ that is "
+          "stable at each latency (the paper's is 30):", "", "| latency | largest stable k₂ | Eq. 33 there |",
+          "|---|---|---|"]
+    for lat in k["axes"]["latency_s"]:
+        ok = [p for p in k["points"] if p["latency_s"] == lat and p["status"] == "stable"]
+        best = max(ok, key=lambda p: p["k2"]) if ok else None
+        L.append(f"| {lat * 1e3:g} ms | {_v(best['k2'], 0) if best else 'none'} | {_v(best['error_norm']) if best else '—'} |")
     L.append("")
     return L
 

@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from of2 import wire
+from of2 import stability, wire
 from of2.bus import BusConfig, free_tcp_port
 from of2.errors import ServiceUnavailable
 
@@ -34,9 +34,7 @@ def stability_start_params(spec, robot_params: dict | None = None, map_path: Pat
     known parameters (``link_damping``); nothing for another controller."""
     if spec.controller != "of2":
         return {"controller": spec.controller}
-    from .stability import MAP_PATH, load  # the map's home and reader (the sweep's imports: only for OF²)
-
-    smap = load(map_path or MAP_PATH)
+    smap = stability.load_map(map_path)
     return {"controller": "of2", **({"stability_map": smap} if smap is not None else {}),
             **({"robot_params": dict(robot_params)} if robot_params else {})}
 

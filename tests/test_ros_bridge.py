@@ -273,10 +273,10 @@ def test_an_of2_torque_trial_on_an_unstable_link_is_warned_about(stack):
     """The bridge looks the link up in OF²'s stability map before an OF² torque trial: at the
     URDF's damping and a 5 ms loop the twin's OF² cycles, so the start warns (and still starts);
     with heavy damping and a short loop it does not."""
+    from of2.stability import load_map
     from of2tools.ros_local import stability_start_params
-    from of2tools.stability import load
 
-    if load() is None:
+    if load_map() is None:
         pytest.fail("docs/data/stability-map.json is missing: python -m of2tools.stability run")
     local, bus, out = stack
     events = kit.EventLog(bus)

@@ -320,6 +320,7 @@ def paper_cmd(
     calibration: Annotated[Optional[Path], typer.Option("--calibration", exists=True, file_okay=False, help="Add a \"calibrated twin\" section from this `of2 calibrate` result folder (holds calibration.json).")] = None,
     calibrate: Annotated[bool, typer.Option("--calibrate", help="Run a small calibration (72 in-process trials on Ray) into DIR/calibration first and add its section.")] = False,
     sweep: Annotated[Optional[list[Path]], typer.Option("--sweep", exists=True, file_okay=False, help="Add the SALib sensitivity section of this `of2 sweep` folder (repeatable).")] = None,
+    stability: Annotated[Optional[Path], typer.Option("--stability", exists=True, dir_okay=False, help="Add OF²'s stability map section from this map file (docs/data/stability-map.json, `python -m of2tools.stability run`).")] = None,
     spawn: SpawnOpt = Spawn.auto,
     mode: Mode = "peer", connect: Connect = None, config: ZConfig = None, namespace: Namespace = DEFAULT_NS,
     json_out: Json = False,
@@ -347,7 +348,7 @@ def paper_cmd(
             run_calibration(small_plan(), calibration)
         except OF2Error as exc:
             raise fail(str(exc))
-    twin = {"calibration": calibration, "sweeps": tuple(sweep or ())}
+    twin = {"calibration": calibration, "sweeps": tuple(sweep or ()), "stability": stability}
     if report_only:
 
         try:
