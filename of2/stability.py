@@ -4,7 +4,9 @@ The map (``docs/data/stability-map.json``, made by ``python -m of2tools.stabilit
 in-process trial per grid point — OF² with the paper's gains on the twin through the
 Baxter SDK interface — classified as ``stable``, ``limit_cycle`` (a joint's tracking error
 carries a spectral peak above of2.metrics.LIMIT_CYCLE_MIN_HZ with at least
-LIMIT_CYCLE_DOMINANT_SHARE of its varying energy) or ``failed`` (the physics diverged).
+LIMIT_CYCLE_DOMINANT_SHARE of its varying energy while its torque sits at the effort limit
+at least SATURATION_DOMINANT_FRACTION of the time: a saturated cycle) or ``failed`` (the
+physics diverged).
 
 :func:`assess` answers for any point by the grid point on the unsafe side of it: the
 largest grid damping at or below the robot's (less damping is less stable; a per-joint

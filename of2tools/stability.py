@@ -62,14 +62,21 @@ def jobs() -> tuple[list[TrialJob], list[TrialJob]]:
 
 
 def classify(row: dict) -> dict[str, Any]:
-    """A sweep row as a map point's ``status``, ``cycle_joints``, ``error_norm`` (at 1 kHz)."""
+    """A sweep row as a map point: ``status``, ``cycle_joints`` (the joints in a saturated limit
+    cycle: both of of2.metrics.joint_diagnostics' flags, the error's peak above a few Hz and the
+    torque at its limit), ``oscillating`` (the peak flag alone: a small periodic residual of a
+    well-tracking joint raises it too), each flagged joint's peak (Hz, amplitude rad) and
+    saturation, and ``error_norm`` (Eq. 33 at 1 kHz)."""
     if row.get("status") != "ok":
         return {"status": "failed", "cycle_joints": [], "error_norm": None, "error": str(row.get("error"))[:200]}
-    cyc = [j for j in robot.JOINTS if row[f"limit_cycle_share.{j}"] >= eq.LIMIT_CYCLE_DOMINANT_SHARE]
+    osc = [j for j in robot.JOINTS if row[f"limit_cycle_share.{j}"] >= eq.LIMIT_CYCLE_DOMINANT_SHARE]
+    cyc = [j for j in osc if row[f"saturation.{j}"] >= eq.SATURATION_DOMINANT_FRACTION]
     expected = BASE["duration"] * 1000.0
     err = float(row["error_norm"]) * math.sqrt(expected / float(row["samples"]))
-    return {"status": "limit_cycle" if cyc else "stable", "cycle_joints": cyc, "error_norm": err,
-            "cycle_hz": {j: float(row[f"limit_cycle_hz.{j}"]) for j in cyc}}
+    return {"status": "limit_cycle" if cyc else "stable", "cycle_joints": cyc, "oscillating": osc,
+            "error_norm": err,
+            "peaks": {j: {"hz": float(row[f"limit_cycle_hz.{j}"]), "amplitude": float(row[f"limit_cycle_amplitude.{j}"]),
+                          "saturation": float(row[f"saturation.{j}"])} for j in osc}}
 
 
 def run(out: Path = MAP_PATH, workers: int | None = 2, address: str | None = None) -> dict:
@@ -87,7 +94,9 @@ def run(out: Path = MAP_PATH, workers: int | None = 2, address: str | None = Non
          "trial": {**BASE, "gains": "paper (k2 30, kd 1, K1 of2.robot.PAPER_K1)",
                    "other_parameters": "the twin's defaults (services/sim/priors.py nominals)"},
          "limit_cycle_rule": f"a joint's error has a spectral peak ≥ {eq.LIMIT_CYCLE_MIN_HZ:g} Hz holding ≥ "
-                             f"{eq.LIMIT_CYCLE_DOMINANT_SHARE:g} of its varying energy (of2.metrics.joint_diagnostics)",
+                             f"{eq.LIMIT_CYCLE_DOMINANT_SHARE:g} of its varying energy and its torque sits at the "
+                             f"effort limit ≥ {eq.SATURATION_DOMINANT_FRACTION:.0%} of the time (both flags of "
+                             "of2.metrics.joint_diagnostics)",
          "error_norm": "Eq. 33 of the trial at 1 kHz (rad)",
          "axes": {"link_damping": list(DAMPING), "latency_s": list(LATENCY), "state_rate_hz": list(RATES)},
          "points": points,
@@ -120,8 +129,9 @@ def _panel(ax, val, status, xs, ys, xlabel, title, norm):
             s = status[i][j]
             mark = {"stable": "", "limit_cycle": "LC", "failed": "✕"}[s] if s else "?"
             txt = "—" if math.isnan(val[i, j]) else f"{val[i, j]:.0f}"
-            ax.text(j, i, f"{txt}\n{mark}" if mark else txt, ha="center", va="center", fontsize=6,
-                    color="white" if s != "stable" else "black", fontweight="bold" if s == "stable" else "normal")
+            light = not math.isnan(val[i, j]) and norm(val[i, j]) > 0.6  # viridis turns yellow at the top
+            ax.text(j, i, f"{txt}\n{mark}" if mark else f"{txt}\nok", ha="center", va="center", fontsize=6,
+                    color="black" if light else "white", fontweight="bold" if s == "stable" else "normal")
     ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs], fontsize=7)
     ax.set_yticks(range(len(ys)), [f"{y * 1e3:g}" for y in ys], fontsize=7)
     ax.set_xlabel(xlabel, fontsize=8)
@@ -150,7 +160,7 @@ def plot(m: dict, figdir: Path) -> list[Path]:
         im = _panel(ax, val, status, ax_d, ax_l, "link viscous damping, every joint (N·m·s/rad)",
                     f"state rate {rate:g} Hz", norm)
     fig.colorbar(im, ax=axes[0].tolist(), label=f"Eq. 33 (rad, {m['trial']['duration']:g} s at 1 kHz)")
-    fig.suptitle("OF² (paper gains) on the twin, SDK interface: Eq. 33; LC = limit cycle, ✕ = diverged", fontsize=9)
+    fig.suptitle("OF² (paper gains) on the twin, SDK interface: Eq. 33; ok = stable, LC = limit cycle, ✕ = diverged", fontsize=9)
     p1 = figdir / "stability-map.png"
     fig.savefig(p1, dpi=120)
     plt.close(fig)

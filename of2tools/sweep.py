@@ -289,6 +289,7 @@ def diagnostic_columns(diag: dict) -> dict[str, float]:
         peak = diag["limit_cycle"][j]["error"]
         out[f"limit_cycle_hz.{name}"] = float(peak["freq_hz"])
         out[f"limit_cycle_share.{name}"] = float(peak["share_varying"])
+        out[f"limit_cycle_amplitude.{name}"] = float(peak["amplitude"])
     for k, v in diag.get("totals", {}).items():
         if isinstance(v, (int, float)) and not isinstance(v, bool):
             out[f"diag.{k}"] = float(v)
