@@ -1,6 +1,6 @@
 """Is OF² stable at (link damping, command latency, state rate)? A lookup in a measured map.
 
-The map (``docs/data/stability-map.json``, made by ``python -m of2tools.stability``) holds one
+The map (``docs/data/stability-map.json``, made by ``python -m of2tools.studies.stability``) holds one
 in-process trial per grid point — OF² with the paper's gains on the twin through the
 Baxter SDK interface — classified as ``stable``, ``limit_cycle`` (a joint's tracking error
 carries a spectral peak above of2.metrics.LIMIT_CYCLE_MIN_HZ with at least

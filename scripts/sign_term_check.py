@@ -16,8 +16,8 @@ import json
 import numpy as np
 
 from of2.robot import JOINTS, PAPER_K1, VELOCITY_LIMIT
-from of2tools.engine import run_inprocess
-from of2tools.trial import TrialSpec
+from of2tools.run.inprocess import run_inprocess
+from of2tools.run.trial import TrialSpec
 
 WRISTS = (4, 5, 6)
 

@@ -26,8 +26,8 @@ from of2.bus import Bus
 from of2.errors import ControlError
 from of2 import recording
 from of2tools.commands.ros import command_mode
-from of2tools.ros_local import RosServices, ros_available, ros_env
-from of2tools.trial import TrialSpec, run_trial
+from of2tools.deploy.ros_local import RosServices, ros_available, ros_env
+from of2tools.run.trial import TrialSpec, run_trial
 
 from . import kit
 
@@ -274,10 +274,10 @@ def test_an_of2_torque_trial_on_an_unstable_link_is_warned_about(stack):
     URDF's damping and a 5 ms loop the twin's OF² cycles, so the start warns (and still starts);
     with heavy damping and a short loop it does not."""
     from of2.stability import load_map
-    from of2tools.ros_local import stability_start_params
+    from of2tools.deploy.ros_local import stability_start_params
 
     if load_map() is None:
-        pytest.fail("docs/data/stability-map.json is missing: python -m of2tools.stability run")
+        pytest.fail("docs/data/stability-map.json is missing: python -m of2tools.studies.stability run")
     local, bus, out = stack
     events = kit.EventLog(bus)
     try:

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 from of2 import stability
-from of2tools import stability as smap_tools
-from of2tools.sweep import run_job
+from of2tools.studies import stability as smap_tools
+from of2tools.studies.sweep import run_job
 from services.baxter_bridge.service import of2_stability
 
 MAP = stability.load_map()
@@ -85,7 +85,7 @@ def test_a_fresh_trial_reproduces_the_map_point(damping, latency):
 
 
 def test_the_report_section_draws_both_maps_and_reads_their_edges(tmp_path):
-    from of2tools.report import stability_section
+    from of2tools.report.build import stability_section
 
     k2 = {"axes": {"k2": [10.0, 30.0], "latency_s": [0.0, 0.005]}, "link_damping": 0.7, "state_rate_hz": 1000.0,
           "points": [{"k2": k, "latency_s": t, "status": "stable" if (k == 10.0 or t == 0.0) else "limit_cycle",

@@ -15,14 +15,14 @@ import pytest
 from typer.testing import CliRunner
 
 from of2 import recording
-from of2tools import params as P
+from of2tools.studies import params as P
 from of2tools.cli import app
-from of2tools.engine import run_inprocess
-from of2tools.global_sensitivity import analyse
-from of2tools.sweep import SweepError, SweepSpec, load_rows, run_sweep
+from of2tools.run.inprocess import run_inprocess
+from of2tools.studies.global_sensitivity import analyse
+from of2tools.studies.sweep import SweepError, SweepSpec, load_rows, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
-METRIC_COLS = ("error_norm", "torque_controller", "torque_total", "max_abs_error", "error_norm.w0", "rms_error.e1")
+METRIC_COLS = ("error_norm", "torque_controller", "torque_total", "max_abs_error", "error_norm_w0", "error_rms_e1")
 
 
 def grid(duration: float = 0.2, **extra) -> SweepSpec:
@@ -73,7 +73,7 @@ def test_serial_sweep_rows_resume_and_known_answers(tmp_path):
     rows = load_rows(tmp_path)
     assert len(rows) == 4 and {r["status"] for r in rows} == {"ok"}
     for r in rows:  # each row is the engine's own trial, recomputed here
-        res = run_inprocess(P.apply({"duration": 0.2}, {"controller": r["spec.controller"], "omega": r["p.omega"]})[0])
+        res = run_inprocess(P.apply({"duration": 0.2}, {"controller": r["controller"], "omega": r["omega"]})[0])
         assert r["error_norm"] == res.metrics["error_norm"]
         assert r["torque_total"] == res.metrics["torque_total"]
         assert r["engine"] == "inprocess" and "mujoco" in r["versions"] and r["seed"] == 0
@@ -91,7 +91,7 @@ def test_a_failing_trial_is_isolated_recorded_and_counted(tmp_path):
                                 "param": [{"name": "sea.spring_stiffness[w2]", "values": [250.0, -5.0]}]}, text="f")
     s = run_sweep(spec, tmp_path, workers=0)
     assert (s.ran, s.failed) == (2, 1)
-    rows = {r["p.sea.spring_stiffness[w2]"]: r for r in load_rows(tmp_path)}
+    rows = {r["sea_spring_stiffness_w2"]: r for r in load_rows(tmp_path)}
     assert rows[-5.0]["status"] == "failed" and "must be > 0" in rows[-5.0]["error"]
     assert rows[-5.0].get("error_norm") is None  # no metric invented for a failed trial
     ok = rows[250.0]
@@ -110,7 +110,7 @@ def test_cli_sweep_and_its_refusals(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[sweep]\ndesign = "grid"\n[[param]]\nname = "omega"\nlow = 1\nhigh = 2\n')
     r = runner.invoke(app, ["sweep", str(bad), "--workers", "0", "--out", str(tmp_path)])
-    assert r.exit_code == 1 and "grid needs values" in r.output
+    assert r.exit_code == 2 and "grid needs values" in r.output
     r = runner.invoke(app, ["sweep", str(bad), "--workers", "-1"])
     assert r.exit_code == 2
 
@@ -138,7 +138,7 @@ def test_morris_knows_which_prior_cannot_matter(tmp_path):
     assert pid["speed_ratio"] > 0.0
     assert "PID−OF² error_norm ω=2 m=0" in res.indices
     assert (tmp_path / "sensitivity.json").exists()
-    from of2tools.report import sensitivity_section
+    from of2tools.report.build import sensitivity_section
 
     md = "\n".join(sensitivity_section(tmp_path, tmp_path))
     assert "## Sensitivity to the priors (morris" in md and "`speed_ratio`" in md
@@ -158,7 +158,7 @@ def test_saltelli_gives_sobol_indices_and_knows_what_cannot_matter(tmp_path):
     assert of2["ST"]["speed_ratio"] == 0.0 and of2["S1"]["speed_ratio"] == 0.0
     assert of2["ST"]["sea.spring_stiffness[wrist]"] > 0.0
     assert pid["ST"]["speed_ratio"] > 0.0
-    from of2tools.report import sensitivity_section
+    from of2tools.report.build import sensitivity_section
 
     md = "\n".join(sensitivity_section(tmp_path, tmp_path))
     assert "## Sensitivity to the priors (sobol" in md and "total Sobol index ST" in md
@@ -251,9 +251,9 @@ def test_effect_and_interface_parameters_reach_the_spec_and_the_priors():
 
 RAYLET_KILL = """
 import json, os, signal
-from of2tools import params as P
-from of2tools.engine import run_inprocess
-from of2tools.sweep import Runner, TrialJob
+from of2tools.studies import params as P
+from of2tools.run.inprocess import run_inprocess
+from of2tools.studies.sweep import Runner, TrialJob
 
 jobs = []
 for i in range(8):  # long enough that most are still running when the raylet goes

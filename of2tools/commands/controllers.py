@@ -9,7 +9,7 @@ from rich.table import Table
 
 from of2 import controllers
 
-from ..options import Json, console, fail, print_json
+from of2tools.commands.options import Json, console, fail, print_json
 
 
 def _param_text(p: controllers.Param) -> str:
@@ -34,8 +34,8 @@ def controllers_cmd(
     """
     try:
         infos = [controllers.describe(name)] if name else controllers.available()
-    except controllers.UnknownController as exc:
-        raise fail(str(exc))
+    except controllers.UnknownController as exc:  # a name on the command line: a usage error
+        raise fail(str(exc), code=2)
     if json_out:
         print_json([i.as_dict() for i in infos])
         return

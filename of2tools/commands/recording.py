@@ -24,10 +24,11 @@ from of2 import wire
 from of2.recording import read_trial
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import OF2Error
-from ..options import (Connect, Json, Listen, Spawn, Mode, ZConfig, bus_config, connected_mode, console, fail,
+from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
+from of2tools.commands.options import (OUT_HELP, announce, Connect, Json, Listen, Spawn, Mode, ZConfig, bus_config, connected_mode, console, fail,
                        one_recording, print_json, trial_bus_config)
-from of2tools import analysis
-from ..trial import Session, TrialSpec
+from of2 import analysis
+from of2tools.run.trial import Session, TrialSpec
 
 Recording = Annotated[Path, typer.Argument(exists=True, readable=True, callback=one_recording,
                                            help="An MCAP recording written by of2 (or a folder holding just one).")]
@@ -47,9 +48,9 @@ def _client_config(mode: str, connect: list[str] | None, listen: list[str] | Non
 
 
 def _sim_progress() -> Progress:
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+    return make_progress(TextColumn("[bold]{task.description}"), BarColumn(),
                     TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=console, transient=True)
+                    TimeRemainingColumn(), unit=" s sim")
 
 
 def _stop_on_signals(stop: threading.Event) -> None:
@@ -85,7 +86,7 @@ def replay_cmd(
 
     Without --connect, a router at tcp/127.0.0.1:7447 (`of2 up`) is used if one answers.
     """
-    from of2tools import replay as rp  # here, not at the top: `of2 --help` stays quick (numba kernels)
+    from of2tools.recordings import replay as rp  # here, not at the top: `of2 --help` stays quick (numba kernels)
 
     logging.basicConfig(level=logging.WARNING)
     try:
@@ -152,7 +153,7 @@ def replay_cmd(
 
 def rerun_cmd(
     recording: Recording,
-    out: Annotated[Path, typer.Option(file_okay=False, help="Folder for the new recording (and service logs).")] = Path("runs"),
+    out: Annotated[Path, typer.Option(file_okay=False, help=OUT_HELP)] = Path("runs"),
     spawn: Annotated[Spawn, typer.Option(help="auto: use running services if found, else start our own; always; never.")] = Spawn.auto,
     mode: Mode = "peer", connect: Connect = None, config: ZConfig = None,
     namespace: Annotated[str, typer.Option("--namespace", envvar="OF2_NAMESPACE",
@@ -165,7 +166,7 @@ def rerun_cmd(
 
     A realtime trial's metrics differ by scheduling; the differences are reported.
     """
-    from of2tools import replay as rp
+    from of2tools.recordings import replay as rp
 
     logging.basicConfig(level=logging.WARNING)
     try:
@@ -180,7 +181,7 @@ def rerun_cmd(
         old = analysis.tracking_metrics(read_trial(recording))
         out.mkdir(parents=True, exist_ok=True)
         cfg = trial_bus_config(mode, connect, config, namespace)
-        with Session(cfg, out, spawn=spawn.value) as session, _sim_progress() as prog:
+        with Session(cfg, out, spawn=spawn.value, announce=announce) as session, _sim_progress() as prog:
             task = prog.add_task(f"rerun {spec.name()}", total=spec.duration)
             new = session.run(spec, progress=lambda t, d: prog.update(task, completed=t))
     except OF2Error as exc:
@@ -218,7 +219,7 @@ def recover_cmd(
 
     Keeps every message of every complete chunk, with schemas, channels and metadata, and says how many.
     """
-    from of2tools.recover import recover_file
+    from of2tools.recordings.recover import recover_file
 
     try:
         rep = recover_file(src, dst, overwrite=force)
@@ -258,7 +259,7 @@ def view_cmd(
 
     Without --connect, a router at tcp/127.0.0.1:7447 (`of2 up`) is used if one answers.
     """
-    from of2tools.live import LiveView
+    from of2tools.recordings.live import LiveView
 
     logging.basicConfig(level=logging.WARNING)
     cfg = _client_config(mode, connect, listen, config, namespace)

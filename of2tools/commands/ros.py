@@ -15,7 +15,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..options import DEFAULT_NS, Connect, Listen, Mode, Namespace, Timing, ZConfig, fail
+from of2tools.commands.options import DEFAULT_NS, ROS_PANEL, Connect, Listen, Mode, Namespace, Timing, ZConfig, fail
 
 
 class RobotKind(str, Enum):
@@ -25,15 +25,15 @@ class RobotKind(str, Enum):
 
 
 RosMaster = Annotated[Optional[str], typer.Option(
-    "--ros-master", envvar="OF2_ROS_MASTER",
+    "--ros-master", envvar="OF2_ROS_MASTER", rich_help_panel=ROS_PANEL,
     help="ROS master URI of the robot, e.g. http://baxter.local:11311. Without it, --robot ros starts a private "
          "roscore on 127.0.0.1 and the sim posing as a Baxter.")]
 ConfirmTorque = Annotated[bool, typer.Option(
-    "--confirm-torque",
+    "--confirm-torque", rich_help_panel=ROS_PANEL,
     help="--robot ros: the operator confirms a torque-mode trial (OF²): workspace clear, e-stop in hand. "
          "Without it the bridge refuses torque mode.")]
 DryRun = Annotated[bool, typer.Option(
-    "--dry-run", help="--robot ros: the bridge subscribes and logs what it would send, and sends nothing.")]
+    "--dry-run", rich_help_panel=ROS_PANEL, help="--robot ros: the bridge subscribes and logs what it would send, and sends nothing.")]
 
 
 def check_timing(robot: RobotKind, timing: Timing) -> Timing:
@@ -59,7 +59,7 @@ def session_options(robot: RobotKind, ros_master: Optional[str], confirm_torque:
         if ros_master or confirm_torque or dry_run:
             raise typer.BadParameter("--ros-master, --confirm-torque and --dry-run need --robot ros")
         return {}
-    from ..ros_local import RosServices, stability_start_params
+    from of2tools.deploy.ros_local import RosServices, stability_start_params
 
     def factory(namespace: str, out: Path):
         return RosServices(namespace, out, master_uri=ros_master, dry_run=dry_run)
@@ -76,7 +76,7 @@ def ros_sim_command(service: str, ros_master: Optional[str], log_level: str = "i
     if service != "sim":
         raise typer.BadParameter("--ros and --ros-master apply to `of2 serve sim` only (the bridge is `of2 bridge` "
                                  "or `of2 serve baxter_bridge`)")
-    from ..ros_local import ros_available
+    from of2tools.deploy.ros_local import ros_available
 
     reason = ros_available()
     if reason:

@@ -31,7 +31,7 @@ TCPROS links that outlive the master) and ends the trial with a fault; ``estop``
 then disables. ``dry_run`` subscribes and logs what it would send, and sends nothing.
 
 Before an OF² torque trial the bridge looks the link up in OF²'s stability map (of2/stability.py;
-the map and the robot's known parameters come in the start request, of2tools/ros_local.py)
+the map and the robot's known parameters come in the start request, of2tools/deploy/ros_local.py)
 and warns (an ``events`` warning, and ``stability`` in the start reply) when the link's latency
 lies where OF² with the paper's gains enters a limit cycle on a twin with that damping. The
 latency is the documented SDK path (≈4.6 ms, a controller answering at once) plus the
@@ -717,8 +717,8 @@ class BaxterBridge(Service):
     def op_status(self, params: dict) -> dict:
         base = super().op_status(params)
         q = self.robot_q
-        base.update({"running": self._active, "trial": {k: v for k, v in self.trial.items()
-                                                          if not isinstance(v, np.ndarray)},
+        base.update({"running": self._active, "estop": self._estop,
+                     "trial": {k: v for k, v in self.trial.items() if not isinstance(v, np.ndarray)},
                      "summary": self._public_summary(),
                      "robot": {"ros_master": self.config.resolved_master(), "master_ok": self.master_ok,
                                "enabled": self.robot_enabled, "position": None if q is None else q.tolist(),

@@ -1,7 +1,7 @@
 """The controller's configure and per-state answer, without the bus.
 
 The controller service (services/controller/service.py) and the tools' in-process trial
-engine (of2tools/engine.py) both call these, so a trial gives the same commands whichever
+engine (of2tools/run/inprocess.py) both call these, so a trial gives the same commands whichever
 ran it: :func:`configure` turns a ``configure`` request's params into a ready law, and
 :class:`Answerer` answers one state after another (the law's reset at the first state, the
 reference at the state's time with its prefetch, the clip to the effort or joint limits,
@@ -130,6 +130,15 @@ def configure(params: dict) -> Configured:
              "mode": wire.MODE_NAMES[mode], "reads_velocity": cls.READS_VELOCITY, "needs_model": cls.NEEDS_MODEL}
     return Configured(kind=kind, law=law, mode=mode, trajectory=traj, dt=ctx.dt,
                       trial_id=str(params.get("trial_id", ""))[:128], reply=reply)
+
+
+def reference_message(base: dict, ref) -> dict:
+    """The Reference message of one answer: ``base`` (seq, t, trial_id) with the sample's
+    ``q_d`` and, where the trajectory gives it, ``qd_d`` (absent, not null, otherwise: the
+    schema has no null, which Foxglove-compatible viewers cannot parse)."""
+    if ref.qd is None:
+        return {**base, "q_d": ref.q.tolist()}
+    return {**base, "q_d": ref.q.tolist(), "qd_d": ref.qd.tolist()}
 
 
 class Answerer:

@@ -212,7 +212,8 @@ class SimService(Service):
 
     def op_status(self, params: dict) -> dict:
         base = super().op_status(params)
-        base.update({"running": self.running, "trial": self.trial, "summary": self._public_summary()})
+        base.update({"running": self.running, "trial": self.trial, "summary": self._public_summary(),
+                     "estop": self._estop})
         return base
 
     def op_estop(self, params: dict) -> dict:
@@ -348,7 +349,7 @@ class SimService(Service):
         self.summary["overspeed_steps"] += 1
         if first:
             joints = [robot.JOINTS[j] for j in np.flatnonzero(fw.overspeed_peak > 1.0)]
-            # through _scenario_event: the in-process engine (of2tools/engine.py) records it instead
+            # through _scenario_event: the in-process engine (of2tools/run/inprocess.py) records it instead
             self._scenario_event("warning", f"joint velocity over Baxter's limit on {', '.join(joints)} "
                                  f"(firmware velocity_guard={fw.velocity_guard}); further steps are only counted",
                                  "velocity_limit", self.sim.time, {"peak_ratio": fw.overspeed_peak.round(3).tolist()})

@@ -37,15 +37,15 @@ import numpy as np
 from of2 import robot, wire
 from of2.errors import TrialFailed
 from of2.recording import TrialData
-from services.controller.core import Answerer, configure
+from services.controller.core import Answerer, configure, reference_message
 from services.recorder.writer import TrialWriter
 from services.sim.interface import InterfaceLink, InterfaceProfile
 from services.sim.physics import BaxterSim, SimConfig
 from services.sim.scenario import Scenario, ScenarioSpec
 from services.sim.service import STATE_ROWS_SHAPE, SimService, _sim_config_params, state_message
 
-from . import analysis
-from .trial import (TrialSpec, controller_configure, interface_params, new_trial_id, sim_config, trial_metadata,
+from of2 import analysis
+from of2tools.run.trial import (TrialSpec, controller_configure, interface_params, new_trial_id, sim_config, trial_metadata,
                     view_model)
 
 ENGINE = "inprocess"  # the name sweep rows carry for trials run here (the services' path: "services")
@@ -86,7 +86,7 @@ class EngineResult:
     Attributes:
         spec: the trial.
         trial_id: its id (as in a recording's metadata).
-        metrics: :func:`of2tools.analysis.tracking_metrics` of the trial's arrays.
+        metrics: :func:`of2.analysis.tracking_metrics` of the trial's arrays.
         data: the arrays (as :func:`of2.recording.read_trial` would give them from a recording).
         steps: physics steps run.
         wall_s, cpu_s: wall and process CPU time of the loop (s).
@@ -216,8 +216,7 @@ class _Port(SimService):
                 base = {"seq": k, "t": tk, "trial_id": self.trial["trial_id"]}
                 w.write(wire.JOINT_COMMAND, {**base, "mode": ctl.mode, "names": NAMES, "command": cmd_l})
                 w.write(wire.TELEMETRY, {**base, **ctl.telemetry(pos, q_d, cmd_l)})
-                w.write(wire.REFERENCE, {**base, "q_d": q_d.tolist(),
-                                         "qd_d": None if ref.qd is None else ref.qd.tolist()})
+                w.write(wire.REFERENCE, reference_message(base, ref))
             ctl.prefetch(tk)
         if self._progress is not None and i % self._every == 0:
             self._progress(tk, float(self.trial["duration"]))

@@ -1,6 +1,6 @@
 """OF²'s stability map: link damping × command latency × state rate, and k₂ × latency.
 
-One in-process trial per grid point (of2tools/engine.py through the sweep runner): OF² with
+One in-process trial per grid point (of2tools/run/inprocess.py through the sweep runner): OF² with
 the paper's gains, ω = 1 rad/s, no payload, on the twin through the Baxter SDK interface
 with no jitter (the latency axis is then the whole delay, in whole 1 ms ticks), the link
 damping the same on every joint. Each point is classified as of2/stability.py says
@@ -8,10 +8,10 @@ damping the same on every joint. Each point is classified as of2/stability.py sa
 trial's is scaled by √10, as the calibration reads it). The k₂ map holds the damping at
 the URDF's 0.7 and the rate at 1 kHz.
 
-    python -m of2tools.stability run  [--out docs/data/stability-map.json] [--workers 2]
-    python -m of2tools.stability plot [--map docs/data/stability-map.json] [--figdir docs/figures]
+    python -m of2tools.studies.stability run  [--out docs/data/stability-map.json] [--workers 2]
+    python -m of2tools.studies.stability plot [--map docs/data/stability-map.json] [--figdir docs/figures]
 
-The map is the data ``of2.stability.assess`` reads (the Baxter bridge's warning, of2tools/ros_local.py).
+The map is the data ``of2.stability.assess`` reads (the Baxter bridge's warning, of2tools/deploy/ros_local.py).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from of2.stability import MAP_PATH, STATUSES, load_map
 
 from . import params as P
 from .sweep import Runner, TrialJob
-from .trial import software_versions
+from ..run.trial import software_versions
 
 ROOT = MAP_PATH.parents[2]
 DAMPING = (0.7, 1.0, 2.0, 3.0, 5.0, 10.0)  # N·m·s/rad, every joint
@@ -69,14 +69,14 @@ def classify(row: dict) -> dict[str, Any]:
     saturation, and ``error_norm`` (Eq. 33 at 1 kHz)."""
     if row.get("status") != "ok":
         return {"status": "failed", "cycle_joints": [], "error_norm": None, "error": str(row.get("error"))[:200]}
-    osc = [j for j in robot.JOINTS if row[f"limit_cycle_share.{j}"] >= eq.LIMIT_CYCLE_DOMINANT_SHARE]
-    cyc = [j for j in osc if row[f"saturation.{j}"] >= eq.SATURATION_DOMINANT_FRACTION]
+    osc = [j for j in robot.JOINTS if row[f"cycle_share_varying_{j}"] >= eq.LIMIT_CYCLE_DOMINANT_SHARE]
+    cyc = [j for j in osc if row[f"saturation_{j}"] >= eq.SATURATION_DOMINANT_FRACTION]
     expected = BASE["duration"] * 1000.0
     err = float(row["error_norm"]) * math.sqrt(expected / float(row["samples"]))
     return {"status": "limit_cycle" if cyc else "stable", "cycle_joints": cyc, "oscillating": osc,
             "error_norm": err,
-            "peaks": {j: {"hz": float(row[f"limit_cycle_hz.{j}"]), "amplitude": float(row[f"limit_cycle_amplitude.{j}"]),
-                          "saturation": float(row[f"saturation.{j}"])} for j in osc}}
+            "peaks": {j: {"hz": float(row[f"cycle_hz_{j}"]), "amplitude": float(row[f"cycle_amplitude_{j}"]),
+                          "saturation": float(row[f"saturation_{j}"])} for j in osc}}
 
 
 def run(out: Path = MAP_PATH, workers: int | None = 2, address: str | None = None) -> dict:
@@ -90,7 +90,7 @@ def run(out: Path = MAP_PATH, workers: int | None = 2, address: str | None = Non
     points = [{**j.values, **classify(r)} for j, r in zip(main, rows[:len(main)])]
     k2_points = [{**j.values, **classify(r)} for j, r in zip(k2, rows[len(main):])]
     m = {"about": "OF² (the paper's gains) on the twin through the Baxter SDK interface: one in-process trial per "
-                  "point; of2/stability.py reads it, of2tools/stability.py made it.",
+                  "point; of2/stability.py reads it, of2tools/studies/stability.py made it.",
          "trial": {**BASE, "gains": "paper (k2 30, kd 1, K1 of2.robot.PAPER_K1)",
                    "other_parameters": "the twin's defaults (services/sim/priors.py nominals)"},
          "limit_cycle_rule": f"a joint's error has a spectral peak ≥ {eq.LIMIT_CYCLE_MIN_HZ:g} Hz holding ≥ "
@@ -183,7 +183,7 @@ def counts(m: dict) -> dict[str, int]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m of2tools.stability", description="OF²'s stability map")
+    ap = argparse.ArgumentParser(prog="python -m of2tools.studies.stability", description="OF²'s stability map")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run the trials and write the map")
     r.add_argument("--out", type=Path, default=MAP_PATH)
