@@ -1062,6 +1062,32 @@ def interval_widths(cal: dict) -> list[str]:
     return L
 
 
+def prediction_drivers(cal: dict, row: str = "1,0", top: int = 3) -> list[str]:
+    """Markdown lines: each controller's predicted Eq. 33 range in ``row`` over the samples and
+    the sampled priors it follows most (Spearman rank correlation, scipy), so that what decides a
+    prediction is read off the run itself; none with fewer than 6 samples."""
+    from scipy.stats import spearmanr  # only where a calibration section is written
+
+    fitted = set(cal["best"]["values"])
+    preds = [p for p in cal["predictions"] if p["rows"].get(row)]
+    if len(preds) < 6:
+        return []
+    names = [k for k in preds[0]["values"] if k not in fitted]
+    L = [f"What the predicted Eq. 33 follows in row {row} (Spearman ρ over the {len(preds)} samples; few samples "
+         "in many dimensions: indicative, not a sensitivity analysis):", ""]
+    for c in ("of2", "pid"):
+        ys = [p["rows"][row][c]["error_norm"] for p in preds]
+        rho = []
+        for k in names:
+            xs = [p["values"][k] for p in preds]
+            r = float(spearmanr(xs, ys).statistic) if len(set(xs)) > 1 else float("nan")
+            if math.isfinite(r):
+                rho.append((abs(r), k, r))
+        rho.sort(reverse=True)
+        L.append(f"* {c.upper()}: {_v(min(ys))}–{_v(max(ys))}; " + ", ".join(f"`{k}` ρ = {_v(r)}" for _, k, r in rho[:top]))
+    return L
+
+
 def validation_table(cal: dict) -> list[str]:
     """Markdown lines: the √(T/D) reading of Eq. 33 against full-length trials (``[validate]``)."""
     L = ["Eq. 33 read by √(T/D) from the D-second trials beside full-length trials of the same sample "
@@ -1118,6 +1144,9 @@ def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
                  f"{q(iv['torque']['of2'])} | {_v(p['torque']['of2'], 1)} *paper* | {q(iv['error_norm']['diff'])} | "
                  f"{q(iv['torque']['ratio'])} |")
     L += ["", *interval_widths(cal)]
+    drivers = prediction_drivers(cal)
+    if drivers:
+        L += ["", *drivers]
     if cal.get("validation"):
         L += ["", *validation_table(cal)]
     pp = cal["intervals"].get(cb.PICK_PLACE_ROW)
