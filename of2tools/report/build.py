@@ -1064,9 +1064,9 @@ def interval_widths(cal: dict) -> list[str]:
     L = ["How wide the predicted OF² error intervals are (a criterion passed by a wide interval is a weak "
          "pass):", "", "| row (ω, m) | interval hi/lo | low end / paper | high end / paper |", "|---|---|---|---|"]
     ends = []
-    for (w, m) in setup.TABLE_I_CONDITIONS:
+    for (w, m) in experiments.TABLE_I_CONDITIONS:
         q = cal["intervals"][f"{w:g},{m:g}"]["error_norm"]["of2"]
-        paper = setup.PAPER_TABLE_I[(w, m)]["error_norm"]["of2"]
+        paper = experiments.PAPER_TABLE_I[(w, m)]["error_norm"]["of2"]
         if not q:
             L.append(f"| {w:g},{m:g} | — | — | — |")
             continue
