@@ -19,7 +19,7 @@ import time
 import xmlrpc.client
 from pathlib import Path
 
-from of2 import wire
+from of2 import stability, wire
 from of2.bus import BusConfig, free_tcp_port
 from of2.errors import ServiceUnavailable
 
@@ -27,6 +27,17 @@ from of2tools.deploy.local import LocalServices
 
 ROS_PACKAGES_HINT = "scripts/install-ros.sh (Debian's ROS 1: roscore, rospy, rostopic)"
 MASTER_START_S = 90.0  # roslaunch runs rosversion etc. first: slow on a loaded machine
+
+
+def stability_start_params(spec, robot_params: dict | None = None, map_path: Path | None = None) -> dict:
+    """The start request's extras for OF²'s stability check on the bridge: the controller's
+    name, OF²'s stability map (docs/data/stability-map.json, when present) and the robot's
+    known parameters (``link_damping``); nothing for another controller."""
+    if spec.controller != "of2":
+        return {"controller": spec.controller}
+    smap = stability.load_map(map_path)
+    return {"controller": "of2", **({"stability_map": smap} if smap is not None else {}),
+            **({"robot_params": dict(robot_params)} if robot_params else {})}
 
 
 def ros_available() -> str | None:

@@ -23,18 +23,20 @@ from of2tools.paper import compare
 from of2tools.paper.run import PaperRun
 from of2tools.report.paper_sections import (baselines, differences, disturbance, durations, figures, gain_table,
                                          pick_place, priors_section, problems, readings, table_i, which_torque)
-from of2tools.report.studies import calibrated_twin_section, robot_model_sensitivity, sensitivity_section, variants
+from of2tools.report.studies import (calibrated_twin_section, robot_model_sensitivity, sensitivity_section,
+                                     stability_section, variants)
 from of2tools.report.values import Kept, table_values
 
 
 def write_report(out: Path, run: PaperRun, *, command: str = "of2 paper",
                  prefetch: compare.Prefetch | None = None, calibration: Path | None = None,
-                 sweeps: tuple[Path, ...] = ()) -> Path:
+                 sweeps: tuple[Path, ...] = (), stability: Path | None = None) -> Path:
     """Compute everything from ``run``'s recordings and write ``out/report.md`` and ``out/figures/``.
 
     ``prefetch`` holds the recordings already analysed while the trials ran. ``calibration``:
     a calibration folder (``of2 calibrate``) for the "Calibrated twin" section; ``sweeps``:
-    sweep folders whose SALib indices get a section.
+    sweep folders whose SALib indices get a section; ``stability``: OF²'s stability map
+    (docs/data/stability-map.json) for its section.
     """
     out = Path(out)
     figdir = out / "figures"
@@ -90,6 +92,8 @@ def write_report(out: Path, run: PaperRun, *, command: str = "of2 paper",
         L.extend(sensitivity_section(sweep_dir, figdir, rel))
     if calibration is not None:
         L.extend(calibrated_twin_section(calibration, figdir, rel))
+    if stability is not None:
+        L.extend(stability_section(stability, figdir, rel))
     variants(w, groups, plan)
     priors_section(w)
     if run.controllers:

@@ -9,6 +9,8 @@ their own modules' loaders (:mod:`of2tools.studies.global_sensitivity`,
 
 from __future__ import annotations
 
+import json
+import math
 from pathlib import Path
 
 from of2tools.paper import analyze, compare, experiments
@@ -145,6 +147,107 @@ def sensitivity_section(sweep_dir: Path, figdir: Path, rel=str) -> list[str]:
     return L
 
 
+def stability_section(map_path: Path, figdir: Path, rel=str) -> list[str]:
+    """Markdown lines: OF²'s stability map (heat maps of Eq. 33 with each point's status, the
+    k₂ map, and the edges read off them), from the map file alone."""
+    from of2tools.studies import stability as st  # the map's plots (matplotlib): only when the section is asked for
+
+    m = json.loads(Path(map_path).read_text(encoding="utf-8"))
+    figs = st.plot(m, figdir)
+    n = st.counts(m)
+    t = m["trial"]
+    L = ["## OF²'s stability map", "",
+         f"One in-process trial per point ({m['run']['trials']} in all, {m['run']['failed']} failed): OF² with the "
+         f"paper's gains, ω = {t['omega']:g} rad/s, {t['payload_kg']:g} kg, {t['duration']:g} s, on the twin through "
+         f"the Baxter SDK interface without jitter, the same link damping on every joint, every other parameter at "
+         f"its nominal. A point is a **limit cycle** when {m['limit_cycle_rule']}. Cells: Eq. 33 read at 1 kHz; "
+         f"LC = limit cycle, ✕ = diverged. Of the {len(m['points'])} damping × latency × rate points "
+         f"{n['stable']} are stable, {n['limit_cycle']} cycle and {n['failed']} diverged.", "",
+         f"![stability map]({rel(figs[0])})", "", f"![k2 map]({rel(figs[1])})", ""]
+    L += ["| state rate | latency | least stable-making damping (N·m·s/rad) | Eq. 33 there |", "|---|---|---|---|"]
+    for rate in m["axes"]["state_rate_hz"]:
+        for lat in m["axes"]["latency_s"]:
+            pts = sorted((p for p in m["points"] if p["state_rate_hz"] == rate and p["latency_s"] == lat),
+                         key=lambda p: p["link_damping"])
+            # the smallest damping from which every larger grid damping is stable too
+            edge = next((p for i, p in enumerate(pts) if all(q["status"] == "stable" for q in pts[i:])), None)
+            L.append(f"| {rate:g} Hz | {lat * 1e3:g} ms | {single(edge['link_damping'], 1) if edge else 'none ≤ ' + single(pts[-1]['link_damping'], 1)} "
+                     f"| {single(edge['error_norm']) if edge else '—'} |")
+    k = m["k2_map"]
+    L += ["", f"k₂ map (link damping {k['link_damping']:g}, {k['state_rate_hz']:g} Hz): the largest k₂ that is "
+          "stable at each latency (the paper's is 30):", "", "| latency | largest stable k₂ | Eq. 33 there |",
+          "|---|---|---|"]
+    for lat in k["axes"]["latency_s"]:
+        ok = [p for p in k["points"] if p["latency_s"] == lat and p["status"] == "stable"]
+        best = max(ok, key=lambda p: p["k2"]) if ok else None
+        L.append(f"| {lat * 1e3:g} ms | {single(best['k2'], 0) if best else 'none'} | {single(best['error_norm']) if best else '—'} |")
+    L.append("")
+    return L
+
+
+def interval_widths(cal: dict) -> list[str]:
+    """Markdown lines: how wide OF²'s predicted Eq. 33 interval is in each Table I row (hi/lo)
+    and where its ends lie against the paper's OF² value (× the paper's), so that a pass
+    that comes from wide priors says so."""
+    L = ["How wide the predicted OF² error intervals are (a criterion passed by a wide interval is a weak "
+         "pass):", "", "| row (ω, m) | interval hi/lo | low end / paper | high end / paper |", "|---|---|---|---|"]
+    ends = []
+    for (w, m) in experiments.TABLE_I_CONDITIONS:
+        q = cal["intervals"][f"{w:g},{m:g}"]["error_norm"]["of2"]
+        paper = experiments.PAPER_TABLE_I[(w, m)]["error_norm"]["of2"]
+        if not q:
+            L.append(f"| {w:g},{m:g} | — | — | — |")
+            continue
+        ends += [q[0] / paper, q[2] / paper]
+        L.append(f"| {w:g},{m:g} | {single(q[2] / q[0])}× | {single(q[0] / paper)}× | {single(q[2] / paper)}× |")
+    if ends:
+        L += ["", f"Across the rows the interval ends lie at {single(min(ends))}–{single(max(ends))}× the paper's OF² error."]
+    return L
+
+
+def prediction_drivers(cal: dict, row: str = "1,0", top: int = 3) -> list[str]:
+    """Markdown lines: each controller's predicted Eq. 33 range in ``row`` over the samples and
+    the sampled priors it follows most (Spearman rank correlation, scipy), so that what decides a
+    prediction is read off the run itself; none with fewer than 6 samples."""
+    from scipy.stats import spearmanr  # only where a calibration section is written
+
+    fitted = set(cal["best"]["values"])
+    preds = [p for p in cal["predictions"] if p["rows"].get(row)]
+    if len(preds) < 6:
+        return []
+    names = [k for k in preds[0]["values"] if k not in fitted]
+    L = [f"What the predicted Eq. 33 follows in row {row} (Spearman ρ over the {len(preds)} samples; few samples "
+         "in many dimensions: indicative, not a sensitivity analysis):", ""]
+    for c in ("of2", "pid"):
+        ys = [p["rows"][row][c]["error_norm"] for p in preds]
+        rho = []
+        for k in names:
+            xs = [p["values"][k] for p in preds]
+            r = float(spearmanr(xs, ys).statistic) if len(set(xs)) > 1 else float("nan")
+            if math.isfinite(r):
+                rho.append((abs(r), k, r))
+        rho.sort(reverse=True)
+        L.append(f"* {c.upper()}: {single(min(ys))}–{single(max(ys))}; " + ", ".join(f"`{k}` ρ = {single(r)}" for _, k, r in rho[:top]))
+    return L
+
+
+def validation_table(cal: dict) -> list[str]:
+    """Markdown lines: the √(T/D) reading of Eq. 33 against full-length trials (``[validate]``)."""
+    L = ["Eq. 33 read by √(T/D) from the D-second trials beside full-length trials of the same sample "
+         "(the plan's `[validate]`):", "",
+         "| sample | row (ω, m) | controller | T (s) | scaled | full length | scaled / full |", "|---|---|---|---|---|---|---|"]
+    for v in cal["validation"]:
+        if v.get("failed"):
+            L.append(f"| {v['sample']} | {v['row']} | {v['controller']} | — | — | — | trial failed |")
+        else:
+            L.append(f"| {v['sample']} | {v['row']} | {v['controller'].upper()} | {single(v['length_s'], 1)} | "
+                     f"{single(v['scaled'])} | {single(v['full'])} | {single(v['ratio'], 3)} |")
+    ratios = [v["ratio"] for v in cal["validation"] if "ratio" in v]
+    if ratios:
+        L += ["", f"scaled / full: {single(min(ratios), 3)}–{single(max(ratios), 3)} over {len(ratios)} trial pairs."]
+    return L
+
+
 def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
     """Markdown lines: "Calibrated twin" from ``cal_dir/calibration.json`` (residuals of the
     PID fit, OF²'s predicted intervals beside the paper's values, each criterion)."""
@@ -183,6 +286,12 @@ def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
         L.append(f"| {row} | {q(iv['error_norm']['of2'])} | {single(p['error_norm']['of2'], 1)} *paper* | "
                  f"{q(iv['torque']['of2'])} | {single(p['torque']['of2'], 1)} *paper* | {q(iv['error_norm']['diff'])} | "
                  f"{q(iv['torque']['ratio'])} |")
+    L += ["", *interval_widths(cal)]
+    drivers = prediction_drivers(cal)
+    if drivers:
+        L += ["", *drivers]
+    if cal.get("validation"):
+        L += ["", *validation_table(cal)]
     pp = cal["intervals"].get(cb.PICK_PLACE_ROW)
     if pp:
         t = pp["torque"]
@@ -200,6 +309,7 @@ def calibrated_twin_section(cal_dir: Path, figdir: Path, rel=str) -> list[str]:
                      f"{r['row']}: {'ok' if r['passed'] else 'no'}"
                      + (f" (share {single(r['share'])})" if "share" in r else "")
                      + (f" (paper {single(r['paper'])} in [{single(r['interval'][0])}, {single(r['interval'][1])}]?)"
-                        if "interval" in r else "") for r in c["rows"]))
+                        if "interval" in r else "")
+                     + (f" (scaled/full {single(r['ratio'], 3)})" if "ratio" in r else "") for r in c["rows"]))
     L += ["", f"![calibrated twin]({rel(fig)})", ""]
     return L
