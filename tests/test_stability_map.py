@@ -8,7 +8,7 @@ import pytest
 from of2 import stability
 from of2tools.studies import stability as smap_tools
 from of2tools.studies.sweep import run_job
-from services.baxter_bridge.service import of2_stability
+from services.baxter_bridge.stability import of2_stability
 
 MAP = stability.load_map()
 needs_map = pytest.mark.skipif(MAP is None, reason="docs/data/stability-map.json not made yet")
