@@ -22,7 +22,7 @@ from of2tools.run.trial import TrialSpec, plan_trial
 from services.recorder.service import RecorderService
 
 from .kit import unique_ns, wait_for
-from .messages import EXAMPLES, joint_state
+from .kit import EXAMPLES, joint_state
 
 WARM_UP, MEASURED, STEPS = 6, 16, 200
 # A recorder that keeps 0.2 MB a trial would add 3.2 MB over the measured trials; a fixed

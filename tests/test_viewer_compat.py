@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 from of2 import codec, wire
 from services.recorder import foxglove as fx
 from services.recorder.writer import TrialWriter
-from tests.recordings import ARM_MJCF, event, synthetic_stream
+from tests.kit import ARM_MJCF, event, synthetic_stream
 from tests.viewer_rules import Field, ViewerRefuses, layout_problems, resolve_path, viewer_datatypes
 
 REPO = Path(__file__).resolve().parents[1]
