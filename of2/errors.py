@@ -35,7 +35,14 @@ class ServiceBusy(ControlError):
 
 
 class TrialFailed(OF2Error):
-    """A trial ran but lost data, saw rejected input or a fault."""
+    """A trial ran but lost data, saw rejected input or a fault.
+
+    ``path`` is the recording the trial left (finished and marked, or partial), when there is one.
+    """
+
+    def __init__(self, message: str, path: str | None = None):
+        super().__init__(message)
+        self.path = path
 
 
 class RecordingError(OF2Error):

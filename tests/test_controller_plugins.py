@@ -205,8 +205,12 @@ def test_a_plugin_that_goes_non_finite_never_reaches_the_robot(installed_plugin,
     out = tmp_path / "runs"
     res = _of2("trial", "tracking", "--controller", "nan-after", "--duration", "0.3", "--out", str(out),
                "--spawn", "always", "--namespace", unique_ns("nanplugin"), "--json")
-    assert res.returncode == 1  # the data is suspect: the watchdog held the arm
-    path = Path(json.loads(res.stdout)["path"])
+    # lockstep: the controller withholds the non-finite command, so the sim fails the trial at once,
+    # the arm held, and --json still says what failed and where the recording is
+    assert res.returncode == 1
+    failed = json.loads(res.stdout)
+    assert "sent no command" in failed["error"] and "withholds" in failed["error"], failed["error"]
+    path = Path(failed["path"])
     data = recording.read_trial(path)
     msgs, _ = read_recording(path, data.namespace)
     cmds = msgs[wire.JOINT_COMMAND]
@@ -215,7 +219,6 @@ def test_a_plugin_that_goes_non_finite_never_reaches_the_robot(installed_plugin,
     assert any(e.get("code") == "nonfinite_torque" for e in msgs[wire.EVENTS])
     assert "not_in_the_schema" not in msgs[wire.TELEMETRY][0]  # dropped, and the rest recorded
     assert len(msgs[wire.TELEMETRY]) == len(cmds)
-    assert any("step(s) without their command" in p for p in json.loads(res.stdout)["problems"])
 
 
 def test_an_uninstalled_plugin_is_gone_and_an_unknown_name_is_refused():

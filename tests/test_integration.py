@@ -38,12 +38,14 @@ BEATS_BASELINE_BY = {"of2": 2.5, "pid": 10.0}
 
 
 def _check_recording(path, namespace, n_steps):
-    streams = [wire.key(namespace, s) for s in wire.STREAM_KEYS]
+    # a tracking trial has no contacts and no robot-side efforts: those channels are not written at all
+    unused = {wire.key(namespace, s) for s in (wire.CONTACTS, wire.ROBOT_EFFORTS)}
+    streams = [wire.key(namespace, s) for s in wire.STREAM_KEYS if wire.key(namespace, s) not in unused]
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         topics = {c.topic for c in summary.channels.values()}
-        assert set(streams) <= topics
+        assert set(streams) <= topics and not unused & topics
         counts = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
         seqs = {t: [] for t in streams}
         for _s, ch, msg in reader.iter_messages():

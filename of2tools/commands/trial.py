@@ -182,6 +182,8 @@ def run_cli_trials(specs: list, cfg: BusConfig, out: Path, spawn: str, json_out:
                 results.append(session.run(spec, progress=lambda t, d, task=task: prog.update(task, completed=t)))
                 prog.update(task, completed=spec.duration)
     except OF2Error as exc:
+        if json_out:  # a script still gets an object: what failed, and the recording it left
+            print_json({"error": str(exc), "path": getattr(exc, "path", None)})
         raise fail(str(exc))
     if json_out:
         print_json(results[0].as_dict() if len(results) == 1 else [r.as_dict() for r in results])

@@ -450,9 +450,10 @@ class TrialLifecycle:
         except TrialFailed as exc:
             if watch.get("recorder_lost"):  # nobody to finish the file: it stays as written, recoverable
                 self._open = False
-                raise TrialFailed(f"{exc}\nthe partial recording is at {self.recording}") from None
+                raise TrialFailed(f"{exc}\nthe partial recording is at {self.recording}",
+                                  path=str(self.recording)) from None
             raise TrialFailed(f"{exc}\nrecording kept (finished and marked aborted; unfinished if the disk was "
-                              f"full) at {self.recording}") from None
+                              f"full) at {self.recording}", path=str(self.recording)) from None
         faults = watch["faults"]
         expected = {wire.JOINT_STATES: summary["published"]}
         ctl_stop: dict[str, Any] | None = None
