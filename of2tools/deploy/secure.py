@@ -24,7 +24,7 @@ from of2 import wire
 from of2.bus import BusConfig
 from of2.errors import OF2Error
 
-PROFILE_DIR = Path(__file__).resolve().parents[1] / "deploy" / "secure"
+PROFILE_DIR = Path(__file__).resolve().parents[2] / "deploy" / "secure"
 USERS = ("sim", "controller", "recorder", "operator", "guest")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7448"
