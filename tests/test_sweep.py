@@ -320,6 +320,10 @@ def running_trial(raylet: int) -> bool:
 out = sys.argv[1]
 spec = SweepSpec.from_dict({"sweep": {"name": "mn", "design": "grid"}, "base": {"duration": 1.0},
                             "param": [{"name": "seed", "values": list(range(8))}]}, text="mn")
+# The run that loses a node has longer trials, so that the one in flight on the second node is
+# still running when that node is killed (a 1 s trial can finish within the kill's own latency).
+long = SweepSpec.from_dict({"sweep": {"name": "mn-long", "design": "grid"}, "base": {"duration": 8.0},
+                            "param": [{"name": "seed", "values": list(range(8))}]}, text="mn-long")
 
 
 def started(make):
@@ -341,9 +345,10 @@ try:
     cluster.wait_for_nodes()
     summary = run_sweep(spec, out + "/cluster", address=cluster.address)
     serial = run_sweep(spec, out + "/serial", workers=0)
+    run_sweep(long, out + "/serial-long", workers=0)
     killed, rows = None, []
     with Runner(cluster.address) as runner:
-        for _job, row in runner.run(spec.trials()):  # the same trials again; the second node dies mid-run
+        for _job, row in runner.run(long.trials()):  # the second node dies mid-run
             rows.append(row)
             if killed is None and row.get("ray_node") == second.node_id:
                 raylet = second.all_processes["raylet"][0].process.pid
@@ -358,7 +363,8 @@ try:
         "nodes": [cluster.head_node.node_id, second.node_id], "killed": killed,
         "cluster": [{k: r.get(k) for k in cols} for r in load_rows(out + "/cluster")],
         "serial": [{k: r.get(k) for k in cols} for r in load_rows(out + "/serial")],
-        "after_kill": [{k: r.get(k) for k in cols} for r in rows]}))
+        "after_kill": [{k: r.get(k) for k in cols} for r in rows], "long_keys": sorted(j.key for j in long.trials()),
+        "serial_long": [{k: r.get(k) for k in cols} for r in load_rows(out + "/serial-long")]}))
 finally:
     cluster.shutdown()
 """
@@ -366,6 +372,7 @@ finally:
 
 @pytest.mark.slow
 @pytest.mark.integration
+@pytest.mark.flaky(reruns=2)  # the kill must land while a trial runs on the node (docs/testing.md, "Reruns")
 def test_a_sweep_spreads_over_two_ray_nodes_and_survives_losing_one(tmp_path):
     """Ray's own multi-node harness (a head and a second node, one CPU each, separate raylets
     on this machine): the sweep's rows name both nodes and equal the serial run's; with the
@@ -390,9 +397,9 @@ def test_a_sweep_spreads_over_two_ray_nodes_and_survives_losing_one(tmp_path):
         assert a["status"] == "ok" and (a["error_norm"], a["torque_total"]) == (b["error_norm"], b["torque_total"])
     rows = out["after_kill"]
     assert out["killed"] == second
-    assert sorted(r["key"] for r in rows) == sorted(r["key"] for r in serial)  # each once
+    assert sorted(r["key"] for r in rows) == out["long_keys"]  # each once
     assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
     retried = [r for r in rows if r.get("ray_retried")]
     assert retried and all(r["ray_node"] == head for r in retried)  # the lost trial ran again on the head
-    by_key = {r["key"]: r["error_norm"] for r in serial}
-    assert {r["key"]: r["error_norm"] for r in rows} == by_key
+    by_key = {r["key"]: r["error_norm"] for r in out["serial_long"]}
+    assert {r["key"]: r["error_norm"] for r in rows} == by_key  # and each equal to the serial run's
