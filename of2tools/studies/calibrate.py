@@ -135,11 +135,7 @@ class Plan:
     @classmethod
     def load(cls, path: Path) -> "Plan":
         path = Path(path)
-        try:
-            text = path.read_text()
-            d = tomllib.loads(text)
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise PlanError(f"{path}: {exc}") from None
+        text, d = P.read_toml(path, PlanError)
         try:
             return cls.from_dict(d, text)
         except (PlanError, SweepError, ValueError, TypeError) as exc:

@@ -32,9 +32,12 @@ or a plan may say ``prior = true`` instead of typing a range.
 
 from __future__ import annotations
 
+import tomllib
+
 import dataclasses
 import math
 import re
+from pathlib import Path
 from dataclasses import dataclass
 from typing import Any
 
@@ -206,3 +209,12 @@ def finite_number(owner: str, v: Any) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise ValueError(f"{owner} must be a finite number, not {v!r}")
     return float(v)
+
+
+def read_toml(path, error: type[Exception]) -> tuple[str, dict]:
+    """A study file's text and its parsed TOML; ``error`` (naming the file) when it cannot be read."""
+    try:
+        text = Path(path).read_text()
+        return text, tomllib.loads(text)
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise error(f"{path}: {exc}") from None

@@ -56,7 +56,6 @@ import math
 import os
 import socket
 import time
-import tomllib
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -185,11 +184,7 @@ class SweepSpec:
     def load(cls, path: Path) -> "SweepSpec":
         """Parse a sweep file. Raises SweepError with the file's name on any problem."""
         path = Path(path)
-        try:
-            text = path.read_text()
-            d = tomllib.loads(text)
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise SweepError(f"{path}: {exc}") from None
+        text, d = P.read_toml(path, SweepError)
         return cls.from_dict(d, text=text, where=str(path))
 
     @classmethod
