@@ -31,6 +31,8 @@ pytestmark = pytest.mark.integration
 SETTLED = 0.005  # rad from the held angles, over the last 0.5 s of the hold
 CONTROLLED_AFTER = 6000  # steps under the restarted controller before the test ends its trial (it may start
 # from a hold at the wrists' limits, ~3 rad off the trajectory)
+HELD_BEFORE_RESTART = 2000  # sim steps from the token's loss to the restart: 0.2 s to the trip, then a hold
+# long enough to settle (earlier runs settled within 5 mrad in well under 1,000 steps) and to check it
 
 
 def _in_thread(fn):
@@ -83,7 +85,13 @@ def _kill_controller_mid_trial(local, spec: TrialSpec, restart: bool, at: float 
     services.kill("controller")
     assert lost.wait(10.0), "the controller's liveliness token did not go"
     if restart:
-        applied = bus.request("sim", "status", {})["summary"]["commands_applied"]
+        # the arm must have held long enough to show it settles on the held angles before the
+        # controller comes back: a warm restart on a quiet machine takes under a second, so
+        # wait for HELD_BEFORE_RESTART steps of the sim's own count instead of trusting it
+        status = bus.request("sim", "status", {})["summary"]
+        applied, step_lost = status["commands_applied"], status["step"]
+        assert wait_for(lambda: bus.request("sim", "status", {})["summary"]["step"]
+                        >= step_lost + HELD_BEFORE_RESTART, 60.0, 0.05), "the sim stopped stepping"
         services.start("controller")
         assert wait_for(lambda: bus.request("sim", "status", {})["summary"]["commands_applied"]
                         >= applied + CONTROLLED_AFTER, 240.0, 0.05), "control never resumed"
