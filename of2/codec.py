@@ -26,7 +26,7 @@ from . import fastcheck, wire
 from .errors import InvalidMessage
 
 # Validated with the one-pass checker of of2.fastcheck: the messages of the 1 kHz loop.
-FAST_TYPES = ("JointState", "JointCommand", "Reference", "ControllerTelemetry")
+FAST_TYPES = ("JointState", "JointCommand", "Reference", "ControllerTelemetry", "ControllerOutput")
 
 # Control messages may carry a sampled trajectory: they get the larger size limit.
 _CONTROL_TYPES = (wire.CONTROL_REQUEST, wire.CONTROL_REPLY)
@@ -134,6 +134,30 @@ def decode(msg_type: str, payload: bytes | bytearray | memoryview) -> dict:
     except Exception as exc:  # msgpack raises several unrelated types for garbage
         raise InvalidMessage(msg_type, f"not valid msgpack ({type(exc).__name__}: {exc})") from None
     return validate(msg_type, msg)
+
+
+# The fields of a ControllerOutput sample that belong to its step's Reference (the rest, with
+# the batch's trial_id, are its ControllerTelemetry).
+_REFERENCE_FIELDS = ("q_d", "qd_d")
+
+
+def split_output(msg: dict) -> list[tuple[str, dict]]:
+    """The recorded messages of a validated ControllerOutput, in order: for each sample its
+    ControllerTelemetry (on ``wire.TELEMETRY``) and its Reference (``wire.REFERENCE``), each
+    with the batch's ``trial_id`` and their fields in the order wire version 1 sent them,
+    so the recording is what it was when they travelled one by one."""
+    tid = msg["trial_id"]
+    out: list[tuple[str, dict]] = []
+    for s in msg["samples"]:
+        head = {"seq": s["seq"], "t": s["t"], "trial_id": tid}
+        tel = dict(head)
+        tel.update((k, v) for k, v in s.items() if k not in head and k not in _REFERENCE_FIELDS)
+        ref = {**head, "q_d": s["q_d"]}
+        if "qd_d" in s:
+            ref["qd_d"] = s["qd_d"]
+        out.append((wire.TELEMETRY, tel))
+        out.append((wire.REFERENCE, ref))
+    return out
 
 
 def to_json(msg: dict) -> bytes:

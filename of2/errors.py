@@ -23,6 +23,11 @@ class ServiceUnavailable(OF2Error):
     """A service needed for the request is not reachable on the bus."""
 
 
+class WireMismatch(OF2Error):
+    """A service speaks another version of the wire contract (``of2.wire.VERSION``) than this
+    process: their messages would not be understood. Run one version of of2 everywhere."""
+
+
 class ControlError(OF2Error):
     """A service answered a control request with an error."""
 

@@ -96,8 +96,8 @@ class Service:
                 raise ValueError(f"probe must be a string of 1 to {wire.MAX_PROBE_CHARS} characters")
             self.bus.event("info", f"{self.name}: route probe {probe}", code=wire.ROUTE_PROBE,
                            data={"probe": probe, "service": self.name})
-        return {"service": self.name, "counters": dict(self.counters), "rejected": dict(self.rejected),
-                "bus": dict(getattr(self.bus, "connectivity", {}))}
+        return {"service": self.name, "wire": wire.VERSION, "counters": dict(self.counters),
+                "rejected": dict(self.rejected), "bus": dict(getattr(self.bus, "connectivity", {}))}
 
     def rejected_since(self, mark: "collections.Counter[str]") -> dict[str, int]:
         """Rejections per key since ``mark`` (a copy of :attr:`rejected` taken at a trial's start)."""

@@ -8,6 +8,12 @@ from __future__ import annotations
 
 DEFAULT_NAMESPACE = "of2"
 
+# The version of this contract. 2: the controller sends its telemetry and reference for
+# consecutive steps in one ControllerOutput on CONTROLLER_OUTPUT instead of a Reference and a
+# ControllerTelemetry each step (docs/design.md, "Wire versions"). Services state it in their
+# ``status`` reply (``wire``) and the recorder in each recording's summary metadata.
+VERSION = 2
+
 # --- key expressions (after the namespace prefix) -------------------------
 JOINT_STATES = "baxter/right/joint_states"
 JOINT_COMMAND = "baxter/right/joint_command"
@@ -17,6 +23,11 @@ EVENTS = "events"
 CONTACTS = "baxter/right/contacts"  # sim → all, each step of a trial whose scenario asks for it
 # Baxter bridge → all: the robot's own SEAJointState efforts (gravity, hysteresis, crosstalk models).
 ROBOT_EFFORTS = "baxter/right/robot_efforts"
+# controller → recorder and live views: ControllerOutput, the telemetry and reference of up to
+# OUTPUT_BATCH steps; recordings hold them as TELEMETRY and REFERENCE messages, one per step.
+CONTROLLER_OUTPUT = "controller/right/output"
+OUTPUT_BATCH = 20  # samples a ControllerOutput carries at most as sent (the schema allows 50)
+OUTPUT_WINDOW_S = 0.02  # ... or the simulated span after which the controller sends what it has
 SIM_CONTROL = "sim/control"
 CONTROLLER_CONTROL = "controller/control"
 RECORDER_CONTROL = "recorder/control"
@@ -29,7 +40,8 @@ CONTROL_KEYS = {
     "recorder": RECORDER_CONTROL,
 }
 
-# Streams published with pub/sub (the recorder records each as one channel).
+# The recorded streams: each is one MCAP channel, one message per sample. Every one may be
+# published as it is; the controller sends TELEMETRY and REFERENCE inside CONTROLLER_OUTPUT.
 STREAM_KEYS = (JOINT_STATES, JOINT_COMMAND, REFERENCE, TELEMETRY, EVENTS, CONTACTS, ROBOT_EFFORTS)
 
 # Message type carried on each stream key: the schema file is schemas/<type>.json.
@@ -42,9 +54,12 @@ MESSAGE_TYPE = {
     CONTACTS: "ContactState",
     ROBOT_EFFORTS: "RobotEfforts",
 }
+# Bus keys that carry batches of recorded streams (not recorded as such: split on arrival).
+BATCH_TYPE = {CONTROLLER_OUTPUT: "ControllerOutput"}
+BATCH_SPLITS_INTO = {CONTROLLER_OUTPUT: (TELEMETRY, REFERENCE)}
 CONTROL_REQUEST = "ControlRequest"
 CONTROL_REPLY = "ControlReply"
-ALL_MESSAGE_TYPES = tuple(MESSAGE_TYPE.values()) + (CONTROL_REQUEST, CONTROL_REPLY)
+ALL_MESSAGE_TYPES = tuple(MESSAGE_TYPE.values()) + tuple(BATCH_TYPE.values()) + (CONTROL_REQUEST, CONTROL_REPLY)
 
 # --- JointCommand modes, as baxter_core_msgs/JointCommand -----------------
 POSITION_MODE = 1

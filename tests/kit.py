@@ -62,6 +62,11 @@ EXAMPLES = {
     "ControllerTelemetry": {"seq": 3, "t": 0.003, "controller": "of2", "e": [0.0] * 7, "e_f": [0.0] * 7,
                             "r_f": [0.0] * 7, "p": [0.0] * 7, "tau_d_hat": [0.0] * 7, "sgn": [0.0] * 7,
                             "tau": [0.0] * 7, "mode": 3, "command": [0.0] * 7},
+    "ControllerOutput": {"trial_id": "t", "samples": [
+        {"seq": k, "t": 0.001 * k, "controller": "of2", "e": [0.0] * 7, "e_f": [0.0] * 7, "r_f": [0.0] * 7,
+         "p": [0.0] * 7, "tau_d_hat": [0.0] * 7, "sgn": [0.0] * 7, "tau": [0.0] * 7, "mode": 3,
+         "command": [0.0] * 7, "q_d": robot.PAPER_Q0.tolist(), **({"qd_d": [0.0] * 7} if k % 2 else {})}
+        for k in (3, 4)]},
     "Event": {"level": "info", "source": "sim", "text": "hello", "t_wall": time.time(), "code": "x", "t": 0.5,
               "data": {"k": 1}},
     "ContactState": {"seq": 3, "t": 0.003, "trial_id": "t", "arm_table": 0.0, "object_table": 1.96,

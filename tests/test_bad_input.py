@@ -42,7 +42,8 @@ STREAMS = [
     (wire.JOINT_COMMAND, "JointCommand", ("sim", "recorder")),  # the recorder records every key
     (wire.JOINT_STATES, "JointState", ("controller", "recorder")),
     (wire.REFERENCE, "Reference", ("recorder",)),
-    (wire.TELEMETRY, "ControllerTelemetry", ("recorder",)),
+    (wire.TELEMETRY, "ControllerTelemetry", ("recorder",)),  # as a wire-version-1 controller sends them
+    (wire.CONTROLLER_OUTPUT, "ControllerOutput", ("recorder",)),
     (wire.EVENTS, "Event", ("recorder",)),
     (wire.CONTACTS, "ContactState", ("recorder",)),
 ]

@@ -128,13 +128,23 @@ def test_every_string_field_is_bounded():
 def test_max_length_is_enforced(msg_type, path, max_len):
     """A string at its maxLength passes; one character more is refused, naming the field
     (through codec.decode, i.e. of2.fastcheck for the loop-rate types)."""
-    assert len(path) == 1  # every bounded string is a top-level field today
     msg = json.loads(json.dumps(EXAMPLES[msg_type]))
-    msg[path[0]] = "x" * max_len
-    assert codec.decode(msg_type, codec.encode(msg))[path[0]] == "x" * max_len
-    msg[path[0]] = "x" * (max_len + 1)
-    with pytest.raises(InvalidMessage, match=path[0]):
-        codec.decode(msg_type, codec.encode(msg))
-    msg[path[0]] = "x" * 5000  # a 5,000-character trial_id
+    *outer, name = path  # a top-level field, or one inside an array's first item (ControllerOutput's samples)
+    holder = msg
+    for step in outer:
+        holder = holder[step]
+
+    def decoded():
+        out = codec.decode(msg_type, codec.encode(msg))
+        for step in outer:
+            out = out[step]
+        return out[name]
+
+    holder[name] = "x" * max_len
+    assert decoded() == "x" * max_len
+    holder[name] = "x" * (max_len + 1)
+    with pytest.raises(InvalidMessage, match=name):
+        decoded()
+    holder[name] = "x" * 5000  # a 5,000-character trial_id
     with pytest.raises(InvalidMessage):
         codec.validate(msg_type, msg)

@@ -33,7 +33,7 @@ from services.sim.model import build_mjcf
 log = logging.getLogger(__name__)
 
 _DERIVED_FROM = frozenset(k for k in (wire.JOINT_STATES, wire.EVENTS, getattr(wire, "CONTACTS", None)) if k)
-QUEUE_LIMIT = 20_000  # samples; about 5 s of a 1 kHz trial's four streams
+QUEUE_LIMIT = 20_000  # samples; about 9 s of a 1 kHz trial's streams (2 a step, a ControllerOutput every 20)
 
 
 class LiveView:
@@ -122,7 +122,10 @@ class LiveView:
             suffix = full_key[len(self._prefix):] if full_key.startswith(self._prefix) else None
             msg_type = wire.MESSAGE_TYPE.get(suffix) if suffix else None
             if msg_type is None:
-                self.counters["other_keys"] += 1
+                if suffix in wire.BATCH_TYPE:
+                    self._forward_batch(suffix, payload, lt)
+                else:
+                    self.counters["other_keys"] += 1
                 continue
             ch = self._channels[suffix]
             direct = ch.has_sinks()
@@ -148,6 +151,23 @@ class LiveView:
                 except Exception:  # a broken 3D view must not stop the plain channels
                     log.exception("live view: deriving Foxglove channels failed; 3D view off")
                     self._deriver = None
+
+    def _forward_batch(self, suffix: str, payload: bytes, lt: int) -> None:
+        """The messages a batch (a ControllerOutput) carries, each on its own channel, as a
+        recording holds them; decoded only when a client watches one of them."""
+        if not any(self._channels[s].has_sinks() for s in wire.BATCH_SPLITS_INTO[suffix]):
+            self.counters["unwatched"] += 1
+            return
+        try:
+            parts = codec.split_output(codec.decode(wire.BATCH_TYPE[suffix], payload))
+        except InvalidMessage:
+            self.counters["rejected"] += 1
+            return
+        for part_suffix, msg in parts:
+            ch = self._channels[part_suffix]
+            if ch.has_sinks():
+                ch.log(codec.to_json(msg), log_time=lt)
+                self.counters["forwarded"] += 1
 
     def close(self) -> None:
         """Stop listening, stop the server."""

@@ -32,10 +32,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from of2 import robot, wire
+from of2 import codec, robot, wire
 from of2.errors import TrialFailed
 from of2.recording import TrialData
-from services.controller.core import Answerer, configure, reference_message
+from services.controller.core import Answerer, configure
 from services.recorder.writer import TrialWriter
 from services.sim.interface import InterfaceLink, InterfaceProfile
 from services.sim.loops import TrialCore
@@ -184,8 +184,10 @@ class InProcessPort:
                 cmd_l = command.tolist()
                 base = {"seq": k, "t": tk, "trial_id": self.trial["trial_id"]}
                 w.write(wire.JOINT_COMMAND, {**base, "mode": ctl.mode, "names": NAMES, "command": cmd_l})
-                w.write(wire.TELEMETRY, {**base, **ctl.telemetry(pos, q_d, cmd_l)})
-                w.write(wire.REFERENCE, reference_message(base, ref))
+                # the ControllerOutput sample, written as the recorder writes it
+                for suffix, msg in codec.split_output({"trial_id": base["trial_id"],
+                                                       "samples": [ctl.sample(k, tk, pos, ref, cmd_l)]}):
+                    w.write(suffix, msg)
             ctl.prefetch(tk)
         if self._progress is not None and i % self._every == 0:
             self._progress(tk, float(self.trial["duration"]))

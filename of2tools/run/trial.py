@@ -26,7 +26,7 @@ from of2 import controllers, recording, robot, vocab, wire
 from of2 import analysis
 from of2tools.run import robot_params
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
-from of2.errors import ControlError, ServiceUnavailable, TrialFailed
+from of2.errors import ControlError, ServiceUnavailable, TrialFailed, WireMismatch
 from of2.health import HEALTH_DEADLINE_S
 from of2tools.run.follow import follow_trial, recording_failed
 from of2tools.deploy.local import LocalServices
@@ -333,6 +333,22 @@ class TrialOutcome:
         return find_problems(self.summary, self.closed, self.expected, controller=self.controller, faults=self.faults)
 
 
+def check_wire(service: str, status: dict) -> dict:
+    """``status`` (a service's ``status`` reply), if the service speaks this process's wire
+    version (``of2.wire.VERSION``; a reply without ``wire`` is from version 1).
+
+    Raises:
+        WireMismatch: it speaks another; the message says what to do.
+    """
+    theirs = status.get("wire", 1)
+    if theirs != wire.VERSION:
+        raise WireMismatch(
+            f"the {service} speaks wire version {theirs}, this of2 ({of2.__version__}) version {wire.VERSION}: "
+            f"their messages would not be understood (docs/design.md, \"Wire versions\"). Run one version of of2 "
+            "for every service: upgrade the older install (or rebuild the image: `docker compose build`)")
+    return status
+
+
 class TrialLifecycle:
     """The one trial lifecycle: open the recording → configure the controller → reset the
     sim → start both → follow → stop → close the recording once every published message
@@ -407,9 +423,10 @@ class TrialLifecycle:
             now = time.monotonic()
             if now - probed >= ROUTE_REPROBE_S:  # again: a probe sent before the route was up is lost
                 for name in pending:
-                    self.bus.request(name, "status", {"probe": token})
+                    check_wire(name, self.bus.request(name, "status", {"probe": token}))
                 probed = now
-            heard = self.bus.request("recorder", "status", {}).get("probes")
+            status = check_wire("recorder", self.bus.request("recorder", "status", {}))
+            heard = status.get("probes")
             if heard is None:  # a recorder from before route probes: nothing to check against
                 return
             pending = [s for s in pending if token not in heard.get(s, ())]

@@ -132,21 +132,12 @@ def configure(params: dict) -> Configured:
                       trial_id=str(params.get("trial_id", ""))[:128], reply=reply)
 
 
-def reference_message(base: dict, ref) -> dict:
-    """The Reference message of one answer: ``base`` (seq, t, trial_id) with the sample's
-    ``q_d`` and, where the trajectory gives it, ``qd_d`` (absent, not null, otherwise: the
-    schema has no null, which Foxglove-compatible viewers cannot parse)."""
-    if ref.qd is None:
-        return {**base, "q_d": ref.q.tolist()}
-    return {**base, "q_d": ref.q.tolist(), "qd_d": ref.qd.tolist()}
-
-
 class Answerer:
     """Answers the states of one trial with a configured law.
 
     Per state: :meth:`command` (the critical path: reference, the law's step, the clip),
-    then, once the command is out, :meth:`telemetry` and :meth:`prefetch` (the reference
-    for the next state's time). :meth:`start` arms it for a new trial (the law is reset
+    then, once the command is out, :meth:`sample` (telemetry and reference) and
+    :meth:`prefetch` (the reference for the next state's time). :meth:`start` arms it for a new trial (the law is reset
     with the first state's q and q_d).
     """
 
@@ -208,6 +199,15 @@ class Answerer:
         if self.torque:
             return {"controller": self.kind, **tel, "tau": cmd_l, "mode": self.mode, "command": cmd_l}
         return {"controller": self.kind, **tel, "mode": self.mode, "command": cmd_l}
+
+    def sample(self, k: int, t: float, q: np.ndarray, ref, cmd_l: list) -> dict:
+        """The ControllerOutput sample of the answer just given to state ``k`` at ``t``: its
+        telemetry, then the reference's ``q_d`` and, where the trajectory gives it, ``qd_d``
+        (absent, not null, otherwise: Foxglove-compatible viewers cannot parse a null)."""
+        sample = {"seq": k, "t": t, **self.telemetry(q, ref.q, cmd_l), "q_d": ref.q.tolist()}
+        if ref.qd is not None:
+            sample["qd_d"] = ref.qd.tolist()
+        return sample
 
     def prefetch(self, t: float) -> None:
         """Evaluate the reference for the next state's time while the sim steps.

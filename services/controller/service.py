@@ -15,8 +15,11 @@ command is withheld (the sim's watchdog then holds the arm). As on the real robo
   (or RAW_POSITION, bypassing the speed-ratio limiter) and the robot's own emulated
   factory PID acts.
 
-Every command carries the ``seq`` of the state it answers. The reference and the
-controller's internal signals go out on their own keys for recording.
+Every command carries the ``seq`` of the state it answers, and goes out first. The reference
+and the controller's internal signals of each step follow in a ControllerOutput, up to
+``wire.OUTPUT_BATCH`` steps (or ``wire.OUTPUT_WINDOW_S`` of simulated time) in one message,
+and whatever is left at ``stop``: the recorder writes them as one Reference and one
+ControllerTelemetry per step (wire version 2; docs/design.md, "Wire versions").
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from of2.errors import InvalidMessage
 from of2.service import GcPauses, Service, serve_until_stopped
 
 from . import of2_equations  # noqa: F401  (the default law's compiled step loads at start-up, not inside a configure)
-from .core import Answerer, configure, reference_message
+from .core import Answerer, configure
 
 NAMES = list(robot.JOINT_NAMES)
 # JointStates the bus may hold for the controller before Zenoh pushes back on the sim.
@@ -63,8 +66,10 @@ class ControllerService(Service):
         self._t_cmd = 0.0
         self._gc = GcPauses()  # the collector's pauses during a trial (op stop reports them)
         self._cmd_pub = bus.publisher(wire.JOINT_COMMAND, express=True, realtime=True)
-        self._ref_pub = bus.publisher(wire.REFERENCE, express=False, drop_when_congested=True)
-        self._tel_pub = bus.publisher(wire.TELEMETRY, express=False, drop_when_congested=True)
+        # the reference and telemetry of the steps answered since the last ControllerOutput
+        self._out_pub = bus.publisher(wire.CONTROLLER_OUTPUT, express=False, drop_when_congested=True)
+        self._samples: list[dict] = []
+        self._samples_t0 = 0.0  # simulated time of the first of them
         # JointStates are pulled by a thread of our own straight from Zenoh's channel (no
         # callback thread, no Python queue): the state → command path is the loop's latency.
         self._state_sub = bus.channel(wire.JOINT_STATES, capacity=STATE_CHANNEL_CAPACITY)
@@ -103,6 +108,7 @@ class ControllerService(Service):
         if self.kind is None:
             raise ValueError("configure the controller before start")
         self._core.start()  # the law is reset with the first state's q and q_d
+        self._samples = []  # a trial that was never stopped keeps what it had not sent
         self.last_seq = -1
         self.published = 0
         self._answer_s[:] = 0.0
@@ -113,6 +119,7 @@ class ControllerService(Service):
 
     def op_stop(self, params: dict) -> dict:
         self.armed = False
+        self._send_output()  # the steps since the last ControllerOutput, before the reply
         us = self._answer_s[:min(self.published, ANSWER_TIMES)] * 1e6
         answer = ({"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
                    "n": int(us.size)} if us.size else {})
@@ -170,11 +177,22 @@ class ControllerService(Service):
         self._cmd_pub.put({**base, "mode": mode, "names": NAMES, "command": cmd_l})
         self._t_cmd = time.perf_counter()
         # Off the critical path from here: the sim is already stepping with the command.
-        q_d = ref.q
-        self._tel_pub.put({**base, **core.telemetry(q, q_d, cmd_l)})
+        samples = self._samples
+        if not samples:
+            self._samples_t0 = t
+        samples.append(core.sample(k, t, q, ref, cmd_l))
         self.published += 1
-        self._ref_pub.put(reference_message(base, ref))
+        # sent by count or by simulated span, never by the wall clock: the same trial sends the
+        # same messages whatever the machine's load
+        if len(samples) >= wire.OUTPUT_BATCH or t - self._samples_t0 >= wire.OUTPUT_WINDOW_S * (1 - 1e-9):
+            self._send_output()
         core.prefetch(t)
+
+    def _send_output(self) -> None:
+        """Publish the steps answered since the last ControllerOutput (with ``_lock`` held)."""
+        if self._samples:
+            self._out_pub.put({"trial_id": self.trial_id, "samples": self._samples})
+            self._samples = []
 
 
 def main(config: None, bus: Bus) -> None:

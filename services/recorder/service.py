@@ -27,7 +27,8 @@ from .writer import TrialWriter
 
 log = logging.getLogger(__name__)
 # Samples the recorder's FIFO holds before Zenoh pushes back on publishers: 2^16 is
-# about 3 s of the lockstep loop at 5x real time (4 messages a step), ~40 MB at most.
+# about 6 s of the lockstep loop at 5x real time (2 messages a step and a ControllerOutput
+# every 20), ~40 MB at most.
 CHANNEL_CAPACITY = 1 << 16
 IDLE_POLL_S = 0.001
 # After this long without a message the writer stops polling and blocks in the channel's
@@ -102,6 +103,7 @@ class RecorderService(Service):
         # full key → (suffix, message type): one lookup per message for the key's route
         prefix = self.bus.namespace + "/"
         routes = {prefix + suffix: (suffix, msg_type) for suffix, msg_type in wire.MESSAGE_TYPE.items()}
+        batches = {prefix + suffix: (suffix, msg_type) for suffix, msg_type in wire.BATCH_TYPE.items()}
         stop_by: list = []
         while True:
             try:
@@ -122,7 +124,11 @@ class RecorderService(Service):
             for full_key, payload in self._take_waiting(item):
                 route = routes.get(full_key)
                 if route is None:
-                    self.counters["unknown_key"] += 1
+                    batch = batches.get(full_key)
+                    if batch is None:
+                        self.counters["unknown_key"] += 1
+                    else:
+                        self._store_batch(*batch, payload)
                     continue
                 suffix, msg_type = route
                 try:
@@ -136,6 +142,18 @@ class RecorderService(Service):
                     continue
                 with self._wlock:
                     self._store(suffix, msg, data)
+
+    def _store_batch(self, suffix: str, msg_type: str, payload: bytes) -> None:
+        """Record a batch (a ControllerOutput) as the messages it carries, one per sample per
+        channel, as if they had come one by one; a bad batch is rejected whole."""
+        try:
+            parts = [(s, m, codec.to_json(m)) for s, m in codec.split_output(codec.decode(msg_type, payload))]
+        except InvalidMessage as exc:
+            self.reject(suffix, exc)
+            return
+        with self._wlock:
+            for part in parts:
+                self._store(*part)
 
     def _take_waiting(self, item: tuple[str, bytes]) -> list[tuple[str, bytes]]:
         """``item`` and up to ``BATCH_MAX - 1`` samples already waiting in the channel (never waits)."""

@@ -210,7 +210,7 @@ class TrialWriter:
             return self.summary()
         self._finished = True
         summary = self.summary()
-        meta: dict[str, Any] = {"channels": summary}
+        meta: dict[str, Any] = {"channels": summary, "wire": wire.VERSION}
         if self.viz_stats:
             meta["foxglove"] = {"channels": dict(self.viz_stats), "rate_hz": self.viz_rate_hz,
                                 "active": self._viz is not None}

@@ -1,0 +1,119 @@
+"""Wire version 2: the controller sends each step's telemetry and reference in ControllerOutput
+batches, and the recorder still writes one ControllerTelemetry and one Reference message per
+step. Real service processes on loopback Zenoh; what travelled on the bus is caught by a
+subscriber of the test's own and compared with what the MCAP holds."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+
+import pytest
+
+from of2 import codec, wire
+from of2.errors import WireMismatch
+from of2tools.run.trial import TrialSpec, check_wire, run_trial
+
+from .kit import read_recording, service_stack
+
+pytestmark = pytest.mark.integration
+
+WATCHED = (wire.JOINT_COMMAND, wire.REFERENCE, wire.TELEMETRY, wire.CONTROLLER_OUTPUT)
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    with service_stack(tmp_path_factory.mktemp("wire"), "wire") as (services, bus, _events, out):
+        yield services, bus, out
+
+
+def _trial_and_bus_traffic(rig, spec: TrialSpec):
+    """Run ``spec`` while a subscriber of ours keeps every payload on the WATCHED keys:
+    (result, {suffix: [payload, ...]}, the recording's messages per suffix)."""
+    services, bus, out = rig
+    seen: dict[str, list[bytes]] = {s: [] for s in WATCHED}
+    lock = threading.Lock()
+    prefix = bus.namespace + "/"
+
+    def keep(key: str, payload: bytes) -> None:
+        suffix = key[len(prefix):]
+        if suffix in seen:
+            with lock:
+                seen[suffix].append(bytes(payload))
+
+    sub = bus.subscribe("**", keep)
+    try:
+        result = run_trial(spec, bus, out_dir=out)
+        assert result.problems == [], result.problems
+        # the recorder had every message the controller reported, so ours (same routes) had too
+    finally:
+        sub.undeclare()
+    msgs, meta = read_recording(result.path, services.namespace)
+    assert meta["of2.summary"]["wire"] == wire.VERSION
+    return result, seen, msgs
+
+
+def test_a_step_puts_no_reference_or_telemetry_and_the_recording_holds_each_step_once(rig):
+    steps = 507  # not a multiple of the batch: the last 7 samples go out at stop
+    _result, seen, msgs = _trial_and_bus_traffic(rig, TrialSpec(duration=steps * 0.001, label="wire"))
+    assert len(seen[wire.JOINT_COMMAND]) == steps
+    assert seen[wire.REFERENCE] == [] and seen[wire.TELEMETRY] == []  # no longer a message each a step
+    batches = [codec.decode("ControllerOutput", p) for p in seen[wire.CONTROLLER_OUTPUT]]
+    sizes = [len(b["samples"]) for b in batches]
+    assert sizes == [wire.OUTPUT_BATCH] * (steps // wire.OUTPUT_BATCH) + [steps % wire.OUTPUT_BATCH]
+    # the recording: one message per step on each channel, exactly what the batches carried
+    carried = {wire.TELEMETRY: [], wire.REFERENCE: []}
+    for b in batches:
+        for suffix, msg in codec.split_output(b):
+            carried[suffix].append(msg)
+    for suffix in (wire.TELEMETRY, wire.REFERENCE):
+        assert [m["seq"] for m in msgs[suffix]] == list(range(steps))
+        assert msgs[suffix] == json.loads(json.dumps(carried[suffix]))
+    # the recorded telemetry and reference have wire version 1's fields and order
+    assert list(msgs[wire.REFERENCE][0])[:3] == ["seq", "t", "trial_id"]
+    assert list(msgs[wire.TELEMETRY][0])[:4] == ["seq", "t", "trial_id", "controller"]
+    assert "q_d" not in msgs[wire.TELEMETRY][0] and "e" not in msgs[wire.REFERENCE][0]
+    cmds = {m["seq"]: m["command"] for m in msgs[wire.JOINT_COMMAND]}
+    assert all(m["command"] == cmds[m["seq"]] for m in msgs[wire.TELEMETRY])
+
+
+def test_a_slower_interface_sends_by_simulated_span_not_count(rig):
+    # the SDK profile at 100 Hz answers every 10 ms: a batch waits at most OUTPUT_WINDOW_S of
+    # simulated time, not 20 answers (200 ms of a live view's lag)
+    spec = TrialSpec(duration=0.5, interface="baxter-sdk", state_rate_hz=100.0, label="wire-sdk")
+    _result, seen, msgs = _trial_and_bus_traffic(rig, spec)
+    batches = [codec.decode("ControllerOutput", p)["samples"] for p in seen[wire.CONTROLLER_OUTPUT]]
+    answered = len(msgs[wire.JOINT_COMMAND])
+    assert sum(len(b) for b in batches) == answered == len(msgs[wire.TELEMETRY]) == len(msgs[wire.REFERENCE])
+    spans = [b[-1]["t"] - b[0]["t"] for b in batches]
+    assert max(spans) <= wire.OUTPUT_WINDOW_S + 1e-9
+    assert len(batches) >= math.ceil(answered / 3)  # 3 answers at 100 Hz span the 20 ms window
+
+
+def test_every_service_states_its_wire_version_and_another_is_refused(rig):
+    _services, bus, _out = rig
+    for name in wire.SERVICES:
+        assert check_wire(name, bus.request(name, "status", {}))["wire"] == wire.VERSION
+    old = {"service": "controller", "counters": {}}  # a version-1 reply: no "wire"
+    with pytest.raises(WireMismatch, match=r"controller speaks wire version 1.*one version of of2"):
+        check_wire("controller", old)
+    with pytest.raises(WireMismatch, match="version 3"):
+        check_wire("recorder", {**old, "wire": 3})
+
+
+def test_the_batch_schema_is_telemetry_and_reference_per_sample():
+    """ControllerOutput's sample is ControllerTelemetry without trial_id plus Reference's q_d and
+    qd_d, field for field: a field added to either must be added to the batch too."""
+    tel, ref = codec.schema("ControllerTelemetry"), codec.schema("Reference")
+    item = codec.schema("ControllerOutput")["properties"]["samples"]["items"]
+    want = {k: v for k, v in tel["properties"].items() if k != "trial_id"}
+    want.update({k: ref["properties"][k] for k in ("q_d", "qd_d")})
+    assert item["properties"] == want
+    assert set(item["required"]) == (set(tel["required"]) | set(ref["required"])) - {"trial_id"}
+    assert codec.schema("ControllerOutput")["properties"]["samples"]["maxItems"] >= wire.OUTPUT_BATCH
+    # a full batch of the largest samples fits the payload limit
+    sample = {k: [1.0e300] * 7 if v.get("type") == "array" else 0 for k, v in item["properties"].items()}
+    sample.update(controller="x" * 64, mode=3, t=1.0e300, seq=2**62)
+    batch = {"trial_id": "x" * 128, "samples": [sample] * wire.OUTPUT_BATCH}
+    assert len(codec.encode(codec.validate("ControllerOutput", batch))) < wire.MAX_PAYLOAD_BYTES
