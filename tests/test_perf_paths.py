@@ -224,10 +224,10 @@ def test_compiled_kernels_compute_what_their_python_computes():
 
 def test_the_kernels_are_compiled_not_interpreted():
     from services.sim import firmware, physics
-    from services.controller import core, of2_equations
+    from services.controller import answers, of2_equations
     for k in (firmware._firmware_tick, firmware._pid_joint, firmware._gravity_torque, physics._drive_sea,
               physics._check_state, physics._measure_into, physics._spring_torque_into, physics._check_and_measure,
-              physics._state_into, of2_equations._advance, core._clip_finite_into):
+              physics._state_into, of2_equations._advance, answers._clip_finite_into):
         assert len(k.signatures) == 1, k  # compiled once, for its one signature, at import
 
 
@@ -317,7 +317,7 @@ def test_a_kernel_without_a_cache_location_is_compiled_uncached():
 
 
 def test_the_compiled_effort_clip_is_np_clip_and_refuses_non_finite_commands():
-    from services.controller.core import clip_effort
+    from services.controller.answers import clip_effort
 
     rng = np.random.default_rng(5)
     edge = np.array([0.0, -0.0, 50.0, -100.0, 50.0 + 1e-12, -50.0 - 1e-12, 15.0])

@@ -5,7 +5,7 @@
 (:func:`of2tools.run.trial.controller_configure`: the plug-in, its gains, the trajectory,
 the control period of the trial's interface profile, the nominal model for a law that
 needs one). It then answers the recorded joint states, in sequence order, through the
-controller service's own :class:`services.controller.core.Answerer` (the law's reset at
+controller service's own :class:`services.controller.answers.Answerer` (the law's reset at
 the first state, the reference at each state's time, the clip), exactly as the service
 and the in-process engine answered them. Under the baxter-sdk interface the recorded
 states are the ones the controller saw (one every state period), so nothing is skipped
@@ -24,7 +24,7 @@ from of2 import recording, wire
 from of2.errors import RecordingError
 from of2tools.recordings.replay import RecordingInfo
 from of2tools.run.trial import TrialSpec, controller_configure
-from services.controller.core import Answerer, configure
+from services.controller.answers import Answerer, configure
 
 
 @dataclass

@@ -6,7 +6,7 @@ trial core (:class:`services.sim.loops.TrialCore`: the lockstep loop, the robot-
 loop, the teaching free run, the scenario's pushes, grasps and contacts) over a port of
 its own (:class:`InProcessPort`) in place of the sim service's bus port: where the service
 would publish state k and wait for the command that answers it, this port hands the state
-to the controller service's own configure and answer (:mod:`services.controller.core`)
+to the controller service's own configure and answer (:mod:`services.controller.answers`)
 and gives the answer back at once. msgpack and JSON carry float64 exactly, so nothing on
 the wire changes a number: the recorded commands are the same bit for bit
 (tests/test_engine.py proves it against the three services, for the ideal and the
@@ -35,7 +35,7 @@ import numpy as np
 from of2 import codec, robot, wire
 from of2.errors import TrialFailed
 from of2.recording import TrialData
-from services.controller.core import Answerer, configure
+from services.controller.answers import Answerer, configure
 from services.recorder.writer import TrialWriter
 from services.sim.interface import InterfaceLink, InterfaceProfile
 from services.sim.loops import TrialCore
@@ -116,7 +116,7 @@ class InProcessPort:
     """The trial core's port in this process (:class:`services.sim.loops.SimPort`).
 
     Publishing state k writes it into this trial's arrays (and its recording), hands its
-    positions to the controller (``services.controller.core``) and keeps the answer, which
+    positions to the controller (``services.controller.answers``) and keeps the answer, which
     :meth:`receive` then returns at once; events go to a list (and the recording). Nothing
     stops a trial from outside and there is no e-stop.
     """

@@ -36,7 +36,7 @@ from of2.errors import InvalidMessage
 from of2.service import GcPauses, Service, serve_until_stopped
 
 from . import of2_equations  # noqa: F401  (the default law's compiled step loads at start-up, not inside a configure)
-from .core import Answerer, configure
+from .answers import Answerer, configure
 
 NAMES = list(robot.JOINT_NAMES)
 # JointStates the bus may hold for the controller before Zenoh pushes back on the sim.
@@ -52,7 +52,7 @@ class ControllerService(Service):
         super().__init__(bus)
         self.kind: str | None = None
         self.law = None  # the configured controller (of2.controllers.Controller)
-        self._core: Answerer | None = None  # the configured law's answers (services/controller/core.py)
+        self._core: Answerer | None = None  # the configured law's answers (services/controller/answers.py)
         self._torque = True  # its mode is TORQUE_MODE (else a position mode)
         self.dt = 0.001
         self.trajectory = None
@@ -91,7 +91,7 @@ class ControllerService(Service):
 
     # --- control ops ------------------------------------------------------------
     def op_configure(self, params: dict) -> dict:
-        cfg = configure(params)  # refused params change nothing (services/controller/core.py)
+        cfg = configure(params)  # refused params change nothing (services/controller/answers.py)
         with self._lock:
             self.armed = False
             self.kind = cfg.kind
