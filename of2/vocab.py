@@ -17,7 +17,7 @@ import dataclasses
 from dataclasses import dataclass
 from enum import Enum
 from functools import cached_property
-from typing import Any
+from typing import Any, Callable
 
 from . import robot
 
@@ -31,12 +31,14 @@ class Choice:
         values: the allowed values, the first being no more special than the rest.
         default: one of ``values``.
         help: one line for ``--help`` (the values are appended by the CLI).
+        option: the command-line option, when it is not :func:`option_name`'s default.
     """
 
     name: str
     values: tuple[str, ...]
     default: str
     help: str
+    option: str = ""
 
     def __post_init__(self) -> None:
         if self.default not in self.values:
@@ -66,6 +68,7 @@ class Range:
         unit: the unit, for messages ("" when dimensionless).
         help: one line for ``--help``.
         integer: only integers are allowed.
+        option: the command-line option, when it is not :func:`option_name`'s default.
     """
 
     name: str
@@ -75,6 +78,7 @@ class Range:
     unit: str
     help: str
     integer: bool = False
+    option: str = ""
 
     def __post_init__(self) -> None:
         if not (self.lo <= self.default <= self.hi):
@@ -100,11 +104,13 @@ class Flag:
         name: the field name.
         default: True or False.
         help: one line for ``--help``.
+        option: the command-line option, when it is not :func:`option_name`'s default.
     """
 
     name: str
     default: bool
     help: str
+    option: str = ""
 
     def check(self, value: Any, owner: str = "") -> bool:
         """``value`` if it is True or False, else a ValueError naming the field."""
@@ -117,17 +123,74 @@ class Flag:
 Term = Choice | Range | Flag
 
 
-def switch(term: Term) -> Any:
+def switch(term: Term, *, trial_option: bool = True) -> Any:
     """A dataclass field declared by its vocabulary term: the term's default, and the term
     in the field's metadata (``"vocab"``), where :func:`check_fields`, the CLI, TrialSpec
     and the sweeps find its range, choices, default and help. The one declaration of a sim
-    switch is its option dataclass's field (docs/architecture.md, "Adding a sim switch")."""
-    return dataclasses.field(default=term.default, metadata={"vocab": term})
+    switch is its option dataclass's field (docs/architecture.md, "Adding a sim switch").
+
+    ``trial_option=False`` keeps a sim switch off :func:`trial_terms`: a trial then sets it
+    through its ``effects`` map only, with no TrialSpec field and no ``of2 trial`` option."""
+    return dataclasses.field(default=term.default, metadata={"vocab": term, "trial_option": trial_option})
 
 
 def terms(cls: type) -> dict[str, Term]:
     """Field name → vocabulary term of every field of dataclass ``cls`` declared by :func:`switch`."""
     return {f.name: f.metadata["vocab"] for f in dataclasses.fields(cls) if "vocab" in f.metadata}
+
+
+def trial_terms(*classes: type) -> dict[str, Term]:
+    """Field name → term of every :func:`switch` field of the dataclasses ``classes`` (in their
+    order) that a trial carries as a field of its own (``trial_option``, the default)."""
+    return {f.name: f.metadata["vocab"] for cls in classes for f in dataclasses.fields(cls)
+            if "vocab" in f.metadata and f.metadata["trial_option"]}
+
+
+def value_type(term: Term) -> type:
+    """The Python type of a term's values: bool, str, int or float."""
+    if isinstance(term, Flag):
+        return bool
+    if isinstance(term, Choice):
+        return str
+    return int if term.integer else float
+
+
+def option_name(term: Term) -> str:
+    """The term's command-line option: its ``option``, else ``--`` and the name with dashes."""
+    return term.option or "--" + term.name.replace("_", "-")
+
+
+def with_switches(*sources: type, after: str) -> Callable[[type], type]:
+    """Class decorator, applied under ``@dataclass``: the class gets one field per
+    :func:`trial_terms` switch of the dataclasses ``sources`` (same name, the type of
+    :func:`value_type`, declared by :func:`switch` on the same term), placed in their order
+    right after its own field ``after``, and a line per switch at the end of its docstring.
+
+    This is how TrialSpec carries the sim's switches without writing them a second time:
+    a switch added to the sim's option dataclass is a field of the spec as well."""
+    added = trial_terms(*sources)
+
+    def add(cls: type) -> type:
+        own = dict(cls.__dict__.get("__annotations__", {}))
+        if after not in own:
+            raise TypeError(f"{cls.__name__} has no field {after!r} to put the switches after")
+        clash = set(added) & set(own)
+        if clash:
+            raise TypeError(f"{cls.__name__} declares {', '.join(sorted(clash))} itself and by with_switches")
+        annotations: dict[str, Any] = {}
+        for name, annotation in own.items():
+            annotations[name] = annotation
+            if name == after:
+                for switch_name, term in added.items():
+                    annotations[switch_name] = value_type(term).__name__  # as `from __future__ import annotations` writes them
+                    setattr(cls, switch_name, switch(term))
+        cls.__annotations__ = annotations
+        where = ", ".join(src.__name__ for src in sources)
+        cls.__doc__ = (cls.__doc__ or "").rstrip() + f"\n\n    Switches of the sim ({where}; :func:`of2.vocab.with_switches`):\n\n" + \
+            "".join(f"    * ``{name}``: {term.help}\n" for name, term in added.items())
+        return cls
+
+    return add
 
 
 def check_fields(obj: Any, owner: str | None = None, *, normalise: bool = True) -> None:
@@ -198,7 +261,8 @@ STATE_RATE = Range("state_rate_hz", 1.0, 1000.0, 100.0, "Hz",
                    "baxter-sdk interface: joint-state and command rate (Hz; a divisor of 1000; Baxter's SDK "
                    "default 100, reliable up to ~800). The controller runs at this rate.")
 VELOCITY_FILTER = Range("velocity_filter_hz", 0.1, 1000.0, 50.0, "Hz",
-                        "--pid-velocity encoder: cut-off of the first-order low-pass on the encoder difference.")
+                        "--pid-velocity encoder: cut-off of the first-order low-pass on the encoder difference.",
+                        option="--velocity-filter")
 S1_SPRING_SHARE = Range("s1_spring_share", 0.0, 1.0, 0.5, "",
                         "--s1-spring: fraction of s1's gravity torque the spring carries.")
 S1_SPRING_MODEL_ERROR = Range("s1_spring_model_error", -0.5, 0.5, 0.0, "",

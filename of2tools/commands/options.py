@@ -3,11 +3,14 @@ zenoh-python's examples do), and output helpers."""
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import sys
 import time
+from enum import Enum
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import Annotated, Any, Callable, Optional
 
 import numpy as np
 import typer
@@ -231,8 +234,6 @@ Actuator = vocab.ACTUATOR.enum
 Timing = vocab.TIMING.enum
 Spawn = vocab.SPAWN.enum
 Interface = vocab.INTERFACE.enum
-PidVelocity = vocab.PID_VELOCITY.enum
-VelocityLimits = vocab.VELOCITY_LIMITS.enum
 VelocityGuard = vocab.VELOCITY_GUARD.enum
 
 
@@ -268,6 +269,49 @@ def gains_for(path: Path | None, controller: str) -> dict | None:
 def range_option(rng: vocab.Range, *flags: str, **extra: Any) -> Any:
     """A typer Option whose bounds and help come from a vocabulary range."""
     return typer.Option(*flags, min=rng.lo, max=rng.hi, help=rng.help, **extra)
+
+
+def term_option(term: vocab.Term, panel: str) -> Any:
+    """The typer annotation of a term's option (:func:`of2.vocab.option_name`) in the help panel
+    ``panel``: a Range's bounds (typer refuses a value outside them, exit 2), a Choice's enum
+    (``[a|b]``), a Flag as ``--name`` when it is off by default and ``--name/--no-name`` when on."""
+    flag = vocab.option_name(term)
+    if isinstance(term, vocab.Range):
+        return Annotated[vocab.value_type(term), range_option(term, flag, rich_help_panel=panel)]
+    if isinstance(term, vocab.Choice):
+        return Annotated[term.enum, typer.Option(flag, rich_help_panel=panel, help=term.help)]
+    decls = f"{flag}/--no-{flag[2:]}" if term.default else flag
+    return Annotated[bool, typer.Option(decls, rich_help_panel=panel, help=term.help)]
+
+
+def switch_options(switches: dict[str, vocab.Term], panel: str = TWIN_PANEL) -> Callable[[Callable], Callable]:
+    """Decorator of a typer command (under ``@app.command``): one option per term of
+    ``switches`` (field name → term, e.g. :data:`of2tools.run.trial.SIM_SWITCHES`), named,
+    defaulted, bounded and explained by the term (:func:`term_option`), shown in ``--help``
+    where the command's parameter ``switches`` stands. The command receives their values as
+    ``switches``, a map field name → plain value (a Choice's string, not its enum), ready
+    for ``TrialSpec(**switches)``. A switch added to the sim is an option of the command
+    with no line of its own here."""
+
+    def add(command: Callable) -> Callable:
+        signature = inspect.signature(command)
+        params = list(signature.parameters.values())
+        at = next(i for i, p in enumerate(params) if p.name == "switches")
+        options = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=term.default,
+                                     annotation=term_option(term, panel)) for name, term in switches.items()]
+
+        @functools.wraps(command)
+        def run(*args: Any, **kwargs: Any) -> Any:
+            chosen = {name: kwargs.pop(name) for name in switches}
+            plain = {name: v.value if isinstance(v, Enum) else v for name, v in chosen.items()}
+            return command(*args, switches=plain, **kwargs)
+
+        keyword = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in params]
+        run.__signature__ = signature.replace(parameters=keyword[:at] + options + keyword[at + 1:])
+        run.__annotations__ = {**command.__annotations__, **{p.name: p.annotation for p in options}}
+        return run
+
+    return add
 
 
 DEFAULT_NS = wire.DEFAULT_NAMESPACE

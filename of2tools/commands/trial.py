@@ -23,9 +23,9 @@ from of2.errors import OF2Error
 
 from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
 from of2tools.commands.options import (BUS_PANEL, DEFAULT_NS, OUTPUT_PANEL, ROS_PANEL, TWIN_PANEL, Actuator, Connect,
-                       ControllerName, GainsFile, Interface, Json, Mode, Namespace, PidVelocity, RobotParamsFile, Spawn, Timing, VelocityGuard, VelocityLimits, ZConfig, compact_table, console, fail, gains_for,
-                       OUT_HELP, announce, print_json, range_option, robot_params_for, trial_bus_config)
-from of2tools.run.trial import Session, TrialSpec
+                       ControllerName, GainsFile, Interface, Json, Mode, Namespace, RobotParamsFile, Spawn, Timing, VelocityGuard, ZConfig, compact_table, console, fail, gains_for,
+                       OUT_HELP, announce, print_json, range_option, robot_params_for, switch_options, trial_bus_config)
+from of2tools.run.trial import SIM_SWITCHES, Session, TrialSpec
 from of2tools.commands import ros as ros_cmd  # --robot ros: the Baxter bridge
 from of2tools.commands.ros import ConfirmTorque, DryRun, RobotKind, RosMaster
 
@@ -86,6 +86,7 @@ def diagnosis(metrics: dict, spec: TrialSpec) -> str | None:
 
 
 @trial_app.command("tracking")
+@switch_options(SIM_SWITCHES)
 def trial_tracking(
     controller: ControllerName = vocab.CONTROLLER.default,
     gains: GainsFile = None,
@@ -104,16 +105,7 @@ def trial_tracking(
     velocity_guard: Annotated[VelocityGuard, typer.Option(rich_help_panel=TWIN_PANEL, help=vocab.VELOCITY_GUARD.help)] = vocab.VELOCITY_GUARD.default,
     interface: Annotated[Interface, typer.Option(rich_help_panel=TWIN_PANEL, help=vocab.INTERFACE.help)] = vocab.INTERFACE.default,
     state_rate: Annotated[float, range_option(vocab.STATE_RATE, "--state-rate", rich_help_panel=TWIN_PANEL)] = vocab.STATE_RATE.default,
-    pid_velocity: Annotated[PidVelocity, typer.Option(rich_help_panel=TWIN_PANEL, help=vocab.PID_VELOCITY.help)] = vocab.PID_VELOCITY.default,
-    velocity_filter: Annotated[float, range_option(vocab.VELOCITY_FILTER, "--velocity-filter", rich_help_panel=TWIN_PANEL)] = vocab.VELOCITY_FILTER.default,
-    velocity_limits: Annotated[VelocityLimits, typer.Option(rich_help_panel=TWIN_PANEL, help=vocab.VELOCITY_LIMITS.help)] = vocab.VELOCITY_LIMITS.default,
-    limiter_feedforward: Annotated[bool, typer.Option(
-        "--limiter-feedforward/--no-limiter-feedforward", rich_help_panel=TWIN_PANEL,
-        help=vocab.LIMITER_FEEDFORWARD.help)] = vocab.LIMITER_FEEDFORWARD.default,
-    gravity_payload: Annotated[bool, typer.Option(
-        "--gravity-payload", rich_help_panel=TWIN_PANEL, help=vocab.GRAVITY_PAYLOAD.help)] = vocab.GRAVITY_PAYLOAD.default,
-    s1_spring: Annotated[bool, typer.Option(
-        "--s1-spring", rich_help_panel=TWIN_PANEL, help=vocab.S1_SPRING.help)] = vocab.S1_SPRING.default,
+    switches: dict | None = None,  # the sim's switches (SIM_SWITCHES), one option each: switch_options above
     wrist_stiffness: Annotated[float, range_option(vocab.WRIST_STIFFNESS, "--wrist-stiffness", rich_help_panel=TWIN_PANEL)] = vocab.WRIST_STIFFNESS.default,
     robot_params: RobotParamsFile = None,
     spawn: Annotated[Spawn, typer.Option(help=vocab.SPAWN.help, rich_help_panel=BUS_PANEL)] = vocab.SPAWN.default,
@@ -151,11 +143,8 @@ def trial_tracking(
                          duration=duration, actuator=actuator.value, speed_ratio=speed_ratio,
                          pid_mode="raw" if raw else "position", timing=timing.value, seed=seed,
                          encoder_noise_std=encoder_noise, command_timeout=command_timeout, health_limit=health_limit,
-                         interface=interface.value, state_rate_hz=state_rate, pid_velocity=pid_velocity.value,
-                         velocity_filter_hz=velocity_filter, velocity_limits=velocity_limits.value,
-                         limiter_feedforward=limiter_feedforward, gravity_payload=gravity_payload,
-                         s1_spring=s1_spring, wrist_stiffness=wrist_stiffness,
-                         velocity_guard=velocity_guard.value, robot_params=measured)
+                         interface=interface.value, state_rate_hz=state_rate, **switches,
+                         wrist_stiffness=wrist_stiffness, velocity_guard=velocity_guard.value, robot_params=measured)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     cfg = trial_bus_config(mode, connect, config, namespace)

@@ -19,9 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from of2 import analysis, recording, robot
+from of2 import analysis, recording, robot, vocab
 from of2.recording import TrialData
 from of2.errors import RecordingError
+from of2tools.run.trial import SIM_SWITCHES
 
 KINDS = analysis.KINDS
 CONTACT_FIELDS = recording.CONTACT_FIELDS
@@ -118,32 +119,48 @@ def _trajectory_id(spec: dict) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:8]
 
 
-# Realism settings that make a tracking condition different from the nominal twin: field →
-# (default, label). A recording made before these existed has none of them: the defaults.
-_VARIANT_FIELDS = {
-    "wrist_stiffness": (250.0, lambda v: f"wrist springs {float(v):.0f} N·m/rad"),
-    "interface": ("ideal", lambda v: f"interface {v}"),
-    "state_rate_hz": (100.0, lambda v: f"{float(v):g} Hz states"),
-    "pid_velocity": ("true", lambda v: f"PID velocity {v}"),
-    "velocity_filter_hz": (50.0, lambda v: f"velocity filter {float(v):g} Hz"),
-    "velocity_limits": ("urdf", lambda v: f"velocity limits {v}"),
-    "limiter_feedforward": (True, lambda v: "no limiter feed-forward" if not v else ""),
-    "gravity_payload": (False, lambda v: "payload in the gravity model" if v else ""),
-    "s1_spring": (False, lambda v: "S1 spring" if v else ""),
-    "effects": (None, lambda v: "effects " + json.dumps(v, sort_keys=True, separators=(",", ":")) if v else ""),
+# Realism settings that make a tracking condition different from the nominal twin, with their
+# terms (whose default is the nominal): the wrist springs, the interface and every sim switch a
+# trial carries. A recording made before one existed has none of it: the default.
+_VARIANT_TERMS: dict[str, vocab.Term] = {"wrist_stiffness": vocab.WRIST_STIFFNESS, "interface": vocab.INTERFACE,
+                                         "state_rate_hz": vocab.STATE_RATE, **SIM_SWITCHES}
+# A setting's words in a condition's label; one not named here reads "<name> <value>" (a Flag:
+# "<name>" when on, "no <name>" when off), so a new switch still makes its own condition.
+_LABELS = {
+    "wrist_stiffness": lambda v: f"wrist springs {float(v):.0f} N·m/rad",
+    "interface": lambda v: f"interface {v}",
+    "state_rate_hz": lambda v: f"{float(v):g} Hz states",
+    "pid_velocity": lambda v: f"PID velocity {v}",
+    "velocity_filter_hz": lambda v: f"velocity filter {float(v):g} Hz",
+    "velocity_limits": lambda v: f"velocity limits {v}",
+    "limiter_feedforward": lambda v: "no limiter feed-forward" if not v else "",
+    "gravity_payload": lambda v: "payload in the gravity model" if v else "",
+    "s1_spring": lambda v: "S1 spring" if v else "",
 }
+
+
+def _label(name: str, v: Any) -> str:
+    if name in _LABELS:
+        return _LABELS[name](v)
+    words = name.replace("_", " ")
+    if isinstance(_VARIANT_TERMS[name], vocab.Flag):
+        return words if v else f"no {words}"
+    return f"{words} {v:g}" if isinstance(v, (int, float)) else f"{words} {v}"
 
 
 def variant_label(spec: dict) -> str:
     """The condition suffix of a spec's non-default realism settings ("" for the nominal twin),
-    e.g. ``", interface baxter-sdk"``. ``state_rate_hz`` counts only with a non-ideal interface."""
+    e.g. ``", interface baxter-sdk"``. ``state_rate_hz`` counts only with a non-ideal interface;
+    a non-empty ``effects`` map comes last."""
     parts = []
-    for name, (default, label) in _VARIANT_FIELDS.items():
-        v = spec.get(name, default)
+    for name, term in _VARIANT_TERMS.items():
+        v = spec.get(name, term.default)
         if name == "state_rate_hz" and spec.get("interface", "ideal") == "ideal":
             continue
-        if v != default and label(v):
-            parts.append(label(v))
+        if v != term.default and _label(name, v):
+            parts.append(_label(name, v))
+    if spec.get("effects"):
+        parts.append("effects " + json.dumps(spec["effects"], sort_keys=True, separators=(",", ":")))
     return "".join(f", {p}" for p in parts)
 
 

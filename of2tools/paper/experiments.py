@@ -20,6 +20,7 @@ import numpy as np
 from of2 import robot, vocab
 from of2tools.run.trial import TrialSpec
 from services.sim import model
+from services.sim import priors as sim_priors
 from services.sim.operator import OperatorSpec, Waypoint
 from services.sim.scenario import Push, ScenarioSpec
 
@@ -74,8 +75,8 @@ SENSITIVITY_SETTINGS = {
 SENSITIVITY_OF2_FROM = "series-elastic (default), PID r=0.3"
 # Table I with one prior or documented setting moved (TrialSpec overrides) and the
 # controllers it concerns; run at the sensitivity duration beside the default setting above.
-WRIST_SWEEP = (vocab.WRIST_STIFFNESS.default / 3.0, vocab.WRIST_STIFFNESS.default,  # N·m/rad: the wrist
-               vocab.WRIST_STIFFNESS.default * 3.0)  # springs' nominal and ×/÷ 3
+WRIST_SWEEP = (vocab.WRIST_STIFFNESS.default / sim_priors.WRIST_RANGE_FACTOR, vocab.WRIST_STIFFNESS.default,
+               vocab.WRIST_STIFFNESS.default * sim_priors.WRIST_RANGE_FACTOR)  # N·m/rad: nominal, ×/÷ the prior range factor
 SENSITIVITY_VARIANTS: dict[str, tuple[dict, tuple[str, ...]]] = {
     f"wrist springs {WRIST_SWEEP[0]:.0f} N·m/rad": ({"wrist_stiffness": WRIST_SWEEP[0]}, ("of2", "pid")),
     f"wrist springs {WRIST_SWEEP[2]:.0f} N·m/rad": ({"wrist_stiffness": WRIST_SWEEP[2]}, ("of2", "pid")),

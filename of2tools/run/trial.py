@@ -33,6 +33,7 @@ from of2tools.deploy.local import LocalServices
 from of2.recording import Scene
 from services.sim.actuator import SeaParams
 from services.sim.effects import EffectParams
+from services.sim.firmware_options import FirmwareOptions
 from services.sim.interface import InterfaceProfile
 from services.sim.model import build_mjcf, scene
 
@@ -41,8 +42,15 @@ from services.sim.model import build_mjcf, scene
 LOCAL_START_TIMEOUT_S = 90.0
 
 
-@dataclass(frozen=True)
+# The sim's option dataclasses whose switches a trial carries, by the key of the sim's reset
+# config they travel under (services/sim/service.py): each of their vocab.switch fields is a
+# TrialSpec field (vocab.with_switches), an `of2 trial tracking` option and a sweep parameter.
+SWITCH_SOURCES = {"firmware": FirmwareOptions, "effects": EffectParams}
+SIM_SWITCHES = vocab.trial_terms(*SWITCH_SOURCES.values())
 
+
+@dataclass(frozen=True)
+@vocab.with_switches(*SWITCH_SOURCES.values(), after="interface_jitter_s")
 class TrialSpec:
     """Everything that defines a trial; stored in the recording's metadata.
 
@@ -70,18 +78,14 @@ class TrialSpec:
     label: str = ""
     pick_object: bool = False  # the pick-and-place object on the table (experiment 3)
     scenario: dict | None = None  # sim-side pushes/grasps/teaching (services/sim/scenario.py ScenarioSpec)
-    # The robot interface and the sim's switches: each field's term (range or choices,
-    # default, help) is the one its sim option dataclass declares (of2/vocab.py).
+    # The robot interface.
     interface: str = vocab.switch(vocab.INTERFACE)
     state_rate_hz: float = vocab.switch(vocab.STATE_RATE)  # used by interface baxter-sdk only
     interface_latency_s: float | None = None  # baxter-sdk: state → command delay (s); None = the profile's
     interface_jitter_s: float | None = None  # baxter-sdk: spread of that delay (s); None = the profile's
-    pid_velocity: str = vocab.switch(vocab.PID_VELOCITY)
-    velocity_filter_hz: float = vocab.switch(vocab.VELOCITY_FILTER)
-    velocity_limits: str = vocab.switch(vocab.VELOCITY_LIMITS)
-    limiter_feedforward: bool = vocab.switch(vocab.LIMITER_FEEDFORWARD)
-    gravity_payload: bool = vocab.switch(vocab.GRAVITY_PAYLOAD)  # the payload inside the robot's gravity model
-    s1_spring: bool = vocab.switch(vocab.S1_SPRING)  # the S1 gravity-assist spring (and the robot's model of it)
+    # Here follow the sim's switches, not written out: one field per SIM_SWITCHES term (the
+    # FirmwareOptions and EffectParams switches, e.g. pid_velocity, s1_spring), each named, typed,
+    # defaulted and checked by its term; the docstring's end lists them.
     wrist_stiffness: float = vocab.switch(vocab.WRIST_STIFFNESS)
     effects: dict | None = None  # further services/sim/effects.py EffectParams (friction, hysteresis, …)
     # a measured robot's parameters (of2tools/run/robot_params.py, `of2 identify`): applied over `effects`
@@ -226,16 +230,11 @@ def sim_config(spec: TrialSpec) -> dict:
     cfg = {"actuator": spec.actuator, "payload_kg": float(spec.payload_kg), "speed_ratio": float(spec.speed_ratio),
            "encoder_noise_std": float(spec.encoder_noise_std), "seed": int(spec.seed),
            "velocity_guard": spec.velocity_guard, **({"pick_object": True} if spec.pick_object else {})}
-    # here, not at the top: the firmware module compiles numba kernels, which the CLI loads only to run
-    from services.sim.firmware import FirmwareOptions
-
-    firmware = {name: getattr(spec, name) for name, term in vocab.terms(FirmwareOptions).items()
-                if getattr(spec, name) != term.default}
-    if firmware:
-        cfg["firmware"] = firmware
-    effects = dict(spec.effects or {})
-    effects.update({name: getattr(spec, name) for name, term in vocab.terms(EffectParams).items()
-                    if name in TRIAL_EFFECT_SWITCHES and getattr(spec, name) != term.default})
+    moved = {group: {name: getattr(spec, name) for name, term in vocab.trial_terms(cls).items()
+                     if getattr(spec, name) != term.default} for group, cls in SWITCH_SOURCES.items()}
+    if moved["firmware"]:
+        cfg["firmware"] = moved["firmware"]
+    effects = {**(spec.effects or {}), **moved["effects"]}
     effects = robot_params.apply_to_effects(effects, spec.robot_params)
     if effects:
         cfg["effects"] = effects
@@ -259,10 +258,6 @@ def interface_params(spec: TrialSpec) -> dict:
 def control_dt(spec: TrialSpec) -> float:
     """The controller's period (s): 1 ms, or the interface's state period."""
     return 0.001 if spec.interface == "ideal" else 1.0 / float(spec.state_rate_hz)
-
-
-# The EffectParams switches a TrialSpec carries as fields of its own (the others go in its effects map).
-TRIAL_EFFECT_SWITCHES = ("s1_spring",)
 
 
 # Before a trial starts, every publisher the recorder records must be heard by it (a route

@@ -17,13 +17,15 @@ import dataclasses
 from typing import Any, Callable
 
 from of2 import metrics, robot, vocab
+from services.sim import priors as sim_priors
 
 from of2tools.run.inprocess import EngineResult, run_inprocess
 from of2tools.run.trial import TrialSpec
 
-# The wrist springs' nominal (of2/vocab.py WRIST_STIFFNESS) and the factor they are moved by.
+# The wrist springs' nominal (of2/vocab.py WRIST_STIFFNESS) and the factor they are moved by
+# (the prior's: services/sim/priors.py).
 WRIST_NOMINAL = vocab.WRIST_STIFFNESS.default
-WRIST_FACTOR = 3.0
+WRIST_FACTOR = sim_priors.WRIST_RANGE_FACTOR
 
 # Factors of the one-at-a-time study: name → (what changes, TrialSpec overrides). Each is a
 # prior (services/sim/priors.py) or a documented setting moved to the other end of its range.

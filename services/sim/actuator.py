@@ -17,6 +17,8 @@ import numpy as np
 
 from of2.robot import N_JOINTS
 
+from .priors import prior
+
 # Bandwidth estimate helpers below use the locked-link torque-loop model:
 #   J_m δ̈ + (b_m + b_s + K_d) δ̇ + (1 + K_p) k_s δ = (1 + K_p) τ_des ,  δ = θ − q.
 
@@ -70,13 +72,15 @@ class SeaParams:
     at the 1 kHz physics rate.
     """
 
-    spring_stiffness: tuple[float, ...] = (843.0, 843.0, 843.0, 843.0, 250.0, 250.0, 250.0)
-    spring_damping: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1)
-    motor_inertia: tuple[float, ...] = (0.1, 0.1, 0.1, 0.1, 0.02, 0.02, 0.02)
-    motor_damping: tuple[float, ...] = (0.5, 0.5, 0.5, 0.5, 0.1, 0.1, 0.1)
-    motor_friction: tuple[float, ...] = (0.3, 0.3, 0.3, 0.3, 0.05, 0.05, 0.05)
-    torque_kp: tuple[float, ...] = (8.0, 8.0, 8.0, 8.0, 8.0, 8.0, 8.0)
-    torque_kd: tuple[float, ...] = (53.6, 53.6, 53.6, 53.6, 13.2, 13.2, 13.2)
+    # Each default is the nominal of the prior ``sea.<field>`` (services/sim/priors.py), where
+    # its plausible range and reason are declared with it.
+    spring_stiffness: tuple[float, ...] = prior("sea.spring_stiffness").nominal
+    spring_damping: tuple[float, ...] = prior("sea.spring_damping").nominal
+    motor_inertia: tuple[float, ...] = prior("sea.motor_inertia").nominal
+    motor_damping: tuple[float, ...] = prior("sea.motor_damping").nominal
+    motor_friction: tuple[float, ...] = prior("sea.motor_friction").nominal
+    torque_kp: tuple[float, ...] = prior("sea.torque_kp").nominal
+    torque_kd: tuple[float, ...] = prior("sea.torque_kd").nominal
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -83,10 +83,11 @@ class EffectParams:
     sea_hysteresis: tuple[float, ...] = _ZEROS
     sea_hysteresis_stiffness: tuple[float, ...] = (4000.0,) * 4 + (1000.0,) * 3
     s1_spring: bool = vocab.switch(vocab.S1_SPRING)
-    s1_spring_share: float = vocab.switch(vocab.S1_SPRING_SHARE)
-    s1_spring_model_error: float = vocab.switch(vocab.S1_SPRING_MODEL_ERROR)
+    # the spring's size and the torque–speed line reach a trial through its effects map only
+    s1_spring_share: float = vocab.switch(vocab.S1_SPRING_SHARE, trial_option=False)
+    s1_spring_model_error: float = vocab.switch(vocab.S1_SPRING_MODEL_ERROR, trial_option=False)
     link_damping: tuple[float, ...] = URDF_DAMPING
-    torque_speed_limit: bool = vocab.switch(vocab.TORQUE_SPEED_LIMIT)
+    torque_speed_limit: bool = vocab.switch(vocab.TORQUE_SPEED_LIMIT, trial_option=False)
     no_load_speed_ratio: float = 1.5
 
     def __post_init__(self) -> None:

@@ -68,6 +68,7 @@ from of2.jit import BOOL, F64, I64, MAT, VEC, VOID, kernel
 from of2.wire import ACCEPTED_MODES, MODE_NAMES, POSITION_MODE, RAW_POSITION_MODE, TORQUE_MODE
 
 from .actuator import joint_tuple
+from .firmware_options import FirmwareOptions
 from .model import ARM_LINKS, GRAVITY, rpy_to_quat
 
 VELOCITY_GUARDS = vocab.VELOCITY_GUARD.values
@@ -84,30 +85,6 @@ def velocity_limits(source: str) -> np.ndarray:
     if source == "paper":
         v[E1] = PAPER_E1_VELOCITY_LIMIT
     return v
-
-
-@dataclass(frozen=True)
-class FirmwareOptions:
-    """Realism switches of the emulated firmware; the defaults are the nominal twin's.
-
-    Attributes:
-        pid_velocity: ``"true"`` (the PID's derivative on the simulator's link velocity) or
-            ``"encoder"`` (on a low-passed finite difference of the measured positions).
-        velocity_filter_hz: cut-off of that low-pass (Hz, first order), a prior.
-        limiter_feedforward: position mode feeds the limiter's setpoint rate to the
-            derivative (ṡ − q̇); False = derivative on the measurement only (−q̇).
-        velocity_limits: ``"urdf"`` (e1 1.5 rad/s) or ``"paper"`` (e1 2 rad/s).
-        gravity_payload: the robot's gravity model includes the payload mass.
-    """
-
-    pid_velocity: str = vocab.switch(vocab.PID_VELOCITY)
-    velocity_filter_hz: float = vocab.switch(vocab.VELOCITY_FILTER)
-    limiter_feedforward: bool = vocab.switch(vocab.LIMITER_FEEDFORWARD)
-    velocity_limits: str = vocab.switch(vocab.VELOCITY_LIMITS)
-    gravity_payload: bool = vocab.switch(vocab.GRAVITY_PAYLOAD)
-
-    def __post_init__(self) -> None:
-        vocab.check_fields(self)  # each field's range or choices, declared once in of2/vocab.py
 
 
 @dataclass(frozen=True)

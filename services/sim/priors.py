@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from of2 import vocab
 from of2.robot import JOINTS, N_JOINTS
 
 # Who says so: "published" = a number in Rethink's documentation or the URDF;
@@ -74,10 +75,17 @@ def _as_tuple(v: float | tuple[float, ...]) -> tuple[float, ...]:
     return tuple(float(x) for x in v) if isinstance(v, tuple) else (float(v),)
 
 
+# The wrist springs' plausible range reaches this factor above their nominal (of2/vocab.py
+# WRIST_STIFFNESS, the `--wrist-stiffness` default); the sensitivity study moves them by it
+# both ways (of2tools/studies/sensitivity.py).
+WRIST_RANGE_FACTOR = 3.0
+
+# A nominal value that is also a trial option's default is that option's term's default
+# (of2/vocab.py), so the two cannot drift apart.
 PRIORS: tuple[Prior, ...] = (
     # --- series-elastic actuators (services/sim/actuator.py SeaParams) -------------------
-    Prior("sea.spring_stiffness", "N·m/rad", _per_joint(843.0, 250.0), _per_joint(400.0, 80.0),
-          _per_joint(1500.0, 750.0), "unpublished",
+    Prior("sea.spring_stiffness", "N·m/rad", _per_joint(843.0, vocab.WRIST_STIFFNESS.default),
+          _per_joint(400.0, 80.0), _per_joint(1500.0, WRIST_RANGE_FACTOR * vocab.WRIST_STIFFNESS.default), "unpublished",
           "843 is the figure commonly repeated for Baxter's large torsion springs, 250 for the wrists a "
           "recollection; no Rethink source found for either. Wrist range a factor 3 each way: OF²'s "
           "wrist limit cycle depends on it (see the wrist-stiffness sweep)."),
@@ -128,12 +136,12 @@ PRIORS: tuple[Prior, ...] = (
     Prior("effects.stribeck_velocity", "rad/s", 0.02, 0.005, 0.1, "unpublished",
           "speed over which stiction falls to Coulomb friction; a typical order for geared joints."),
     # --- S1 gravity-assist spring (services/sim/effects.py) -----------------------------
-    Prior("effects.s1_spring_share", "1", 0.5, 0.0, 1.0, "unpublished",
+    Prior("effects.s1_spring_share", "1", vocab.S1_SPRING_SHARE.default, 0.0, 1.0, "unpublished",
           "fraction of s1's gravity torque at the paper's start pose that Baxter's S1 springs carry. "
           "Rethink documents the springs and an internal spring model beside the KDL gravity model, not "
           "their size; 0.5 is the issue's 'roughly half', a hypothesis to test. Used only when "
           "s1_spring is on (off by default)."),
-    Prior("effects.s1_spring_model_error", "1", 0.0, -0.2, 0.2, "unpublished",
+    Prior("effects.s1_spring_model_error", "1", vocab.S1_SPRING_MODEL_ERROR.default, -0.2, 0.2, "unpublished",
           "relative error of the robot's own spring model (what its gravity compensation subtracts); "
           "0 = exact."),
     # --- motor torque–speed limit (services/sim/effects.py) ------------------------------
@@ -148,15 +156,16 @@ PRIORS: tuple[Prior, ...] = (
           "Baxter's firmware PID gains are unpublished; the twin uses baxter_simulator's public gains, "
           "openly retuned for stability in our model (docs/design.md). Range as a factor on P and D: "
           "the public P gains are up to 30× the retuned ones."),
-    Prior("firmware.velocity_filter_hz", "Hz", 50.0, 10.0, 300.0, "unpublished",
+    Prior("firmware.velocity_filter_hz", "Hz", vocab.VELOCITY_FILTER.default, 10.0, 300.0, "unpublished",
           "cut-off of the first-order low-pass on the differentiated encoder position that feeds the "
           "PID's derivative when pid_velocity='encoder'; the joint boards' estimator is unpublished."),
     Prior("encoder.resolution", "rad", 2 * 3.141592653589793 / 2**14, 2 * 3.141592653589793 / 2**17,
           2 * 3.141592653589793 / 2**12, "unpublished",
           "14-bit absolute encoders assumed (DESIGN.md); 12 to 17 bits plausible."),
-    Prior("encoder.noise_std", "rad", 0.0, 0.0, 1e-3, "unpublished", "reported-position noise; off by default."),
+    Prior("encoder.noise_std", "rad", vocab.ENCODER_NOISE.default, 0.0, 1e-3, "unpublished",
+          "reported-position noise; off by default."),
     # --- interface (services/sim/interface.py) -------------------------------------------
-    Prior("interface.state_rate_hz", "Hz", 100.0, 100.0, 1000.0, "published",
+    Prior("interface.state_rate_hz", "Hz", vocab.STATE_RATE.default, 100.0, 1000.0, "published",
           "Rethink SDK wiki (Arm Control Overview): SDK publishers and subscribers run at 100 Hz by "
           "default and reliably up to 800 Hz; the paper says its loop ran at 1 kHz."),
     Prior("interface.latency_s", "s", 0.0046, 0.003, 0.008, "documented-approx",
