@@ -3,7 +3,8 @@
 A parameter name is one of:
 
 * a :class:`~of2tools.run.trial.TrialSpec` field: ``omega``, ``payload_kg``, ``speed_ratio``,
-  ``encoder_noise_std``, ``controller``, ``seed``, …;
+  ``encoder_noise_std``, ``controller``, ``seed``, …, and every sim switch a trial carries
+  (``pid_velocity``, ``velocity_filter_hz``, ``s1_spring``, …: of2tools/run/trial.py SIM_SWITCHES);
 * a scalar :class:`~services.sim.physics.SimConfig` field the services' reset does not
   take: ``encoder_resolution``, ``gravity_comp``, ``rigid_armature``;
 * a series-elastic actuator field with a joint selection, ``sea.<field>[<joints>]``:
@@ -16,8 +17,8 @@ A parameter name is one of:
   ``sea_hysteresis_stiffness``, ``coulomb``, ``stiction``, ``link_damping``; joints as for
   ``sea``) or ``effects.<field>`` for a scalar one (``s1_spring_share``,
   ``no_load_speed_ratio``, …). These go into the TrialSpec's ``effects`` map, so the
-  services run them too. The switches (``s1_spring``, ``torque_speed_limit``) are not
-  parameters: put ``effects = {torque_speed_limit = true}`` in the base;
+  services run them too. An on/off effect (``torque_speed_limit``) is not an ``effects.``
+  parameter: put ``effects = {torque_speed_limit = true}`` in the base;
 * the robot interface's ``interface.state_rate_hz``, ``interface.latency_s``,
   ``interface.jitter_s`` (TrialSpec ``state_rate_hz``, ``interface_latency_s``,
   ``interface_jitter_s``; they need ``interface = "baxter-sdk"`` in the base).
@@ -56,7 +57,7 @@ SEA_FIELDS = tuple(f.name for f in dataclasses.fields(SeaParams))
 _SEA_RE = re.compile(r"^sea\.(\w+)\[([\w,]+)\]$")
 _EFFECTS_RE = re.compile(r"^effects\.(\w+)(?:\[([\w,]+)\])?$")
 _EFFECT_DEFAULTS = EffectParams()
-# the on/off switches (s1_spring, torque_speed_limit) go in the base's effects map, not in a sweep
+# the on/off effects (torque_speed_limit) go in the base's effects map; s1_spring is a TrialSpec field
 EFFECT_FIELDS = tuple(f.name for f in dataclasses.fields(EffectParams)
                       if not isinstance(getattr(_EFFECT_DEFAULTS, f.name), bool))
 EFFECT_JOINT_FIELDS = tuple(n for n in EFFECT_FIELDS if isinstance(getattr(_EFFECT_DEFAULTS, n), tuple))
