@@ -81,7 +81,7 @@ SENSITIVITY_VARIANTS: dict[str, tuple[dict, tuple[str, ...]]] = {
     f"wrist springs {WRIST_SWEEP[0]:.0f} N·m/rad": ({"wrist_stiffness": WRIST_SWEEP[0]}, ("of2", "pid")),
     f"wrist springs {WRIST_SWEEP[2]:.0f} N·m/rad": ({"wrist_stiffness": WRIST_SWEEP[2]}, ("of2", "pid")),
     "baxter-sdk interface (100 Hz, 4.6 ms + jitter)": ({"interface": "baxter-sdk"}, ("of2", "pid")),
-    "PID derivative from encoder differences (50 Hz)": ({"pid_velocity": "encoder"}, ("pid",)),
+    f"PID derivative from encoder differences ({vocab.VELOCITY_FILTER.default:g} Hz)": ({"pid_velocity": "encoder"}, ("pid",)),
 }
 
 

@@ -47,13 +47,12 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from of2 import vocab
-from of2.robot import DAMPING, EFFORT_LIMIT, N_JOINTS, PAPER_Q0, VELOCITY_LIMIT
+from of2.robot import EFFORT_LIMIT, N_JOINTS, PAPER_Q0, VELOCITY_LIMIT
 
 from .actuator import joint_tuple
+from .priors import prior
 
 S1 = 1  # index of s1 in the joint order
-_ZEROS = (0.0,) * N_JOINTS
-URDF_DAMPING = tuple(float(b) for b in DAMPING)  # baxter.urdf: 0.7 on every joint
 
 
 @dataclass(frozen=True)
@@ -77,18 +76,20 @@ class EffectParams:
             (> 0; used when ``torque_speed_limit`` is on).
     """
 
-    coulomb: tuple[float, ...] = _ZEROS
-    stiction: tuple[float, ...] = _ZEROS
-    stribeck_velocity: float = 0.02
-    sea_hysteresis: tuple[float, ...] = _ZEROS
-    sea_hysteresis_stiffness: tuple[float, ...] = (4000.0,) * 4 + (1000.0,) * 3
+    # A size's default is the nominal of its prior (services/sim/priors.py), declared there with
+    # its plausible range and reason; a switch's is its term's (of2/vocab.py).
+    coulomb: tuple[float, ...] = prior("effects.coulomb").nominal
+    stiction: tuple[float, ...] = prior("effects.stiction").nominal
+    stribeck_velocity: float = prior("effects.stribeck_velocity").nominal
+    sea_hysteresis: tuple[float, ...] = prior("sea.hysteresis").nominal
+    sea_hysteresis_stiffness: tuple[float, ...] = prior("sea.hysteresis_stiffness").nominal
     s1_spring: bool = vocab.switch(vocab.S1_SPRING)
     # the spring's size and the torque–speed line reach a trial through its effects map only
     s1_spring_share: float = vocab.switch(vocab.S1_SPRING_SHARE, trial_option=False)
     s1_spring_model_error: float = vocab.switch(vocab.S1_SPRING_MODEL_ERROR, trial_option=False)
-    link_damping: tuple[float, ...] = URDF_DAMPING
+    link_damping: tuple[float, ...] = prior("effects.link_damping").nominal
     torque_speed_limit: bool = vocab.switch(vocab.TORQUE_SPEED_LIMIT, trial_option=False)
-    no_load_speed_ratio: float = 1.5
+    no_load_speed_ratio: float = prior("effects.no_load_speed_ratio").nominal
 
     def __post_init__(self) -> None:
         vocab.check_fields(self)  # the switches and ranges declared in of2/vocab.py

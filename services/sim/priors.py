@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from of2 import vocab
-from of2.robot import JOINTS, N_JOINTS
+from of2.robot import DAMPING, JOINTS, N_JOINTS
 
 # Who says so: "published" = a number in Rethink's documentation or the URDF;
 # "documented-approx" = the documentation gives an approximate figure;
@@ -75,6 +75,8 @@ def _as_tuple(v: float | tuple[float, ...]) -> tuple[float, ...]:
     return tuple(float(x) for x in v) if isinstance(v, tuple) else (float(v),)
 
 
+URDF_DAMPING = tuple(float(b) for b in DAMPING)  # baxter.urdf's joint damping (0.7 on every joint)
+
 # The wrist springs' plausible range reaches this factor above their nominal (of2/vocab.py
 # WRIST_STIFFNESS, the `--wrist-stiffness` default); the sensitivity study moves them by it
 # both ways (of2tools/studies/sensitivity.py).
@@ -114,8 +116,7 @@ PRIORS: tuple[Prior, ...] = (
           "initial slope of the Dahl hysteresis branch (how fast the loop's torque builds after a "
           "reversal); a few times the spring rate; chosen."),
     # --- joint-side damping and friction (services/sim/effects.py) ------------------------------------
-    Prior("effects.link_damping", "N·m·s/rad", _per_joint(0.7, 0.7), _per_joint(0.7, 0.7),
-          _per_joint(10.0, 5.0), "unpublished",
+    Prior("effects.link_damping", "N·m·s/rad", URDF_DAMPING, URDF_DAMPING, _per_joint(10.0, 5.0), "unpublished",
           "link-side viscous damping of each joint (MuJoCo joint damping). baxter.urdf gives 0.7 with "
           "friction 0.0 on every one of its 17 <dynamics> tags, the head pan and the two fixed hand joints "
           "included: a uniform placeholder, not a measurement. Nobody publishes a measured Baxter "
