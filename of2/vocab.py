@@ -186,8 +186,8 @@ def with_switches(*sources: type, after: str) -> Callable[[type], type]:
                     setattr(cls, switch_name, switch(term))
         cls.__annotations__ = annotations
         where = ", ".join(src.__name__ for src in sources)
-        cls.__doc__ = (cls.__doc__ or "").rstrip() + f"\n\n    Switches of the sim ({where}; :func:`of2.vocab.with_switches`):\n\n" + \
-            "".join(f"    * ``{name}``: {term.help}\n" for name, term in added.items())
+        listed = "".join(f"    * ``{name}``: {term.help}\n" for name, term in added.items())
+        cls.__doc__ = f"{(cls.__doc__ or '').rstrip()}\n\n    Switches of the sim ({where}; :func:`of2.vocab.with_switches`):\n\n{listed}"
         return cls
 
     return add
