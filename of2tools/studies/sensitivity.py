@@ -17,13 +17,15 @@ import dataclasses
 from typing import Any, Callable
 
 from of2 import metrics, robot, vocab
+from services.sim import priors as sim_priors
 
 from of2tools.run.inprocess import EngineResult, run_inprocess
 from of2tools.run.trial import TrialSpec
 
-# The wrist springs' nominal (of2/vocab.py WRIST_STIFFNESS) and the factor they are moved by.
+# The wrist springs' nominal (of2/vocab.py WRIST_STIFFNESS) and the factor they are moved by
+# (the prior's: services/sim/priors.py).
 WRIST_NOMINAL = vocab.WRIST_STIFFNESS.default
-WRIST_FACTOR = 3.0
+WRIST_FACTOR = sim_priors.WRIST_RANGE_FACTOR
 
 # Factors of the one-at-a-time study: name → (what changes, TrialSpec overrides). Each is a
 # prior (services/sim/priors.py) or a documented setting moved to the other end of its range.
@@ -32,7 +34,8 @@ FACTORS: dict[str, tuple[str, dict[str, Any]]] = {
                             {"wrist_stiffness": WRIST_NOMINAL / WRIST_FACTOR}),
     "wrist_stiffness_high": (f"wrist springs {WRIST_NOMINAL * WRIST_FACTOR:.0f} N·m/rad (nominal×{WRIST_FACTOR:g})",
                              {"wrist_stiffness": WRIST_NOMINAL * WRIST_FACTOR}),
-    "pid_velocity_encoder": ("PID derivative on filtered encoder differences (50 Hz)", {"pid_velocity": "encoder"}),
+    "pid_velocity_encoder": (f"PID derivative on filtered encoder differences ({vocab.VELOCITY_FILTER.default:g} Hz)",
+                             {"pid_velocity": "encoder"}),
     "limiter_no_feedforward": ("limiter rate not fed to the PID's derivative", {"limiter_feedforward": False}),
     "velocity_limits_paper": ("e1 velocity limit 2 rad/s (paper) instead of 1.5 (URDF)", {"velocity_limits": "paper"}),
     "gravity_payload": ("payload inside the robot's gravity model", {"gravity_payload": True}),
