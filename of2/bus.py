@@ -70,6 +70,11 @@ class BusConfig:
         """The Zenoh configuration for this bus."""
         conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
+        # No shared-memory copies of large messages: Zenoh's default sends every put of 3 KB or
+        # more through a 16 MB pool with two watchdog threads, and the controller's
+        # ControllerOutput batches (~15 kB, 50 a second) are such puts: +27 MB resident in the
+        # controller for no gain at that rate (docs/performance.md, "Wire version 2").
+        conf.insert_json5("transport/shared_memory/transport_optimization/enabled", "false")
         if not self.multicast_scouting:
             conf.insert_json5("scouting/multicast/enabled", "false")
         if self.connect:

@@ -26,7 +26,7 @@ from of2.bus import Bus, BusConfig, free_tcp_port
 from services.recorder import foxglove as fx
 from services.recorder.viz import FoxgloveDeriver
 from services.sim.model import build_mjcf
-from tests.kit import ARM_MJCF as ARM, event, joint_state, read_messages, synthetic_stream, unique_ns
+from tests.kit import ARM_MJCF as ARM, EXAMPLES, event, joint_state, read_messages, synthetic_stream, unique_ns
 from services.recorder.writer import TrialWriter
 
 REPO = Path(__file__).resolve().parents[1]
@@ -404,19 +404,22 @@ def test_live_view_serves_bus_traffic_over_foxglove_websocket():
                 assert (js["encoding"], js["schemaName"]) == ("json", "JointState")
                 assert chans[wire.key(ns, fx.VIZ_TRANSFORMS)]["schemaName"] == "foxglove.FrameTransforms"
                 subs = {1: wire.key(ns, wire.JOINT_STATES), 2: wire.key(ns, fx.VIZ_TRANSFORMS),
-                        3: wire.key(ns, fx.VIZ_LOG)}
+                        3: wire.key(ns, fx.VIZ_LOG), 4: wire.key(ns, wire.REFERENCE), 5: wire.key(ns, wire.TELEMETRY)}
                 await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                     {"id": i, "channelId": chans[t]["id"]} for i, t in subs.items()]}))
                 pub = pub_bus.publisher(wire.JOINT_STATES)
-                got: dict[int, list] = {1: [], 2: [], 3: []}
+                out_pub = pub_bus.publisher(wire.CONTROLLER_OUTPUT)  # reference and telemetry, batched
+                batch = EXAMPLES["ControllerOutput"]
+                got: dict[int, list] = {i: [] for i in subs}
                 deadline = time.monotonic() + 20
                 k = 0
-                while time.monotonic() < deadline and (len(got[1]) < 50 or not got[2] or not got[3]):
+                while time.monotonic() < deadline and (len(got[1]) < 50 or not all(got.values())):
                     if k < 200:  # keep publishing until the subscriptions are in place
                         for _ in range(20):
                             pub.put(joint_state(k, k * 0.001, "synthetic", moving=True))
                             k += 1
                         pub_bus.event("info", "live view test", code="lv")
+                        out_pub.put(batch)
                     try:
                         data = await asyncio.wait_for(ws.recv(), 0.2)
                     except asyncio.TimeoutError:
@@ -434,6 +437,12 @@ def test_live_view_serves_bus_traffic_over_foxglove_websocket():
     validate("foxglove.FrameTransforms", got[2][0][1])
     validate("foxglove.Log", got[3][0][1])
     assert got[3][0][1]["message"] == "[lv] live view test"
+    # a ControllerOutput batch is served as its Reference and ControllerTelemetry messages, one per sample
+    samples = EXAMPLES["ControllerOutput"]["samples"]
+    for sub_id, msg_type in ((4, "Reference"), (5, "ControllerTelemetry")):
+        first = [m for _lt, m in got[sub_id][:len(samples)]]
+        assert [m["seq"] for m in first] == [s["seq"] for s in samples]
+        assert all(codec.validate(msg_type, m)["trial_id"] == "t" for m in first)
 
 
 def _listening(port: int) -> bool:

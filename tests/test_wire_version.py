@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+from pathlib import Path
 
 import pytest
 
@@ -117,3 +118,21 @@ def test_the_batch_schema_is_telemetry_and_reference_per_sample():
     sample.update(controller="x" * 64, mode=3, t=1.0e300, seq=2**62)
     batch = {"trial_id": "x" * 128, "samples": [sample] * wire.OUTPUT_BATCH}
     assert len(codec.encode(codec.validate("ControllerOutput", batch))) < wire.MAX_PAYLOAD_BYTES
+
+
+def test_the_batches_travel_without_a_shared_memory_pool(rig):
+    """A ControllerOutput is over Zenoh's 3 KB shared-memory threshold; with the optimisation on,
+    the controller maps a 16 MB pool for it (27 MB more resident, docs/performance.md). The
+    bus turns it off: after the trials above, no service maps more than Zenoh's few pages of
+    shared-memory bookkeeping (a pool would be 16 MB)."""
+    services, _bus, _out = rig
+    for name in wire.SERVICES:
+        maps = Path(f"/proc/{services.procs[name].pid}/maps")
+        if not maps.exists():
+            pytest.skip("needs Linux /proc")
+        mapped = 0
+        for line in maps.read_text().splitlines():
+            if "/dev/shm/" in line:
+                lo, hi = (int(a, 16) for a in line.split()[0].split("-"))
+                mapped += hi - lo
+        assert mapped < 1 << 20, f"{name} maps {mapped / 2**20:.1f} MB of shared memory"
