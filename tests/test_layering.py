@@ -12,8 +12,11 @@ import ast
 import runpy
 from pathlib import Path
 
+import grimp
 import pytest
 from importlinter.cli import lint_imports
+
+from .lint_contracts import PrivateImportContract, private_imports
 
 ROOT = Path(__file__).resolve().parents[1]
 PROJECT = ("of2", "services", "of2tools")
@@ -54,26 +57,11 @@ def test_no_project_import_hides_in_a_function(package):
     assert offenders == [], f"function-local project imports: {offenders}"
 
 
-def _private(name: str) -> bool:
-    return name.startswith("_") and not name.startswith("__")
-
-
-def private_imports(source: str, where: str) -> list[str]:
-    """Every import in ``source`` of a private name (``from x import _y``) or of a private
-    module (any ``_part`` of its dotted path, relative or absolute), as ``where:line``."""
-    found = []
-    for node in ast.walk(ast.parse(source)):
-        if isinstance(node, ast.ImportFrom):
-            if any(_private(p) for p in (node.module or "").split(".")) or any(_private(a.name) for a in node.names):
-                found.append(f"{where}:{node.lineno}")
-        elif isinstance(node, ast.Import) and any(_private(p) for a in node.names for p in a.name.split(".")):
-            found.append(f"{where}:{node.lineno}")
-    return found
-
-
 def test_no_private_name_or_module_is_imported_across_modules():
     """A leading underscore means "this module's own": another module (a test included) that
-    needs it is using an unwritten contract. Make the name public or go through one that is."""
+    needs it is using an unwritten contract. Make the name public or go through one that is.
+    (import-linter checks the packages through tests/lint_contracts.py; this adds the tests
+    and scripts, which are not among its root packages.)"""
     offenders = [hit for pkg in (*PROJECT, "tests", "scripts") for f in sorted((ROOT / pkg).rglob("*.py"))
                  for hit in private_imports(f.read_text(), str(f.relative_to(ROOT)))]
     assert offenders == [], f"imports of private names or modules: {offenders}"
@@ -85,6 +73,22 @@ def test_the_private_import_check_sees_each_form():
     for src in sources:
         assert private_imports(src, "x.py") == ["x.py:1"], src
     assert private_imports("from __future__ import annotations\nfrom of2 import wire", "x.py") == []
+
+
+def test_the_private_import_contract_breaks_on_a_private_import(tmp_path, monkeypatch):
+    """The import-linter contract type itself (tests/lint_contracts.py) on a package of two
+    modules, one importing the other's private name: broken, naming the importer and line."""
+    pkg = tmp_path / "privpkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("_hidden = 1\npublic = 2\n")
+    (pkg / "b.py").write_text("from privpkg.a import public\n")
+    (pkg / "c.py").write_text("import os\nfrom privpkg.a import _hidden\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    graph = grimp.build_graph("privpkg", cache_dir=None)
+    contract = PrivateImportContract(name="t", session_options={}, contract_options={"packages": ["privpkg"]})
+    check = contract.check(graph, verbose=False)
+    assert not check.kept and check.metadata["offenders"] == ["privpkg.c:2"]
 
 
 def unexplained_local_imports(source: str, where: str) -> list[str]:
