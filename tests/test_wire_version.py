@@ -16,7 +16,7 @@ from of2 import codec, wire
 from of2.errors import WireMismatch
 from of2tools.run.trial import TrialSpec, check_wire, run_trial
 
-from .kit import read_recording, service_stack
+from .kit import joint_state, read_recording, service_stack, wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -136,3 +136,25 @@ def test_the_batches_travel_without_a_shared_memory_pool(rig):
                 lo, hi = (int(a, 16) for a in line.split()[0].split("-"))
                 mapped += hi - lo
         assert mapped < 1 << 20, f"{name} maps {mapped / 2**20:.1f} MB of shared memory"
+
+
+def test_samples_a_trial_never_stopped_left_go_out_under_its_own_trial_id(rig):
+    """A controller configured for trial b while trial a's last samples are unsent sends them
+    first, labelled a: a batch never carries one trial's steps under another's id."""
+    _services, bus, _out = rig
+    seen: list[dict] = []
+    sub = bus.subscribe(wire.CONTROLLER_OUTPUT, lambda _k, p: seen.append(codec.decode("ControllerOutput", p)))
+    states = bus.publisher(wire.JOINT_STATES)
+    try:
+        bus.request("controller", "configure", {"controller": "of2", "trial_id": "wire-a"})
+        bus.request("controller", "start", {})
+        for k in range(5):  # fewer than a batch, within its 20 ms
+            states.put(joint_state(k, k * 0.001, "wire-a", moving=True))
+        assert wait_for(lambda: bus.request("controller", "status", {})["published"] == 5, 20.0)
+        assert seen == []
+        bus.request("controller", "configure", {"controller": "of2", "trial_id": "wire-b"})
+        assert wait_for(lambda: seen, 20.0)
+        assert [(b["trial_id"], [s["seq"] for s in b["samples"]]) for b in seen] == [("wire-a", [0, 1, 2, 3, 4])]
+    finally:
+        bus.request("controller", "stop", {})
+        sub.undeclare()

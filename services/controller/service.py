@@ -94,6 +94,7 @@ class ControllerService(Service):
         cfg = configure(params)  # refused params change nothing (services/controller/answers.py)
         with self._lock:
             self.armed = False
+            self._send_output()  # what a trial never stopped had not sent goes out under its own trial_id
             self.kind = cfg.kind
             self.trajectory = cfg.trajectory
             self.law = cfg.law
@@ -108,7 +109,7 @@ class ControllerService(Service):
         if self.kind is None:
             raise ValueError("configure the controller before start")
         self._core.start()  # the law is reset with the first state's q and q_d
-        self._samples = []  # a trial that was never stopped keeps what it had not sent
+        self._send_output()  # the same, for a start with no configure before it
         self.last_seq = -1
         self.published = 0
         self._answer_s[:] = 0.0

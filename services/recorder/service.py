@@ -151,6 +151,9 @@ class RecorderService(Service):
         except InvalidMessage as exc:
             self.reject(suffix, exc)
             return
+        except (TypeError, ValueError) as exc:  # valid msgpack that JSON cannot hold
+            self.reject(suffix, f"not representable as JSON ({type(exc).__name__}: {exc})")
+            return
         with self._wlock:
             for part in parts:
                 self._store(*part)
