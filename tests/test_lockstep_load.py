@@ -123,7 +123,7 @@ def test_a_controller_stopped_past_the_health_limit_fails_the_trial_and_the_next
     trial = _Background(lambda: run_trial(spec, bus, out_dir=out))
     assert wait_for(lambda: _sim_t(bus, "stopped") >= 0.3, 120.0, 0.01), "the trial did not start"
     ctl.send_signal(signal.SIGSTOP)
-    t_stop = time.monotonic()
+    t_stop, t_stop_wall = time.monotonic(), time.time()
     try:
         trial.join(60)
     finally:
@@ -133,7 +133,15 @@ def test_a_controller_stopped_past_the_health_limit_fails_the_trial_and_the_next
     text = str(trial.error)
     assert "controller" in text and "health probe" in text and f"{limit:g} s" in text, text
     assert "arm holding" in text
-    assert took < limit + 1.0 + 1.0, f"the trial failed {took:.2f} s after the controller stopped"
+    # the sim fails the trial within the limit plus a second (its event's wall time; not before
+    # the limit less one probe period, as the last answer may precede the stop); the
+    # orchestrator returns once the recording is finished, a second later at most
+    failed = wait_for(lambda: [e for e in events.with_code("trial_failed") if "health probe" in e.get("text", "")
+                               and e["t_wall"] > t_stop_wall], 5.0)
+    assert failed, "no trial_failed event for the health probes"
+    detected = failed[0]["t_wall"] - t_stop_wall
+    assert limit - 0.5 <= detected < limit + 1.0, f"the sim failed the trial {detected:.2f} s after the controller stopped"
+    assert took < detected + 1.0, f"the trial returned {took:.2f} s after the controller stopped"
     summary = bus.request("sim", "status", {})["summary"]
     assert summary["done"] and summary["holding"] and "health probe" in summary["failed"]
     assert summary["step"] < round(spec.duration / 0.001) and summary["watchdog_trips"] == 0
@@ -145,9 +153,9 @@ def test_a_controller_stopped_past_the_health_limit_fails_the_trial_and_the_next
                              if e.get("trial_id") == data.trial["trial_id"]], 5.0)
     # the same services run the next trial cleanly
     nxt = run_trial(TrialSpec(duration=0.3, label="after"), bus, out_dir=out)
-    assert nxt.problems == []
-    print(f"\nFIGURE controller stopped past a {limit:g} s health limit: the trial failed "
-          f"{took:.2f} s after the SIGSTOP")
+    assert nxt.problems == [], nxt.problems
+    print(f"\nFIGURE controller stopped past a {limit:g} s health limit: the sim failed the trial "
+          f"{detected:.2f} s after the SIGSTOP, the trial returned after {took:.2f} s")
 
 
 def test_a_recorder_killed_mid_trial_stops_the_trial_at_once(tmp_path):

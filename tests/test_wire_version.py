@@ -158,3 +158,26 @@ def test_samples_a_trial_never_stopped_left_go_out_under_its_own_trial_id(rig):
     finally:
         bus.request("controller", "stop", {})
         sub.undeclare()
+
+
+def test_a_recording_keeps_out_another_trials_messages(rig):
+    """What a controller resumed after its trial failed still sends, labelled with that trial,
+    must not land in the next trial's file (there its steps read as 300 out-of-order ones):
+    the recorder writes only the open trial's messages, and counts the others."""
+    _services, bus, out = rig
+    pub = bus.publisher(wire.JOINT_STATES)
+    try:
+        bus.request("recorder", "open", {"name": "wire-mine.mcap", "t0_ns": 1_700_000_000_000_000_000,
+                                         "trial_id": "wire-mine", "metadata": {}})
+        for k in range(10):  # the earlier trial's steps come first, with higher seqs, then ours
+            pub.put(joint_state(2000 + k, 2.0 + k * 0.001, "wire-earlier"))
+        for k in range(10):
+            pub.put(joint_state(k, k * 0.001, "wire-mine"))
+        closed = bus.request("recorder", "close", {"expected": {wire.JOINT_STATES: 10}, "wait_s": 20.0}, timeout=30.0)
+    finally:
+        pub.undeclare()
+    assert closed["channels"][wire.JOINT_STATES] == {**closed["channels"][wire.JOINT_STATES], "count": 10,
+                                                     "duplicates": 0, "gaps": 0}
+    msgs, meta = read_recording(out / "wire-mine.mcap", bus.namespace)
+    assert [s["seq"] for s in msgs[wire.JOINT_STATES]] == list(range(10))
+    assert meta["of2.summary"]["other_trial"] == 10

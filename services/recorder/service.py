@@ -61,6 +61,7 @@ class RecorderService(Service):
         self._file = None
         self.path: Path | None = None
         self.trial_id = ""
+        self._other_trial = 0  # messages of another trial dropped while this recording is open
         self.write_failed: dict | None = None  # why the open file could not be written (None: fine)
         self.probes: dict[str, list[str]] = {}  # route probes recorded since open: source → tokens
         self._wlock = threading.Lock()
@@ -180,6 +181,12 @@ class RecorderService(Service):
         if self.write_failed is not None:  # the file cannot take more: count what is lost
             self.counters["lost_after_write_failure"] += 1
             return
+        tid = msg.get("trial_id")
+        if tid and self.trial_id and tid != self.trial_id:
+            # another trial's message (a controller resumed after its trial failed sends what it
+            # still held under that trial's id): it belongs in no other trial's file
+            self._other_trial += 1
+            return
         if suffix == wire.EVENTS and msg.get("code") == wire.ROUTE_PROBE:
             self._note_probe(msg)
         try:
@@ -244,6 +251,7 @@ class RecorderService(Service):
             self._writer = TrialWriter(self._file, self.bus.namespace, t0_ns, trial_metadata=meta, model_mjcf=model)
             self.path = path
             self.trial_id = str(params.get("trial_id", ""))
+            self._other_trial = 0
             self.write_failed = None
             self.probes = {}
             self._rejected_mark = self.rejected.copy()  # the file's metadata counts this recording's only
@@ -272,7 +280,8 @@ class RecorderService(Service):
             if self._writer is None:
                 raise ValueError("no recording is open")
             rejected = self.rejected_since(getattr(self, "_rejected_mark", {}))
-            extra = {**extra, "rejected": rejected, "trial_id": self.trial_id}
+            extra = {**extra, "rejected": rejected, "trial_id": self.trial_id, "other_trial": self._other_trial}
+            self.counters["other_trial"] += self._other_trial
             failed = self.write_failed
             if failed is None:
                 try:
