@@ -159,6 +159,19 @@ def test_sweep_drops_parameters_the_robot_fixes(tmp_path):
     assert engine_sim_config(job.spec, job.sim_overrides).effects.link_damping[4:] == (1.0, 2.0, 3.0)
 
 
+def test_known_link_damping_is_the_file_over_the_default(tmp_path):
+    """What `of2 trial --robot ros --robot-params` tells the bridge's OF² stability check: the
+    file's link damping on the joints it names, the default elsewhere, and where each came from."""
+    default = [0.7] * 7
+    partial = RP.load(_file(tmp_path, {"s1": {"link_damping": 4.0}, "w1": {"link_damping": 1.5, "coulomb": 0.2}}))
+    known = RP.known_link_damping(partial, default)
+    assert known["link_damping"] == [0.7, 4.0, 0.7, 0.7, 0.7, 1.5, 0.7]
+    assert partial["path"] in known["from"] and "s1, w1 measured" in known["from"]
+    assert "s0, e0, e1, w0, w2 at the default" in known["from"]
+    assert RP.known_link_damping(RP.load(_file(tmp_path, {"w1": {"coulomb": 0.1}}, "c.json")), default) is None
+    assert RP.known_link_damping(None, default) is None
+
+
 @pytest.mark.parametrize("args, msg", [
     (["--robot", "ros", "--ros-master", "http://127.0.0.1:9"], "--confirm-torque"),
     (["--joints", "s0,w9"], "distinct joints"),

@@ -269,12 +269,17 @@ def test_torque_mode_needs_confirmation_and_an_enabled_robot(stack):
     assert status(bus)["robot"]["enabled"] is True
 
 
-def test_an_of2_torque_trial_on_an_unstable_link_is_warned_about(stack):
+def test_an_of2_torque_trial_on_an_unstable_link_is_warned_about(stack, tmp_path):
     """The bridge looks the link up in OF²'s stability map before an OF² torque trial: at the
     URDF's damping and a 5 ms loop the twin's OF² cycles, so the start warns (and still starts);
-    with heavy damping and a short loop it does not."""
+    with heavy damping measured (a robot-parameters file, as `of2 trial --robot ros
+    --robot-params` sends it) and a short loop it does not, and says where the damping came from."""
+    import json
+
     from of2.stability import load_map
+    from of2tools.commands.ros import RobotKind, session_options
     from of2tools.deploy.ros_local import stability_start_params
+    from of2tools.run import robot_params
 
     if load_map() is None:
         pytest.fail("docs/data/stability-map.json is missing: python -m of2tools.studies.stability run")
@@ -292,11 +297,17 @@ def test_an_of2_torque_trial_on_an_unstable_link_is_warned_about(stack):
         warned = events.wait_code("of2_unstable_link", 10)
         assert warned and "not stable" in warned[0]["text"]
         reset(bus)
+        measured = tmp_path / "measured.json"
+        measured.write_text(json.dumps({"format": robot_params.FORMAT, "version": robot_params.VERSION,
+                                        "joints": {j: {"link_damping": 10.0} for j in robot.JOINTS}}))
+        cli_extra = session_options(RobotKind.ros, None, True, False, None)["start_extra"]
         calm = {**start, "trial_id": "of2-damped", "link_latency_s": 0.001,
-                **stability_start_params(spec("of2"), robot_params={"link_damping": [10.0] * 7})}
+                **cli_extra(spec("of2", robot_params=robot_params.load(measured)))}
+        assert calm["robot_params"]["link_damping"] == [10.0] * 7
         reply = bus.request("sim", "start", calm)
         bus.request("sim", "stop", {})
         assert reply["stability"]["stable"] is True and reply["stability"]["warning"] is None
+        assert str(measured) in reply["stability"]["link_damping_from"], reply["stability"]
         assert len(events.with_code("of2_unstable_link")) == 1
     finally:
         events.close()

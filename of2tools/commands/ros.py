@@ -52,7 +52,8 @@ def command_mode(spec) -> str:
 
 
 def check_robot_params(robot: RobotKind, robot_params: Optional[Path]) -> None:
-    """``--robot-params`` sets the twin's damping and friction; a robot over ROS has its own."""
+    """``of2 identify --robot-params`` sets the twin being identified; a robot over ROS is what
+    identify measures, so the two together are refused."""
     if robot_params is not None and robot == RobotKind.ros:
         raise typer.BadParameter("--robot-params sets the twin's parameters; a real robot has its own",
                                  param_hint="--robot-params")
@@ -68,14 +69,18 @@ def session_options(robot: RobotKind, ros_master: Optional[str], confirm_torque:
             raise typer.BadParameter("--ros-master, --confirm-torque and --dry-run need --robot ros")
         return {}
     # here, not at the top: `of2 --help` and the other commands stay quick
+    from of2 import robot
     from of2tools.deploy.ros_local import RosServices, stability_start_params
+    from of2tools.run import robot_params
 
     def factory(namespace: str, out: Path):
         return RosServices(namespace, out, master_uri=ros_master, dry_run=dry_run, bridge_args=bridge_args)
 
     def extra(spec) -> dict:
+        # the robot's known link damping (--robot-params, from `of2 identify`), for OF²'s stability check
+        known = robot_params.known_link_damping(spec.robot_params, robot.DAMPING)
         return {"command_mode": command_mode(spec), "confirm_torque": bool(confirm_torque),
-                **stability_start_params(spec)}
+                **stability_start_params(spec, robot_params=known)}
 
     return {"local_factory": factory, "start_extra": extra, "spawn": "auto" if connect else "always"}
 

@@ -26,7 +26,7 @@ import json
 import math
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from of2.errors import OF2Error
 from of2.robot import JOINTS
@@ -130,6 +130,19 @@ def apply_to_effects(effects: dict[str, Any], params: dict[str, Any] | None) -> 
                 arr[JOINTS.index(j)] = v
             out[eff] = tuple(arr)
     return out
+
+
+def known_link_damping(params: dict[str, Any] | None, default: Sequence[float]) -> dict[str, Any] | None:
+    """What the file says of the robot's link damping, for the Baxter bridge's OF² stability
+    check: ``{"link_damping": 7 values, "from": text}`` with ``default`` on the joints it does
+    not name; None when it names none (the check then says it used the placeholder)."""
+    named = {j: row["link_damping"] for j, row in (params or {}).get("joints", {}).items() if "link_damping" in row}
+    if not named:
+        return None
+    values = [float(named.get(j, d)) for j, d in zip(JOINTS, default)]
+    others = "" if len(named) == len(JOINTS) else f"; {', '.join(j for j in JOINTS if j not in named)} at the default"
+    where = params.get("path", "the robot parameters")
+    return {"link_damping": values, "from": f"{where} ({', '.join(named)} measured{others})"}
 
 
 def fixed_by(params: dict[str, Any] | None, field: str, joints: tuple[int, ...]) -> bool:

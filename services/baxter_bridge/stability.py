@@ -23,7 +23,9 @@ def of2_stability(params: dict, measured_loop_s: float | None, state_rate_hz: fl
     if not isinstance(rp, dict):
         raise ValueError("robot_params must be a map (e.g. {link_damping: [7 values]})")
     if "link_damping" in rp:
-        damping, damping_from = rp["link_damping"], "the robot parameters given"
+        told = rp.get("from")
+        damping = rp["link_damping"]
+        damping_from = told[:300] if isinstance(told, str) and told else "the robot parameters given"
     else:
         damping, damping_from = robot.DAMPING.tolist(), "the URDF's uniform 0.7 placeholder (not measured)"
     if params.get("link_latency_s") is not None:
