@@ -67,7 +67,7 @@ _OPTIONS = {"error_model": "numpy"}
 # Said once per process, at the first kernel that is not in the cache. The figure: all
 # kernels of the sim and the controller compiled cold in one process on the shared 2-vCPU
 # VM took 7.0 s of CPU (17.7 s of wall time at a load average of 12; docs/performance.md).
-FIRST_COMPILE_NOTICE = ("of2: compiling the numerical kernels for this machine (numba, once after install or an "
+FIRST_COMPILE_NOTICE = ("compiling the numerical kernels for this machine (numba, once after install or an "
                         "upgrade: about 7 s of CPU, longer on a busy machine); later runs load them from the "
                         "cache in {cache}")
 # What this process compiled (not loaded from the cache): count and wall seconds.

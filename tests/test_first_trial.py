@@ -101,3 +101,13 @@ def test_file_commands_show_progress_off_a_terminal(first_trials, tmp_path, comm
     res = runner.invoke(app, [*command, *args])
     assert res.exit_code == 0, res.output
     assert "(100 %)" in res.output and "elapsed" in res.output, res.output
+
+
+def test_cli_log_lines_read_as_ours():
+    """A library's warning in a CLI command (the numba compile notice, a skipped cache folder)
+    reads ``warning: <message>``, not Python's ``WARNING:of2.jit:…``."""
+    code = ("import logging; from of2tools.commands.options import setup_logging; setup_logging(); "
+            "logging.getLogger('of2.jit').warning('compiling the kernels'); logging.getLogger('x').info('quiet')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == "warning: compiling the kernels\n", proc.stderr

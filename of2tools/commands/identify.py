@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 import time
 from enum import Enum
 from pathlib import Path
@@ -17,7 +16,7 @@ from of2.errors import OF2Error
 from of2.robot import EFFORT_LIMIT, JOINTS
 
 from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
-from of2tools.commands.options import (BUS_PANEL, DEFAULT_NS, OUTPUT_PANEL, ROS_PANEL, TWIN_PANEL, Actuator, Connect, GainsFile, Interface, Json, Mode, Namespace, RobotParamsFile,
+from of2tools.commands.options import (setup_logging, BUS_PANEL, DEFAULT_NS, OUTPUT_PANEL, ROS_PANEL, TWIN_PANEL, Actuator, Connect, GainsFile, Interface, Json, Mode, Namespace, RobotParamsFile,
                        Spawn, ZConfig, compact_table, console, fail, gains_for, print_json, robot_params_for,
                        trial_bus_config)
 from of2tools.run import robot_params as robot_params_mod
@@ -116,7 +115,7 @@ def identify_cmd(
     --gains FILE sets any other parameter of the `excite` controller (`of2 controllers excite`: the virtual springs,
     the amplitudes, the hold's gains, the guards).
     """
-    logging.basicConfig(level=logging.WARNING)
+    setup_logging()
     from of2tools.studies import identify as ident  # numba kernels and scipy: only this command needs them
 
     tested = _joints(joints)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 import inspect
 import json
+import logging
 import sys
 import time
 from enum import Enum
@@ -148,6 +149,22 @@ class PlainProgress(Progress):
         extra = "".join(f", {v}" for v in task.fields.values() if v not in (None, ""))
         console.print(f"{task.description}: {count}{extra}, {task.elapsed or 0.0:.0f} s elapsed",
                       markup=False, highlight=False)
+
+
+class CliLogFormat(logging.Formatter):
+    """A log line as the CLI's own lines read: ``warning: <message>``, no logger name."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        return f"{record.levelname.lower()}: {record.getMessage()}"
+
+
+def setup_logging() -> None:
+    """The CLI's logging: warnings and worse on stderr, in our words (``warning: …``)."""
+    if not logging.root.handlers:
+        handler = logging.StreamHandler()
+        handler.setFormatter(CliLogFormat())
+        logging.root.addHandler(handler)
+    logging.root.setLevel(logging.WARNING)
 
 
 def announce(text: str) -> None:
@@ -317,10 +334,16 @@ def switch_options(switches: dict[str, vocab.Term], panel: str = TWIN_PANEL) -> 
 DEFAULT_NS = wire.DEFAULT_NAMESPACE
 
 
+ROBOT_PARAMS_HELP = ("A measured robot's parameters (JSON from `of2 identify`, or TOML): they replace the twin's "
+                     "priors on the joints they name (link damping, Coulomb friction) and are stored in the "
+                     "recording's metadata.")
 RobotParamsFile = Annotated[Optional[Path], typer.Option(
+    "--robot-params", exists=True, dir_okay=False, readable=True, rich_help_panel=TWIN_PANEL, help=ROBOT_PARAMS_HELP)]
+# of2 trial's: on a robot over ROS the file is what is known of that robot
+RobotParamsOrKnown = Annotated[Optional[Path], typer.Option(
     "--robot-params", exists=True, dir_okay=False, readable=True, rich_help_panel=TWIN_PANEL,
-    help="A measured robot's parameters (JSON from `of2 identify`, or TOML): they replace the twin's priors on the "
-         "joints they name (link damping, Coulomb friction) and are stored in the recording's metadata.")]
+    help=ROBOT_PARAMS_HELP + " With --robot ros they are what is known of that robot: the Baxter bridge's OF² "
+                             "stability check uses their link damping (joints they do not name: the URDF's 0.7).")]
 
 
 def robot_params_for(path: Path | None) -> dict | None:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import math
 import os
 import time
@@ -26,7 +25,7 @@ from of2.errors import OF2Error, RecordingError
 from of2.recording import read_trial
 
 from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
-from of2tools.commands.options import (RecordingPaths, Strict, compact_table, one_recording, print_skipped,
+from of2tools.commands.options import (setup_logging, RecordingPaths, Strict, compact_table, one_recording, print_skipped,
                                        recording_files)
 from of2tools.commands.options import (DEFAULT_NS, Actuator, Connect, ControllerName, GainsFile, Json, Mode, Namespace, Spawn,
                        ZConfig, BUS_PANEL, OUT_HELP, OUTPUT_PANEL, announce, console, fail, gains_for, print_json, trial_bus_config)
@@ -162,7 +161,7 @@ def teach_cmd(
     """
     from of2tools.paper.teach import TeachSpec, run_teach  # here: `of2 --help` stays quick
 
-    logging.basicConfig(level=logging.WARNING)
+    setup_logging()
     if not out.name.endswith(".mcap"):
         raise typer.BadParameter(f"--out {out} must name a .mcap file")
     if out.exists() and not overwrite:
@@ -214,7 +213,7 @@ def pick_place_cmd(
     # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.paper.teach import load_demo, pick_place_specs
 
-    logging.basicConfig(level=logging.WARNING)
+    setup_logging()
     try:
         d = load_demo(demo)
         g = gains_for(gains, controller)
@@ -252,7 +251,7 @@ def disturbance_cmd(
     0.01 rad and the torque used are computed from the MCAP.
     """
 
-    logging.basicConfig(level=logging.WARNING)
+    setup_logging()
     try:
         plan = experiments.Plan("cli", disturbance_duration=duration, push_time=at, push_duration=push_duration,
                           push_force=force, move_start=move_start, move_duration=move_duration)
@@ -372,7 +371,7 @@ def paper_cmd(
     from of2tools.report.build import write_report
 
 
-    logging.basicConfig(level=logging.WARNING)
+    setup_logging()
     if quick and smoke:
         raise typer.BadParameter("--quick and --smoke exclude each other")
     if calibrate and calibration is not None:

@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import logging
 import signal
 import threading
 from pathlib import Path
@@ -25,7 +24,7 @@ from of2.recording import read_trial
 from of2.bus import DEFAULT_ROUTER_ENDPOINT, Bus, BusConfig, endpoint_reachable
 from of2.errors import OF2Error
 from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
-from of2tools.commands.options import (OUT_HELP, announce, Connect, Json, Listen, Spawn, Mode, ZConfig, bus_config, connected_mode, console, fail,
+from of2tools.commands.options import (OUT_HELP, announce, setup_logging, Connect, Json, Listen, Spawn, Mode, ZConfig, bus_config, connected_mode, console, fail,
                        one_recording, print_json, trial_bus_config)
 from of2 import analysis
 from of2tools.run.trial import Session, TrialSpec
@@ -85,7 +84,7 @@ def replay_cmd(
     """
     from of2tools.recordings import replay as rp  # here, not at the top: `of2 --help` stays quick (numba kernels)
 
-    logging.basicConfig(level=logging.WARNING)
+    setup_logging()
     try:
         info = rp.inspect(recording)
     except OF2Error as exc:
@@ -176,7 +175,7 @@ def rerun_cmd(
     """
     from of2tools.recordings import replay as rp  # here, not at the top: `of2 --help` stays quick (numba kernels)
 
-    logging.basicConfig(level=logging.WARNING)
+    setup_logging()
     try:
         info = rp.inspect(recording)
     except OF2Error as exc:
@@ -277,7 +276,7 @@ def view_cmd(
     # here, not at the top: `of2 --help` and the other commands stay quick
     from of2tools.recordings.live import LiveView
 
-    logging.basicConfig(level=logging.WARNING)
+    setup_logging()
     cfg = _client_config(mode, connect, listen, config, namespace)
     stop = threading.Event()
     _stop_on_signals(stop)

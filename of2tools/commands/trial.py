@@ -6,7 +6,6 @@ add ``pick-place`` and ``disturbance`` to it (:mod:`of2tools.commands.paper`).
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 from typing import Annotated
 
@@ -22,8 +21,8 @@ from of2.bus import BusConfig
 from of2.errors import OF2Error
 
 from of2tools.commands.options import progress as make_progress  # a bar, or plain lines off a terminal
-from of2tools.commands.options import (BUS_PANEL, DEFAULT_NS, OUTPUT_PANEL, ROS_PANEL, TWIN_PANEL, Actuator, Connect,
-                       ControllerName, GainsFile, Interface, Json, Mode, Namespace, RobotParamsFile, Spawn, Timing, VelocityGuard, ZConfig, compact_table, console, fail, gains_for,
+from of2tools.commands.options import (setup_logging, BUS_PANEL, DEFAULT_NS, OUTPUT_PANEL, ROS_PANEL, TWIN_PANEL, Actuator, Connect,
+                       ControllerName, GainsFile, Interface, Json, Mode, Namespace, RobotParamsOrKnown, Spawn, Timing, VelocityGuard, ZConfig, compact_table, console, fail, gains_for,
                        OUT_HELP, announce, print_json, range_option, robot_params_for, switch_options, trial_bus_config)
 from of2tools.run.trial import SIM_SWITCHES, Session, TrialSpec
 from of2tools.commands import ros as ros_cmd  # --robot ros: the Baxter bridge
@@ -107,7 +106,7 @@ def trial_tracking(
     state_rate: Annotated[float, range_option(vocab.STATE_RATE, "--state-rate", rich_help_panel=TWIN_PANEL)] = vocab.STATE_RATE.default,
     switches: dict | None = None,  # the sim's switches (SIM_SWITCHES), one option each: switch_options above
     wrist_stiffness: Annotated[float, range_option(vocab.WRIST_STIFFNESS, "--wrist-stiffness", rich_help_panel=TWIN_PANEL)] = vocab.WRIST_STIFFNESS.default,
-    robot_params: RobotParamsFile = None,
+    robot_params: RobotParamsOrKnown = None,
     spawn: Annotated[Spawn, typer.Option(help=vocab.SPAWN.help, rich_help_panel=BUS_PANEL)] = vocab.SPAWN.default,
     mode: Mode = "peer", connect: Connect = None, config: ZConfig = None, namespace: Namespace = DEFAULT_NS,
     robot: Annotated[RobotKind, typer.Option(rich_help_panel=ROS_PANEL, help="sim: the MuJoCo sim over Zenoh; ros: a Baxter over ROS 1 through "
@@ -127,12 +126,11 @@ def trial_tracking(
     With --robot ros the trial goes through the Baxter bridge to the robot at --ros-master or, without it,
     to a private roscore and the sim posing as a Baxter on ROS.
     """
-    logging.basicConfig(level=logging.WARNING)
+    setup_logging()
     # first, before the controller's module loads (most of a second of CPU) and services start
     announce(f"trial tracking: {controller}, {duration:g} s of simulated time, ω = {speed:g} rad/s, "
              f"payload {payload:g} kg")
     timing = ros_cmd.check_timing(robot, timing)
-    ros_cmd.check_robot_params(robot, robot_params)
     measured = robot_params_for(robot_params)
     session_kw = ros_cmd.session_options(robot, ros_master, confirm_torque, dry_run, connect)
     if session_kw:
