@@ -44,6 +44,8 @@ import pytest
 
 from of2.bus import free_tcp_port
 
+from . import kit
+
 pytestmark = [pytest.mark.docker, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -526,9 +528,5 @@ def test_secure_compose_stack_records_a_trial_and_a_guest_inside_cannot_drive_th
         assert result["problems"] == [], result["problems"]
         assert forged["seen"] >= n * 0.9 and forged["sent"] >= n * 0.9, forged  # it watched and answered each state
         assert result["sim"]["commands_applied"] == n and result["sim"]["rejected"] == {}  # exactly the controller's
-        from mcap.reader import make_reader
-
-        with mcap_path.open("rb") as f:
-            cmds = [json.loads(m.data) for _s, ch, m in make_reader(f).iter_messages()
-                    if ch.topic == f"{NAMESPACE}/baxter/right/joint_command"]
+        cmds = kit.read_json(mcap_path, f"{NAMESPACE}/baxter/right/joint_command")
         assert len(cmds) == n and not any(c["command"] == [GUEST_TORQUE] * 7 for c in cmds)

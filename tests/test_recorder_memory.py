@@ -3,7 +3,8 @@
 
 One RecorderService on a real Zenoh session records many short trials (open with the
 trial's metadata and the arm model, so the Foxglove 3D channels are derived; JointStates
-and telemetry from a second session; close). After a warm-up, neither Python's heap
+and the controller's ControllerOutput batches, as wire version 2 sends them, from a second
+session; close). After a warm-up, neither Python's heap
 (tracemalloc) nor the C heap in use (glibc's mallinfo2, which sums every arena: Zenoh's
 Rust side, MuJoCo, zstd) may grow with the trials."""
 
@@ -57,19 +58,22 @@ def test_the_recorder_does_not_grow_with_the_trials_it_records(tmp_path):
     rec = RecorderService(rbus, tmp_path)
     pbus = Bus(BusConfig(connect=(f"tcp/127.0.0.1:{port}",), namespace=ns), source="sim")
     try:
-        states, telemetry = pbus.publisher(wire.JOINT_STATES), pbus.publisher(wire.TELEMETRY)
-        tel = dict(EXAMPLES["ControllerTelemetry"])
+        states, output = pbus.publisher(wire.JOINT_STATES), pbus.publisher(wire.CONTROLLER_OUTPUT)
+        sample = dict(EXAMPLES["ControllerOutput"]["samples"][1])  # telemetry and reference of a step
         marks: dict[str, tuple[float, float | None]] = {}
         for trial in range(WARM_UP + MEASURED):
             tid = f"recmem-{trial}"
             rec.op_open({"name": f"{tid}.mcap", "t0_ns": time.time_ns(), "trial_id": tid,
                          "metadata": plan.metadata, "model": plan.model_mjcf})
-            for k in range(STEPS):
-                states.put_bytes(codec.encode(joint_state(k, k * 0.001, tid)))
-                telemetry.put_bytes(codec.encode({**tel, "seq": k, "t": k * 0.001}))
+            for k0 in range(0, STEPS, wire.OUTPUT_BATCH):
+                ks = range(k0, min(k0 + wire.OUTPUT_BATCH, STEPS))
+                for k in ks:
+                    states.put_bytes(codec.encode(joint_state(k, k * 0.001, tid)))
+                output.put_bytes(codec.encode({"trial_id": tid,
+                                               "samples": [{**sample, "seq": k, "t": k * 0.001} for k in ks]}))
             writer = rec._writer
-            assert wait_for(lambda: writer.stats[wire.JOINT_STATES].count >= STEPS
-                            and writer.stats[wire.TELEMETRY].count >= STEPS, 60.0)
+            assert wait_for(lambda: all(writer.stats[c].count >= STEPS
+                                        for c in (wire.JOINT_STATES, wire.TELEMETRY, wire.REFERENCE)), 60.0)
             del writer  # the test must not be what keeps a trial's writer alive
             closed = rec.op_close({"wait_s": 0})
             assert closed["channels"][wire.JOINT_STATES]["count"] == STEPS

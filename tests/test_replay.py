@@ -332,11 +332,13 @@ def _rewrite(src, dst, change):
 
 # ------------------------------------------------------------------ the offline controller re-run
 
-BUILTIN_CONTROLLERS = ("of2", "pid", "pd-gravity", "computed-torque", "rise", "nn")
+# every installed controller plug-in (the entry points are the registry): a new one is re-run too
+BUILTIN_CONTROLLERS = tuple(controllers.names())
 
 
 def test_every_builtin_controller_is_covered_by_the_rerun_tests():
-    assert set(BUILTIN_CONTROLLERS) <= set(controllers.names())
+    shipped = {"of2", "pid", "pd-gravity", "computed-torque", "rise", "nn", "excite"}
+    assert shipped <= set(BUILTIN_CONTROLLERS), "a shipped controller is not registered"
 
 
 def _assert_rerun_exact(path, control_dt):

@@ -104,7 +104,7 @@ class Target:
     relative: bool = False
 
 
-# The targets of issue 27 (2-core machine, medians of --repeat 3), then the older ones still
+# The targets (docs/performance.md; a 2-core machine, medians of --repeat 3), then the older ones still
 # reported. The floors are this run's: the paced bare Zenoh round trip and the bare tick
 # loop for the realtime figures, the in-process step (the same work without a bus) for the
 # CPU per step, the bare back-to-back round trip for the loop, the blast's offered rate

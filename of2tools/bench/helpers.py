@@ -31,7 +31,7 @@ from of2tools.bench.config import Progress, quiet
 
 
 PING, PONG = "bench/ping", "bench/pong"
-# Offered load of the recorder test (msg/s): above issue 13's 40,000 msg/s target, evenly
+# Offered load of the recorder test (msg/s): above the 40,000 msg/s target (TARGETS in figures.py), evenly
 # paced (a sender that cannot keep the pace sends as fast as it can: "blast publisher" in the table).
 BLAST_RATE = 50_000.0
 

@@ -106,7 +106,7 @@ def inprocess_trial(duration: float, progress: Progress = quiet) -> dict[str, fl
 
 # The in-process figures are the median of this many trials: one trial (0.15 s of CPU with
 # --quick) is as short as a burst of other load on a shared machine, which moved single-trial
-# figures by up to 2× between minutes (docs/performance.md, issue 13).
+# figures by up to 2× between minutes (docs/performance.md).
 INPROCESS_TRIALS = 5
 
 
