@@ -93,11 +93,13 @@ def test_a_first_trial_talks_from_its_first_second(tmp_path):
     assert any(ln.startswith("note: of2: torque saturated in w0") for _, ln in lines), text
 
 
-@pytest.mark.parametrize("command", [["plot"], ["export"], ["gains", "check"]])
+@pytest.mark.parametrize("command", [["plot"], ["export"], ["gains", "check"], ["compare"],
+                                     ["rerun", "--controller-only"]])
 def test_file_commands_show_progress_off_a_terminal(first_trials, tmp_path, command):
     _, _, path = first_trials["of2"]
     args = {"plot": [str(path), "--out", str(tmp_path / "f.png")], "export": [str(path), "--out", str(tmp_path)],
-            "gains": [str(path)]}[command[0]]
+            "gains": [str(path)], "compare": [str(path), str(first_trials["pid"][2])],
+            "rerun": [str(path)]}[command[0]]
     res = runner.invoke(app, [*command, *args])
     assert res.exit_code == 0, res.output
     assert "(100 %)" in res.output and "elapsed" in res.output, res.output

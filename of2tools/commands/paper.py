@@ -273,13 +273,21 @@ def compare_cmd(files: Recordings, strict: Strict = False, json_out: Json = Fals
     """
     files = recording_files(files)
     try:
-        if len(files) > 4:  # read in worker processes, one per core (up to two)
-            with Prefetch(workers=max(1, min(2, os.cpu_count() or 1))) as pre:
-                for f in files:
-                    pre.submit(f)
-                result = compare_files(files, prefetch=pre, strict=strict)
-        else:
-            result = compare_files(files, strict=strict)
+        with make_progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                           TimeElapsedColumn(), unit=" files") as prog:
+            task = prog.add_task("compare", total=len(files))
+
+            def loaded(_rec: Any, _fr: Any) -> None:
+                prog.advance(task)
+
+            if len(files) > 4:  # read in worker processes, one per core (up to two)
+                with Prefetch(workers=max(1, min(2, os.cpu_count() or 1))) as pre:
+                    for f in files:
+                        pre.submit(f)
+                    result = compare_files(files, loaded, prefetch=pre, strict=strict)
+            else:
+                result = compare_files(files, loaded, strict=strict)
+            prog.update(task, completed=len(files))  # the skipped files too
     except OF2Error as exc:
         raise fail(str(exc))
     _print_compare(result, json_out)

@@ -135,7 +135,10 @@ def _rerun_controller(recording: Path, info, json_out: bool) -> None:
     from of2tools.recordings.rerun import rerun_controller  # as in rerun_cmd: the law kernels load on use
 
     try:
-        res = rerun_controller(info)
+        with make_progress(TextColumn("[bold]{task.description}"), BarColumn(), TimeElapsedColumn(),
+                           unit=" states") as prog:
+            task = prog.add_task(f"re-run {recording.name}", total=None)
+            res = rerun_controller(info, progress=lambda done, total: prog.update(task, completed=done, total=total))
     except OF2Error as exc:
         raise fail(str(exc))
     if json_out:

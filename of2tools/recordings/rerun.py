@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -25,6 +25,8 @@ from of2.errors import RecordingError
 from of2tools.recordings.replay import RecordingInfo
 from of2tools.run.trial import TrialSpec, controller_configure
 from services.controller.answers import Answerer, configure
+
+PROGRESS_EVERY = 1000  # states between two progress calls of rerun_controller
 
 
 @dataclass
@@ -82,8 +84,10 @@ def _recorded_answers(info: RecordingInfo) -> tuple[dict[int, dict], dict[int, d
     return states, commands
 
 
-def rerun_controller(info: RecordingInfo) -> RerunResult:
+def rerun_controller(info: RecordingInfo, progress: Callable[[int, int], None] | None = None) -> RerunResult:
     """Answer the recorded joint states again with the trial's controller and compare.
+
+    ``progress(done, total)`` is called every :data:`PROGRESS_EVERY` states and at the end.
 
     A state the recording holds no command for was not answered by the controller (not
     armed yet, or lost on the way): the law did not step for it, so the re-run skips it
@@ -103,7 +107,10 @@ def rerun_controller(info: RecordingInfo) -> RerunResult:
     states, commands = _recorded_answers(info)
     res = RerunResult(controller=cfg.kind, steps=0, compared=0, mismatched=0, max_abs_diff=0.0, missing_commands=0,
                       unit="N·m" if cfg.mode == wire.TORQUE_MODE else "rad", control_dt=cfg.dt)
-    for k in sorted(states):
+    order = sorted(states)
+    for i, k in enumerate(order):
+        if progress is not None and i % PROGRESS_EVERY == 0:
+            progress(i, len(order))
         rec = commands.get(k)
         if rec is None:
             res.missing_commands += 1
@@ -123,5 +130,7 @@ def rerun_controller(info: RecordingInfo) -> RerunResult:
                 res.first_mismatch_seq = k
             comparable = out is not None and got.shape == out.shape
             res.max_abs_diff = max(res.max_abs_diff, float(np.max(np.abs(out - got))) if comparable else math.inf)
+    if progress is not None:
+        progress(len(order), len(order))
     return res
 
