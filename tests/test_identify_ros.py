@@ -34,6 +34,11 @@ EFFECTS = {"link_damping": [0.7] * 5 + [W1_DAMPING, 0.7], "coulomb": [0.0] * 5 +
 # the in-process twin reads w1's damping 7.6 % high too (tests/test_identify.py). Allowed: 30 % on
 # both, 2.5× the worst passing damping error, because a realtime run's stalls differ from run to run.
 TOL = 0.30
+# The CLI run below reads the posing sim's defaults (0.7 N·m·s/rad, no dry friction). Measured here
+# (load ≈ 3, a CI run beside it): damping 0.781 (+11.5 %, as the +4.4 … +11.8 % above), friction 0.000.
+# Allowed: 50 % on the damping (4× that error: 0.7 is a small value to read), friction under 0.1 N·m.
+DEFAULT_DAMPING_TOL = 0.5
+DEFAULT_COULOMB_MAX = 0.1
 # As tests/test_ros_bridge.py (the posing sim may be starved of CPU), and `of2 identify`'s rate (the SDK's 100 Hz).
 BRIDGE_ARGS = ("--state-timeout", "5.0", "--state-rate", "100")
 
@@ -69,3 +74,29 @@ def test_identify_through_the_bridge_measures_the_posing_baxter(tmp_path):
     assert fit.moved and fit.stopped_at is None
     assert abs(fit.damping - W1_DAMPING) <= TOL * W1_DAMPING
     assert abs(fit.coulomb - W1_COULOMB) <= TOL * W1_COULOMB
+
+
+def test_of2_identify_through_the_bridge_writes_the_robot_parameters(tmp_path):
+    """The command itself, as a user runs it without --ros-master: a private roscore and the sim
+    posing as a Baxter (its defaults: the URDF's 0.7 N·m·s/rad, no dry friction), w1 only,
+    started at the posing sim's own pose, the hold's gains from a --gains file (HOLD, above)."""
+    from typer.testing import CliRunner
+
+    from of2 import robot
+    from of2tools.cli import app
+    from of2tools.run import robot_params
+
+    hold = tmp_path / "hold.json"
+    hold.write_text(json.dumps(HOLD))
+    out = tmp_path / "identify"
+    res = CliRunner().invoke(app, [
+        "identify", "--robot", "ros", "--confirm-torque", "--joints", "w1", "--no-plot",
+        "--pose", ",".join(map(str, robot.PAPER_Q0)), "--gains", str(hold), "--out", str(out),
+        "--namespace", "of2rosidcli", "--json"])
+    assert res.exit_code == 0, res.output
+    written = robot_params.load(out / "robot-params.json")
+    w1 = written["joints"]["w1"]
+    assert "posing sim" in written["source"]["robot"] and len(written["source"]["recordings"]) == 1
+    print(f"\nof2 identify through ROS (posing defaults 0.7, 0): w1 {w1}")
+    assert abs(w1["link_damping"] - 0.7) <= DEFAULT_DAMPING_TOL * 0.7, w1
+    assert w1.get("coulomb", 0.0) <= DEFAULT_COULOMB_MAX, w1
