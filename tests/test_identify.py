@@ -297,6 +297,20 @@ def test_identify_through_the_services_is_the_in_process_identification(tmp_path
     assert abs(fits["services"]["damping"] - 1.2) <= DAMPING_TOL * 1.2
 
 
+@pytest.mark.integration
+def test_of2_trial_takes_the_robot_parameters_to_the_sim(tmp_path):
+    """`of2 trial tracking --robot-params FILE` through the services: the sim's configuration
+    (as the recording keeps it) has the file's w1 damping and friction, the spec the file."""
+    rp_path = _file(tmp_path, {"w1": {"link_damping": 2.5, "coulomb": 0.4}})
+    res = runner.invoke(app, ["trial", "tracking", "--duration", "0.1", "--robot-params", str(rp_path),
+                              "--out", str(tmp_path / "out"), "--spawn", "always", "--namespace", "idtrialrp", "--json"])
+    assert res.exit_code == 0, res.output
+    data = recording.read_trial(json.loads(res.stdout)["path"])
+    effects = data.summary["extra"]["sim_config"]["effects"]
+    assert effects["link_damping"] == [0.7] * 5 + [2.5, 0.7] and effects["coulomb"] == [0.0] * 5 + [0.4, 0.0]
+    assert data.spec["robot_params"]["path"] == str(rp_path)
+
+
 def test_sweep_and_calibrate_take_the_robot_parameters(tmp_path):
     """`of2 sweep --robot-params`: the trials carry the file and the parameters it fixes are not
     sampled; `of2 calibrate`'s plan gets the same (its declared text unchanged)."""
