@@ -256,8 +256,11 @@ from of2tools.run.inprocess import run_inprocess
 from of2tools.studies.sweep import Runner, TrialJob
 
 jobs = []
-for i in range(8):  # long enough that most are still running when the raylet goes
-    spec, sim = P.apply({"duration": 1.0}, {"seed": i})
+# 10 s trials (about 0.7 s of CPU each here): when the first row is back, six are still running
+# or waiting, so the kill always lands on trials in flight (with 1 s trials a quiet machine had
+# finished all eight before the kill, and nothing was lost to restart for)
+for i in range(8):
+    spec, sim = P.apply({"duration": 10.0}, {"seed": i})
     jobs.append(TrialJob(i, {"seed": i}, spec, sim))
 with Runner(None, 2) as runner:
     import ray
