@@ -1,11 +1,7 @@
-"""The bench's in-process figures: one control-law step, and the lockstep trial's work in one
-loop with no bus (the ceiling the services' loop is compared with).
-
-The loop is the bench's own, not the in-process engine (:mod:`of2tools.run.inprocess`):
-the engine runs the sim service's loop with its per-step timing, counters and the
-controller's ``Answerer`` (about 7.5 µs a step more, docs/performance.md), and this figure
-is the floor without them: the sim's state rows, the reference, one OF² step, the clip and
-one firmware + physics step, nothing else."""
+"""The bench's in-process figures: the cost of one step's parts (the OF² law, the clip, the
+firmware and physics) measured alone, and the default lockstep trial on the in-process runner
+(:mod:`of2tools.run.inprocess`, the trial core with the controller's ``Answerer`` and no bus),
+the ceiling the services' loop is compared with."""
 
 from __future__ import annotations
 
