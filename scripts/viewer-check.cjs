@@ -11,7 +11,7 @@
 // error, on any alert (the data source's or a panel's) other than the viewer's performance
 // notice for topics above 60 Hz (the bus channels are 1 kHz by design), and when a topic the
 // layout names is not listed. Saves viewer-3d.png, viewer-plot.png (the elbow's q and q_d)
-// and viewer-full.png in --shots.
+// and viewer-full.png in --shots, and prints what it counted (topics, alerts, console errors).
 
 "use strict";
 
@@ -95,6 +95,7 @@ async function main() {
   const userDataDir = fs.mkdtempSync(path.join(os.tmpdir(), "of2-viewer-check-"));
   const failures = [];
   const consoleErrors = [];
+  const counts = { topics: 0, listed: 0, alerts: 0, allowed: 0 }; // for the summary line
   const context = await chromium.launchPersistentContext(userDataDir, {
     executablePath: args.chromium,
     headless: true,
@@ -155,7 +156,9 @@ async function main() {
     const alerts = [...new Set(alertsText.map((s) => s.trim()).filter(Boolean))];
     for (const a of alerts) {
       if (/No alerts found/i.test(a)) continue;
+      counts.alerts += 1;
       if (ALLOWED_ALERTS.some((re) => re.test(a))) {
+        counts.allowed += 1;
         console.log(`viewer-check: allowed alert: ${a.split("\n")[0]}`);
       } else {
         failures.push(`alert: ${a.replace(/\s+/g, " ")}`);
@@ -171,8 +174,13 @@ async function main() {
       for (const t of Object.keys(cfg.topics ?? {})) wanted.add(t);
       if (cfg.topicToRender) wanted.add(cfg.topicToRender);
     }
+    counts.topics = wanted.size;
     for (const t of wanted) {
-      if (!listed.includes(t)) failures.push(`topic ${t} is not listed by the viewer`);
+      if (listed.includes(t)) {
+        counts.listed += 1;
+      } else {
+        failures.push(`topic ${t} is not listed by the viewer`);
+      }
     }
     await page.screenshot({ path: path.join(args.shots, "viewer-topics.png") });
   } catch (err) {
@@ -187,6 +195,10 @@ async function main() {
     fs.rmSync(userDataDir, { recursive: true, force: true });
   }
   const distinct = [...new Set(consoleErrors)];
+  // What was counted, pass or fail (docs/recordings.md quotes this line from a run).
+  console.log(`viewer-check: ${counts.listed} of the ${counts.topics} topics the layout names listed; ` +
+    `${counts.alerts} alert(s), ${counts.allowed} of them allowed; ` +
+    `${consoleErrors.length} console error(s), ${distinct.length} distinct`);
   for (const e of distinct.slice(0, 20)) {
     failures.push(`console error (${consoleErrors.filter((x) => x === e).length}×): ${e.slice(0, 300)}`);
   }
