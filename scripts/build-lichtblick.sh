@@ -27,34 +27,38 @@ out=${2:-}
 [[ -f "$src/package.json" && -f "$src/web/webpack.config.ts" ]] \
   || die "$src is not a Lichtblick source tree (no package.json and web/webpack.config.ts)"
 
-REGISTRY=https://registry.npmjs.org
+node_major=$(node -p 'process.versions.node.split(".")[0]')
+(( node_major >= 20 )) || die "node $(node --version) is too old: Lichtblick wants >= 20"
+command -v corepack >/dev/null || die "no corepack (it ships with node >= 20)"
+command -v npm >/dev/null || die "no npm (it ships with node)"
+
+# The npm registry npm itself is set up to use here (a mirror, if one is configured).
+REGISTRY=$(npm config get registry)
+REGISTRY=${REGISTRY%/}
 LICHTBLICK_VERSION=1.28.1
 version=$(node -p 'require(process.argv[1]).version' "$src/package.json")
 [[ "$version" == "$LICHTBLICK_VERSION" ]] \
   || say "warning: $src is Lichtblick $version; the pins here were made for $LICHTBLICK_VERSION"
 
-node_major=$(node -p 'process.versions.node.split(".")[0]')
-(( node_major >= 20 )) || die "node $(node --version) is too old: Lichtblick wants >= 20"
-command -v corepack >/dev/null || die "no corepack (it ships with node >= 20)"
-
 # Yarn: the tree's .yarnrc.yml runs yarn through .yarn/yarn-wrapper.js, which refuses to run
 # unless corepack started it (it needs COREPACK_ROOT), so a yarn from `npm i -g yarn` does not
 # do. Corepack fetches the version package.json names ("packageManager": yarn@4.17.0); by
-# default from repo.yarnpkg.com, which this machine cannot reach: COREPACK_NPM_REGISTRY makes
-# it take the same version from the npm registry. The shims go to a private folder, so
-# nothing global changes.
+# default from yarn's own download site, which this machine cannot reach (the fetch fails):
+# COREPACK_NPM_REGISTRY makes it take the same version from the npm registry. The shims go
+# to a private folder, so nothing global changes.
 shims=${XDG_CACHE_HOME:-$HOME/.cache}/of2/corepack-bin
 mkdir -p "$shims"
 corepack enable --install-directory "$shims" yarn
 export PATH="$shims:$PATH"
 export COREPACK_NPM_REGISTRY=$REGISTRY
 export COREPACK_ENABLE_DOWNLOAD_PROMPT=0
-# Yarn's own default registry is an alias of the npm registry; name the registry itself.
+# Yarn's default registry is its own alias of the npm registry; use the one npm uses.
 export YARN_NPM_REGISTRY_SERVER=$REGISTRY
 # The pins change yarn.lock, which a CI-style (immutable) install would refuse.
 export YARN_ENABLE_IMMUTABLE_INSTALLS=0
-# Electron versions older than the one v1.28.1 names download their binary from GitHub at
-# install time; the web build never runs Electron.
+# v1.28.1's electron (43.2.0) downloads nothing at install, but older ones (older tags) fetch
+# their binary from GitHub in a postinstall script, which fails here; the web build never runs
+# Electron.
 export ELECTRON_SKIP_BINARY_DOWNLOAD=1
 cd "$src"
 say "yarn $(yarn --version), node $(node --version)"
