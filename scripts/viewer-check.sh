@@ -5,7 +5,8 @@
 #
 #   LICHTBLICK_WEB=/path/to/lichtblick/web/.webpack scripts/viewer-check.sh [SHOTS_DIR] [RECORDING]
 #
-# LICHTBLICK_WEB  a Lichtblick web build (the folder with its index.html); required
+# LICHTBLICK_WEB  a Lichtblick web build (the folder with its index.html); required;
+#                 scripts/build-lichtblick.sh makes one
 # CHROMIUM        the browser (default: chromium on PATH, Debian's package)
 # VIEWER_CHECK_NODE  where playwright-core is installed from the npm registry on first use
 #                 (default ~/.cache/of2/viewer-check)
