@@ -100,3 +100,26 @@ def test_of2_identify_through_the_bridge_writes_the_robot_parameters(tmp_path):
     print(f"\nof2 identify through ROS (posing defaults 0.7, 0): w1 {w1}")
     assert abs(w1["link_damping"] - 0.7) <= DEFAULT_DAMPING_TOL * 0.7, w1
     assert w1.get("coulomb", 0.0) <= DEFAULT_COULOMB_MAX, w1
+
+
+def test_of2_trial_on_the_robot_takes_its_measured_damping_to_the_stability_check(tmp_path):
+    """`of2 trial tracking --robot ros --robot-params FILE` (what `of2 identify` wrote): the file
+    goes to the bridge's OF² stability check, not to the robot (the bridge refuses twin options),
+    and the recording keeps the check, naming the file, whichever way it came out."""
+    from typer.testing import CliRunner
+
+    from of2 import robot
+    from of2tools.cli import app
+    from tests.kit import read_recording
+
+    measured = tmp_path / "measured.json"
+    measured.write_text(json.dumps({"format": "of2.robot-params", "version": 1,
+                                    "joints": {j: {"link_damping": 10.0} for j in robot.JOINTS}}))
+    res = CliRunner().invoke(app, ["trial", "tracking", "--robot", "ros", "--controller", "of2", "--confirm-torque",
+                                   "--robot-params", str(measured), "--duration", "0.5", "--namespace", "of2rostrialrp",
+                                   "--out", str(tmp_path / "out"), "--json"])
+    assert res.exit_code == 0, res.output
+    msgs, _meta = read_recording(json.loads(res.stdout)["path"], "of2rostrialrp")
+    checks = [e for e in msgs["events"] if e.get("code") in ("of2_stability", "of2_unstable_link")]
+    assert len(checks) == 1, checks
+    assert checks[0]["data"]["link_damping"] == [10.0] * 7 and str(measured) in checks[0]["data"]["link_damping_from"]

@@ -300,14 +300,16 @@ def test_an_of2_torque_trial_on_an_unstable_link_is_warned_about(stack, tmp_path
         measured = tmp_path / "measured.json"
         measured.write_text(json.dumps({"format": robot_params.FORMAT, "version": robot_params.VERSION,
                                         "joints": {j: {"link_damping": 10.0} for j in robot.JOINTS}}))
-        cli_extra = session_options(RobotKind.ros, None, True, False, None)["start_extra"]
-        calm = {**start, "trial_id": "of2-damped", "link_latency_s": 0.001,
-                **cli_extra(spec("of2", robot_params=robot_params.load(measured)))}
+        cli_extra = session_options(RobotKind.ros, None, True, False, None,
+                                    known=robot_params.load(measured))["start_extra"]
+        calm = {**start, "trial_id": "of2-damped", "link_latency_s": 0.001, **cli_extra(spec("of2"))}
         assert calm["robot_params"]["link_damping"] == [10.0] * 7
         reply = bus.request("sim", "start", calm)
         bus.request("sim", "stop", {})
         assert reply["stability"]["stable"] is True and reply["stability"]["warning"] is None
         assert str(measured) in reply["stability"]["link_damping_from"], reply["stability"]
+        said = events.wait_code("of2_stability", 10)  # a stable link is said too, as an info event
+        assert said and str(measured) in said[0]["data"]["link_damping_from"], said
         assert len(events.with_code("of2_unstable_link")) == 1
     finally:
         events.close()

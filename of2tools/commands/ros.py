@@ -60,27 +60,31 @@ def check_robot_params(robot: RobotKind, robot_params: Optional[Path]) -> None:
 
 
 def session_options(robot: RobotKind, ros_master: Optional[str], confirm_torque: bool, dry_run: bool,
-                    connect: Optional[list[str]], bridge_args: tuple[str, ...] = ()) -> dict:
+                    connect: Optional[list[str]], bridge_args: tuple[str, ...] = (),
+                    known: Optional[dict] = None) -> dict:
     """Session keywords for the robot: {} for the sim; for ROS the bridge's local services
     (unless --connect names running ones; ``bridge_args`` go to the bridge they start), the
-    start request's extras, and ``spawn``."""
+    start request's extras, and ``spawn``. ``known``: the robot's parameters as measured (a
+    checked robot-parameters file, ``--robot-params``): their link damping goes to the
+    bridge's OF² stability check, never to the robot."""
     if robot == RobotKind.sim:
         if ros_master or confirm_torque or dry_run:
             raise typer.BadParameter("--ros-master, --confirm-torque and --dry-run need --robot ros")
         return {}
     # here, not at the top: `of2 --help` and the other commands stay quick
-    from of2 import robot
+    from of2.robot import DAMPING
     from of2tools.deploy.ros_local import RosServices, stability_start_params
     from of2tools.run import robot_params
+
+    # the robot's known link damping (--robot-params, from `of2 identify`), for OF²'s stability check
+    damping = robot_params.known_link_damping(known, DAMPING)
 
     def factory(namespace: str, out: Path):
         return RosServices(namespace, out, master_uri=ros_master, dry_run=dry_run, bridge_args=bridge_args)
 
     def extra(spec) -> dict:
-        # the robot's known link damping (--robot-params, from `of2 identify`), for OF²'s stability check
-        known = robot_params.known_link_damping(spec.robot_params, robot.DAMPING)
         return {"command_mode": command_mode(spec), "confirm_torque": bool(confirm_torque),
-                **stability_start_params(spec, robot_params=known)}
+                **stability_start_params(spec, robot_params=damping)}
 
     return {"local_factory": factory, "start_extra": extra, "spawn": "auto" if connect else "always"}
 

@@ -132,7 +132,9 @@ def trial_tracking(
              f"payload {payload:g} kg")
     timing = ros_cmd.check_timing(robot, timing)
     measured = robot_params_for(robot_params)
-    session_kw = ros_cmd.session_options(robot, ros_master, confirm_torque, dry_run, connect)
+    session_kw = ros_cmd.session_options(robot, ros_master, confirm_torque, dry_run, connect, known=measured)
+    if robot == ros_cmd.RobotKind.ros:
+        measured = None  # what is known of a robot is not applied to it: the bridge's check uses it
     if session_kw:
         spawn = Spawn(session_kw.pop("spawn"))
     try:

@@ -635,11 +635,18 @@ class BaxterBridge(Service):
                                  "workspace, keep the e-stop in hand and pass --confirm-torque "
                                  "(docs/real-robot.md)")
         check = None
+        trial_id = str(params.get("trial_id", ""))[:128]
         if command_mode == "torque" and params.get("controller") == "of2":
             check = of2_stability(params, self._last_loop_s, self.config.state_rate_hz)
+            # recorded either way: what the check looked up, and where each number came from
+            said = {k: check.get(k) for k in ("stable", "status", "latency_s", "latency_from", "link_damping",
+                                              "link_damping_from", "state_rate_hz")}
             if check["warning"]:
-                self.bus.event("warning", check["warning"], code="of2_unstable_link")
-        trial_id = str(params.get("trial_id", ""))[:128]
+                self.bus.event("warning", check["warning"], code="of2_unstable_link", trial_id=trial_id, data=said)
+            else:
+                self.bus.event("info", f"OF² stability check: {check['status']} (latency {check['latency_s'] * 1e3:.1f} ms "
+                               f"from {check['latency_from']}; link damping from {check['link_damping_from']})",
+                               code="of2_stability", trial_id=trial_id, data=said)
         steps = max(1, int(round(duration * self.config.state_rate_hz)))
         capacity = int(steps * 1.5) + 10
         self._publish("timeout", self._Float64(data=timeout))
