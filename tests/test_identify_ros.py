@@ -119,6 +119,9 @@ def test_of2_trial_on_the_robot_takes_its_measured_damping_to_the_stability_chec
                                    "--robot-params", str(measured), "--duration", "0.5", "--namespace", "of2rostrialrp",
                                    "--out", str(tmp_path / "out"), "--json"])
     assert res.exit_code == 0, res.output
+    # the first lines say what runs: the bridge and the posing Baxter, not a sim of the twin's own
+    assert "services: this trial's own Baxter bridge, controller and recorder, with a private roscore and the sim " \
+           "posing as a Baxter" in " ".join(res.stderr.split()), res.stderr
     msgs, _meta = read_recording(json.loads(res.stdout)["path"], "of2rostrialrp")
     checks = [e for e in msgs["events"] if e.get("code") in ("of2_stability", "of2_unstable_link")]
     assert len(checks) == 1, checks

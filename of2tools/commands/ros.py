@@ -86,7 +86,10 @@ def session_options(robot: RobotKind, ros_master: Optional[str], confirm_torque:
         return {"command_mode": command_mode(spec), "confirm_torque": bool(confirm_torque),
                 **stability_start_params(spec, robot_params=damping)}
 
-    return {"local_factory": factory, "start_extra": extra, "spawn": "auto" if connect else "always"}
+    label = (f"Baxter bridge (to the robot at {ros_master}), controller and recorder" if ros_master else
+             "Baxter bridge, controller and recorder, with a private roscore and the sim posing as a Baxter")
+    return {"local_factory": factory, "start_extra": extra, "local_label": label,
+            "spawn": "auto" if connect else "always"}
 
 
 def ros_sim_command(service: str, ros_master: Optional[str], log_level: str = "info") -> list[str]:

@@ -569,6 +569,10 @@ def trial_metadata(spec: TrialSpec, trial_id: str, t0_ns: int) -> dict:
                          "speed": "omega of q_d,e1 = 0.872 + (pi/6) sin(omega t)"}}
 
 
+# What a Session starts when no services are running (its first line names them)
+LOCAL_LABEL = "sim, controller and recorder"
+
+
 def plan_trial(spec: TrialSpec, record_name: str | None = None) -> TrialPlan:
     """The plan of a controlled trial (tracking, pick-and-place, disturbance)."""
     trial_id = new_trial_id(spec.name())
@@ -669,7 +673,7 @@ class Session:
 
     def __init__(self, bus_config: BusConfig, out_dir: Path, *, spawn: str = "auto", quiet: bool = False,
                  local_factory: Callable[[str, Path], LocalServices] | None = None,
-                 start_extra: Callable[[TrialSpec], dict] | None = None,
+                 start_extra: Callable[[TrialSpec], dict] | None = None, local_label: str = LOCAL_LABEL,
                  announce: Callable[[str], None] | None = None, router: str = DEFAULT_ROUTER_ENDPOINT):
         vocab.SPAWN.check(spawn)
         self.router = router  # where `of2 up` and docker compose put their router
@@ -680,6 +684,7 @@ class Session:
         # Another set of local services (the Baxter bridge over ROS: of2tools/deploy/ros_local.py) and what
         # each trial adds to the robot's start request.
         self.local_factory = local_factory or (lambda ns, out: LocalServices(ns, out))
+        self.local_label = local_label  # what local_factory starts, for the trial's first line
         self.start_extra = start_extra
         self.announce = announce or (lambda text: None)
         self.bus: Bus | None = None
@@ -707,7 +712,7 @@ class Session:
         ns = self.bus_config.namespace
         running = self._running()
         if running is None:
-            self.announce(f"services: this trial's own sim, controller and recorder on loopback "
+            self.announce(f"services: this trial's own {self.local_label} on loopback "
                           f"(namespace {ns!r}), started now and stopped afterwards")
             self.local = self._stack.enter_context(self.local_factory(ns, self.out_dir))
             cfg = self.local.bus
