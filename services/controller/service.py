@@ -109,7 +109,8 @@ class ControllerService(Service):
         if self.kind is None:
             raise ValueError("configure the controller before start")
         self._core.start()  # the law is reset with the first state's q and q_d
-        self._send_output()  # the same, for a start with no configure before it
+        with self._lock:
+            self._send_output()  # the same, for a start with no configure before it
         self.last_seq = -1
         self.published = 0
         self._answer_s[:] = 0.0
@@ -119,8 +120,9 @@ class ControllerService(Service):
         return {"armed": True}
 
     def op_stop(self, params: dict) -> dict:
-        self.armed = False
-        self._send_output()  # the steps since the last ControllerOutput, before the reply
+        with self._lock:  # after the answer being given, if one is: its sample goes out too
+            self.armed = False
+            self._send_output()  # the steps since the last ControllerOutput, before the reply
         us = self._answer_s[:min(self.published, ANSWER_TIMES)] * 1e6
         answer = ({"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
                    "n": int(us.size)} if us.size else {})
